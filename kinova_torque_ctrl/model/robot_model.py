@@ -1,0 +1,180 @@
+"""The controller's model of the Gen3: URDF -> Pinocchio, and every dynamics term a tick needs.
+
+Joint coordinates are the 7 angles (rad) that the drivers report. Pinocchio represents the
+continuous joints 1, 3, 5, 7 with (cos, sin), so its configuration has 11 entries: the
+conversion happens here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from ..paths import default_urdf
+
+JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 8))
+TOOL_FRAME = "tool_frame"
+NV = 7
+
+
+class ModelError(ValueError):
+    """The URDF cannot serve as the Gen3 model (the message names the file and the field)."""
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits from the URDF, each shape (7,). Continuous joints have ±inf position."""
+
+    lower: np.ndarray  # rad
+    upper: np.ndarray  # rad
+    velocity: np.ndarray  # rad/s
+    effort: np.ndarray  # N m
+
+
+@dataclass
+class Dynamics:
+    """All model terms at one state (q, q̇), world frame at the robot base.
+
+    M (7, 7) kg m², C (7, 7) such that Ṁ − 2C is skew-symmetric, g (7,) N m,
+    J (6, 7) tool-frame Jacobian [linear; angular] in world-aligned axes,
+    dJdq (6,) J̇q̇ (classical acceleration of the tool point at q̈ = 0),
+    position (3,) m and rotation (3, 3) of the tool frame.
+    """
+
+    M: np.ndarray
+    C: np.ndarray
+    g: np.ndarray
+    J: np.ndarray
+    dJdq: np.ndarray
+    position: np.ndarray
+    rotation: np.ndarray
+
+
+def check_urdf(path: Path) -> ET.Element:
+    """Parse the URDF and check it has the seven Gen3 joints, else raise ModelError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: URDF file not found")
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ModelError(f"{path}: cannot read URDF: {exc}") from exc
+    movable = [
+        j.get("name")
+        for j in root.iter("joint")
+        if j.get("type") in ("revolute", "continuous", "prismatic")
+    ]
+    if tuple(movable) != JOINT_NAMES:
+        raise ModelError(
+            f"{path}: field <joint name>: expected the movable joints {list(JOINT_NAMES)}, "
+            f"found {movable}"
+        )
+    if not any(link.get("name") == TOOL_FRAME for link in root.iter("link")):
+        raise ModelError(f"{path}: field <link name>: no '{TOOL_FRAME}' link")
+    return root
+
+
+class RobotModel:
+    """Pinocchio model of the arm, with optional reflected rotor inertia (armature)."""
+
+    def __init__(
+        self, urdf: Path | str | None = None, armature: np.ndarray | float | None = None
+    ) -> None:
+        self.urdf = Path(urdf) if urdf is not None else default_urdf()
+        check_urdf(self.urdf)
+        self.model = pin.buildModelFromUrdf(str(self.urdf))
+        if armature is not None:
+            arm = np.broadcast_to(np.asarray(armature, dtype=float), (NV,))
+            if np.any(arm < 0) or not np.all(np.isfinite(arm)):
+                raise ModelError(f"{self.urdf}: armature must be finite and >= 0, got {arm}")
+            self.model.armature[:] = arm
+        self.data = self.model.createData()
+        self.tool_id = self.model.getFrameId(TOOL_FRAME)
+        self._continuous = np.array(
+            [self.model.joints[i].nq == 2 for i in range(1, self.model.njoints)]
+        )
+        self._idx_q = [self.model.joints[i].idx_q for i in range(1, self.model.njoints)]
+        self._qpin = pin.neutral(self.model)
+        self._zero = np.zeros(NV)
+        lower = np.full(NV, -np.inf)
+        upper = np.full(NV, np.inf)
+        for k in range(NV):
+            if not self._continuous[k]:
+                lower[k] = self.model.lowerPositionLimit[self._idx_q[k]]
+                upper[k] = self.model.upperPositionLimit[self._idx_q[k]]
+        self.limits = JointLimits(
+            lower=lower,
+            upper=upper,
+            velocity=self.model.velocityLimit.copy(),
+            effort=self.model.effortLimit.copy(),
+        )
+
+    # -- configuration ---------------------------------------------------------------------
+    def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
+        """7 joint angles (rad) -> Pinocchio's configuration (11,)."""
+        qp = self._qpin
+        for k in range(NV):
+            i = self._idx_q[k]
+            if self._continuous[k]:
+                qp[i] = np.cos(q[k])
+                qp[i + 1] = np.sin(q[k])
+            else:
+                qp[i] = q[k]
+        return qp
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(inertia.mass for inertia in self.model.inertias))
+
+    # -- terms -------------------------------------------------------------------------------
+    def dynamics(self, q: np.ndarray, qd: np.ndarray) -> Dynamics:
+        """M, C, g (eq. 1), tool pose, J and J̇q̇ at (q, q̇): one pass over the tree each."""
+        m, d = self.model, self.data
+        qp = self.to_pinocchio(q)
+        pin.forwardKinematics(m, d, qp, qd, self._zero)
+        pin.crba(m, d, qp)
+        M = np.triu(d.M) + np.triu(d.M, 1).T
+        C = pin.computeCoriolisMatrix(m, d, qp, qd).copy()
+        g = pin.computeGeneralizedGravity(m, d, qp).copy()
+        pin.computeJointJacobians(m, d, qp)
+        pin.updateFramePlacement(m, d, self.tool_id)
+        J = pin.getFrameJacobian(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        acc = pin.getFrameClassicalAcceleration(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        oMf = d.oMf[self.tool_id]
+        return Dynamics(
+            M=M,
+            C=C,
+            g=g,
+            J=J.copy(),
+            dJdq=np.concatenate([acc.linear, acc.angular]),
+            position=oMf.translation.copy(),
+            rotation=oMf.rotation.copy(),
+        )
+
+    def tool_position(self, q: np.ndarray) -> np.ndarray:
+        """Tool-frame origin (3,) m, world frame."""
+        m, d = self.model, self.data
+        pin.framesForwardKinematics(m, d, self.to_pinocchio(q))
+        return d.oMf[self.tool_id].translation.copy()
+
+    def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m, d = self.model, self.data
+        pin.framesForwardKinematics(m, d, self.to_pinocchio(q))
+        oMf = d.oMf[self.tool_id]
+        return oMf.translation.copy(), oMf.rotation.copy()
+
+    def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Inverse dynamics M q̈ + C q̇ + g by the recursive Newton–Euler algorithm."""
+        return pin.rnea(self.model, self.data, self.to_pinocchio(q), qd, qdd).copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        return pin.computeGeneralizedGravity(self.model, self.data, self.to_pinocchio(q)).copy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        pin.crba(self.model, self.data, self.to_pinocchio(q))
+        M = self.data.M
+        return np.triu(M) + np.triu(M, 1).T

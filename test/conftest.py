@@ -1,0 +1,14 @@
+"""Every test run stays on loopback, in a DDS domain of its own."""
+
+import os
+import sys
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", "42")
+os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# The PyPI wheels keep the ament index (message definitions) under the virtualenv's share/.
+_prefix = sys.prefix
+if _prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+    os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
+        p for p in (_prefix, os.environ.get("AMENT_PREFIX_PATH", "")) if p
+    )
