@@ -1,0 +1,334 @@
+"""Typed, validated configuration read from ROS 2 params files (config/*.yaml).
+
+A params file has one section per node (`sim_bridge`, `task_qp`, `inner_loop`) and a
+wildcard section `/**` that every node gets. The headless run and the ROS nodes read the
+same file through `node_params`, so there is one source for every gain. Every check raises
+`ConfigError` naming the source and the dotted field, before anything runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .paths import config_file
+
+COMPENSATORS = ("ID", "PF", "ET")
+HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
+
+
+class ConfigError(ValueError):
+    """A configuration value is refused; the message names the source, field and reason."""
+
+
+def default_config_path() -> Path:
+    return config_file("gen3_sim.yaml")
+
+
+def load_params_file(path: Path | str | None = None) -> dict[str, dict[str, Any]]:
+    """Read a ROS params file: {node name: parameters dict} (wildcard merged in)."""
+    path = Path(path) if path is not None else default_config_path()
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters")
+    wildcard = _section(raw.get("/**", {}), path, "/**")
+    out: dict[str, dict[str, Any]] = {}
+    for name, body in raw.items():
+        if name == "/**":
+            continue
+        out[str(name).lstrip("/")] = deep_merge(wildcard, _section(body, path, str(name)))
+    out["/**"] = wildcard
+    return out
+
+
+def _section(body: Any, path: Path, name: str) -> dict[str, Any]:
+    if not isinstance(body, dict) or not isinstance(body.get("ros__parameters", {}), dict):
+        raise ConfigError(f"{path}: {name}: expected a 'ros__parameters' mapping")
+    return dict(body.get("ros__parameters", {}))
+
+
+def node_params(node: str, path: Path | str | None = None) -> dict[str, Any]:
+    """The parameters one node gets from a params file (its section over the wildcard)."""
+    sections = load_params_file(path)
+    return sections.get(node, sections["/**"])
+
+
+def deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{'pf': {'k_mass': 15}} -> {'pf.k_mass': 15}: the names ROS parameters have."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def unflatten(d: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, v in d.items():
+        node = out
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+# -- field readers ----------------------------------------------------------------------------
+class Fields:
+    """Reads typed fields from a nested dict, naming `source: dotted.field` in every error."""
+
+    def __init__(self, d: Mapping[str, Any], source: str, prefix: str = "") -> None:
+        self.d = d
+        self.source = source
+        self.prefix = prefix
+
+    def sub(self, key: str) -> Fields:
+        v = self.d.get(key, {})
+        if not isinstance(v, Mapping):
+            self.fail(key, f"expected a mapping, got {v!r}")
+        return Fields(v, self.source, f"{self.prefix}{key}.")
+
+    def fail(self, key: str, reason: str) -> None:
+        raise ConfigError(f"{self.source}: {self.prefix}{key}: {reason}")
+
+    def number(self, key: str, default: float, *, positive: bool = False,
+               nonneg: bool = False, lo: float | None = None, hi: float | None = None) -> float:
+        v = self.d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            self.fail(key, f"expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(key, f"must be finite, got {v}")
+        if positive and v <= 0:
+            self.fail(key, f"must be > 0, got {v}")
+        if nonneg and v < 0:
+            self.fail(key, f"must be >= 0, got {v}")
+        if lo is not None and v < lo:
+            self.fail(key, f"must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            self.fail(key, f"must be <= {hi}, got {v}")
+        return v
+
+    def integer(self, key: str, default: int, *, nonneg: bool = True) -> int:
+        v = self.d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"expected an integer, got {v!r}")
+        if nonneg and v < 0:
+            self.fail(key, f"must be >= 0, got {v}")
+        return int(v)
+
+    def vector(self, key: str, default: Any, n: int, *, positive: bool = False,
+               nonneg: bool = False, broadcast: bool = True) -> np.ndarray:
+        v = self.d.get(key, default)
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            self.fail(key, f"expected a number or a list of {n} numbers, got {v!r}")
+        if arr.ndim == 0 and broadcast:
+            arr = np.full(n, float(arr))
+        if arr.shape != (n,):
+            self.fail(key, f"expected {n} values, got shape {arr.shape} ({v!r})")
+        if not np.all(np.isfinite(arr)):
+            self.fail(key, f"must be finite, got {arr.tolist()}")
+        if positive and np.any(arr <= 0):
+            self.fail(key, f"must be > 0, got {arr.tolist()}")
+        if nonneg and np.any(arr < 0):
+            self.fail(key, f"must be >= 0, got {arr.tolist()}")
+        return arr
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self.d.get(key, default)
+        if not isinstance(v, bool):
+            self.fail(key, f"expected true or false, got {v!r}")
+        return bool(v)
+
+    def choice(self, key: str, default: str, choices: tuple[str, ...]) -> str:
+        v = self.d.get(key, default)
+        if v not in choices:
+            self.fail(key, f"must be one of {list(choices)}, got {v!r}")
+        return str(v)
+
+
+# -- the configurations -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ModelConfig:
+    """What the controller's model knows: the reflected rotor inertia, or not."""
+
+    rotor_inertia: bool = True
+    armature: np.ndarray = field(default_factory=lambda: np.array([0.4] * 4 + [0.22] * 3))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
+        f = Fields(d, source, "model.")
+        return cls(
+            rotor_inertia=f.boolean("rotor_inertia", True),
+            armature=f.vector("armature", [0.4] * 4 + [0.22] * 3, 7, nonneg=True),
+        )
+
+    @property
+    def model_armature(self) -> np.ndarray | None:
+        return self.armature if self.rotor_inertia else None
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The task-space QP (section V): Dp, Dd, posture task, limits."""
+
+    dp: float = 60.0
+    dd: float = 15.5
+    posture_weight: float = 1e-4
+    posture_kp: float = 10.0
+    posture_kd: float = 6.3
+    home_q: np.ndarray = field(default_factory=lambda: np.array(HOME_Q))
+    orientation_weight: float = 0.0
+    orientation_kp: float = 60.0
+    orientation_kd: float = 15.5
+    acceleration_limit: np.ndarray = field(
+        default_factory=lambda: np.array([20.0] * 4 + [30.0] * 3)
+    )
+    velocity_horizon: float = 0.05
+    torque_margin: float = 0.95
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
+        f = Fields(d, source, "task.")
+        return cls(
+            dp=f.number("dp", 60.0, positive=True),
+            dd=f.number("dd", 15.5, positive=True),
+            posture_weight=f.number("posture_weight", 1e-4, positive=True),
+            posture_kp=f.number("posture_kp", 10.0, nonneg=True),
+            posture_kd=f.number("posture_kd", 6.3, nonneg=True),
+            home_q=f.vector("home_q", HOME_Q, 7, broadcast=False),
+            orientation_weight=f.number("orientation_weight", 0.0, nonneg=True),
+            orientation_kp=f.number("orientation_kp", 60.0, positive=True),
+            orientation_kd=f.number("orientation_kd", 15.5, positive=True),
+            acceleration_limit=f.vector(
+                "acceleration_limit", [20.0] * 4 + [30.0] * 3, 7, positive=True
+            ),
+            velocity_horizon=f.number("velocity_horizon", 0.05, positive=True),
+            torque_margin=f.number("torque_margin", 0.95, positive=True, hi=1.0),
+        )
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Section V's vertical circle in the y–z plane, and how the run reaches it."""
+
+    center: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.45]))
+    radius: float = 0.25
+    omega: float = 2.0
+    settle_time: float = 0.5
+    approach_time: float = 2.0
+    ramp_time: float = 1.5
+    periods: int = 2
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
+        f = Fields(d, source, "reference.")
+        return cls(
+            center=f.vector("center", [0.45, 0.0, 0.45], 3, broadcast=False),
+            radius=f.number("radius", 0.25, positive=True),
+            omega=f.number("omega", 2.0, positive=True),
+            settle_time=f.number("settle_time", 0.5, nonneg=True),
+            approach_time=f.number("approach_time", 2.0, positive=True),
+            ramp_time=f.number("ramp_time", 1.5, positive=True),
+            periods=f.integer("periods", 2),
+        )
+
+
+@dataclass(frozen=True)
+class InnerLoopConfig:
+    """The inner torque loop: which compensator, and the gains of each (eqs. 4, 6, 36, 37)."""
+
+    compensator: str = "PF"
+    k_mass: float = 15.0
+    k_identity: float = 10.0
+    et_lambda: np.ndarray = field(default_factory=lambda: np.full(7, 15.0))
+    switch_blend_time: float = 0.02
+    max_state_age: float = 0.005
+    fallback_damping: float = 5.0
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> InnerLoopConfig:
+        f = Fields(d, source)
+        pf = f.sub("pf")
+        k_mass = pf.number("k_mass", 15.0, nonneg=True)
+        k_identity = pf.number("k_identity", 10.0, nonneg=True)
+        if k_mass <= 0 and k_identity <= 0:
+            pf.fail("k_mass", "K = k_mass M + k_identity I must be positive definite: "
+                    f"got k_mass={k_mass}, k_identity={k_identity}")
+        return cls(
+            compensator=f.choice("compensator", "PF", COMPENSATORS),
+            k_mass=k_mass,
+            k_identity=k_identity,
+            et_lambda=f.sub("et").vector("lambda", 15.0, 7, positive=True),
+            switch_blend_time=f.number("switch_blend_time", 0.02, nonneg=True),
+            max_state_age=f.number("max_state_age", 0.005, positive=True),
+            fallback_damping=f.number("fallback_damping", 5.0, nonneg=True),
+        )
+
+
+@dataclass(frozen=True)
+class SetupConfig:
+    """Everything one run needs, from one params file."""
+
+    source: str
+    rate_hz: float
+    model: ModelConfig
+    task: TaskConfig
+    reference: ReferenceConfig
+    inner_loop: InnerLoopConfig
+    plant: dict[str, Any]  # validated by sim.PlantConfig.from_dict
+    bridge: dict[str, Any]
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def load_setup(path: Path | str | None = None,
+               overrides: Mapping[str, Mapping[str, Any]] | None = None) -> SetupConfig:
+    """Load and validate a params file; `overrides` = {node: nested params} merged on top."""
+    path = Path(path) if path is not None else default_config_path()
+    sections = load_params_file(path)
+    for node, over in (overrides or {}).items():
+        sections[node] = deep_merge(sections.get(node, sections["/**"]), over)
+    src = str(path)
+    qp = sections.get("task_qp", sections["/**"])
+    il = sections.get("inner_loop", sections["/**"])
+    br = sections.get("sim_bridge", sections["/**"])
+    common = Fields(sections["/**"], src)
+    return SetupConfig(
+        source=src,
+        rate_hz=common.number("rate_hz", 1000.0, positive=True),
+        model=ModelConfig.from_dict(il.get("model", {}), src),
+        task=TaskConfig.from_dict(qp.get("task", {}), src),
+        reference=ReferenceConfig.from_dict(qp.get("reference", {}), src),
+        inner_loop=InnerLoopConfig.from_dict(il, src),
+        plant=dict(br.get("plant", {})),
+        bridge=br,
+    )

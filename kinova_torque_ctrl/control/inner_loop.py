@@ -1,0 +1,186 @@
+"""The switchable inner torque loop: u = u_c + u_fb with u_fb from ID, PF or ET.
+
+Every loop's state runs every tick, whichever is active: the momentum residual (so its
+estimate is ready when ET is switched in), and PF's q̇c (so s is always a diagnostic). A
+switch takes effect at the next tick and is bumpless: PF restarts q̇c so that its feedback
+equals the one applied until then, and the feedback term is cross-faded from the old loop to
+the new one over `switch_blend_time`. A non-finite input never yields a torque: the output
+is then the safe command g − D q̇ (or zero when even that is not finite).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import COMPENSATORS, ConfigError, InnerLoopConfig
+from ..model import Dynamics, RobotModel
+from .inner_loops import (
+    Compensator,
+    InverseDynamics,
+    LoopInput,
+    MomentumResidual,
+    MomentumResidualCompensation,
+    PassivityFeedback,
+    inverse_dynamics,
+)
+
+
+@dataclass
+class InnerLoopOutput:
+    """One tick's command and the paper's power-logging diagnostics.
+
+    tau (7,) N m: the torque to send (finite, within the effort limits);
+    u_c, u_fb, u_r (7,) N m: computed torque, the active feedback, the residual;
+    s (7,) rad/s; V = ½ sᵀ M s (J); s_K_s = sᵀ K s (W, PF's dissipation, eq. 20);
+    s_u_fb = sᵀ u_fb (W); fallback: True when tau is the safe command, with the reason.
+    """
+
+    tau: np.ndarray
+    compensator: str
+    u_c: np.ndarray
+    u_fb: np.ndarray
+    u_r: np.ndarray
+    s: np.ndarray
+    V: float
+    s_K_s: float
+    s_u_fb: float
+    saturated: bool
+    fallback: bool
+    reason: str
+    blend: float
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+class InnerLoop:
+    """ID / PF / ET behind one `step`, switchable while running."""
+
+    def __init__(self, config: InnerLoopConfig, tau_max: np.ndarray,
+                 model: RobotModel | None = None) -> None:
+        self.model = model
+        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.config = config
+        self.residual = MomentumResidual(config.et_lambda)
+        self.loops: dict[str, Compensator] = {
+            "ID": InverseDynamics(),
+            "PF": PassivityFeedback(config.k_mass, config.k_identity),
+            "ET": MomentumResidualCompensation(self.residual),
+        }
+        self.pf: PassivityFeedback = self.loops["PF"]  # type: ignore[assignment]
+        self.active = config.compensator
+        self._pending: str | None = None
+        self._previous: str | None = None  # the loop being faded out
+        self._blend_left = 0.0
+        self.u_fb = np.zeros(7)
+        self.ticks = 0
+
+    # -- commands ------------------------------------------------------------------------------
+    @staticmethod
+    def check_compensator(name: object) -> str:
+        if name not in COMPENSATORS:
+            raise ConfigError(f"compensator: must be one of {list(COMPENSATORS)}, got {name!r}")
+        return str(name)
+
+    def switch(self, name: str) -> None:
+        """Ask for another loop; it takes over at the next tick."""
+        name = self.check_compensator(name)
+        if name != self.active:
+            self._pending = name
+
+    def set_gains(self, k_mass: float | None = None, k_identity: float | None = None,
+                  et_lambda: np.ndarray | float | None = None) -> None:
+        """Change gains while running; each is checked first and nothing changes on error."""
+        a = self.pf.k_mass if k_mass is None else float(k_mass)
+        b = self.pf.k_identity if k_identity is None else float(k_identity)
+        if not (np.isfinite(a) and np.isfinite(b)) or a < 0 or b < 0 or (a <= 0 and b <= 0):
+            raise ConfigError(
+                f"pf: K = k_mass M + k_identity I must be positive definite "
+                f"(k_mass >= 0, k_identity >= 0, not both 0): got k_mass={a}, k_identity={b}")
+        lam = None
+        if et_lambda is not None:
+            arr = np.asarray(et_lambda, dtype=float)
+            if arr.ndim == 0:
+                arr = np.full(7, float(arr))
+            if arr.shape != (7,):
+                raise ConfigError(f"et.lambda: expected 1 or 7 values, got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                raise ConfigError(f"et.lambda: every entry must be > 0, got {arr.tolist()}")
+            lam = arr
+        self.pf.k_mass, self.pf.k_identity = a, b
+        if lam is not None:
+            self.residual.Lambda = np.diag(lam)
+
+    # -- the tick ------------------------------------------------------------------------------
+    def step(self, q: np.ndarray, qd: np.ndarray, qdd_c: np.ndarray,
+             tau_applied_prev: np.ndarray, dt: float,
+             dyn: Dynamics | None = None) -> InnerLoopOutput:
+        """The torque for the measured (q, q̇) and the QP's q̈c; `dyn` skips the model pass."""
+        if not _finite(q, qd):
+            return self._safe(None, qd, "non-finite joint state")
+        if dyn is None:
+            assert self.model is not None
+            dyn = self.model.dynamics(q, qd)
+        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=qdd_c, dt=dt)
+        if not _finite(tau_applied_prev):
+            tau_applied_prev = np.zeros(7)
+        return self.compute(x, tau_applied_prev)
+
+    def compute(self, x: LoopInput, tau_applied_prev: np.ndarray) -> InnerLoopOutput:
+        """The tick on given dynamics terms (the headless run and the tests drive this)."""
+        self.ticks += 1
+        self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
+        if not _finite(x.qdd_c):
+            return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
+                              x.M)
+        if self._pending is not None:
+            self._previous, self.active = self.active, self._pending
+            self._pending = None
+            self.loops[self.active].start(x, self.u_fb)
+            self._blend_left = self.config.switch_blend_time
+        # PF's integral runs in every mode (for s); its feedback is used only when active.
+        fb = {"PF": self.pf.feedback(x)}
+        fb["ET"] = -self.residual.u_r
+        fb["ID"] = np.zeros(7)
+        blend = 1.0
+        u_fb = fb[self.active]
+        if self._previous is not None and self._blend_left > 0:
+            blend = 1.0 - self._blend_left / max(self.config.switch_blend_time, 1e-12)
+            u_fb = blend * u_fb + (1 - blend) * fb[self._previous]
+            self._blend_left -= x.dt
+        else:
+            self._previous = None
+        u_c = inverse_dynamics(x)
+        tau = u_c + u_fb
+        if not _finite(tau):
+            return self._safe(x.g, x.qd, "computed torque not finite", x.M)
+        saturated = bool(np.any(np.abs(tau) > self.tau_max))
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        self.u_fb = u_fb
+        s = self.pf.s
+        K = self.pf.gain(x.M)
+        return InnerLoopOutput(
+            tau=tau, compensator=self.active, u_c=u_c, u_fb=u_fb, u_r=self.residual.u_r.copy(),
+            s=s.copy(), V=0.5 * float(s @ x.M @ s), s_K_s=float(s @ K @ s),
+            s_u_fb=float(s @ u_fb), saturated=saturated, fallback=False, reason="",
+            blend=blend,
+        )
+
+    def _safe(self, g: np.ndarray | None, qd: np.ndarray, reason: str,
+              M: np.ndarray | None = None) -> InnerLoopOutput:
+        """Gravity compensation with damping, g − D q̇; zero torque if even that is unknown."""
+        z = np.zeros(7)
+        tau = z.copy()
+        if g is not None and _finite(g, qd):
+            tau = np.clip(g - self.config.fallback_damping * qd, -self.tau_max, self.tau_max)
+        # Restart PF's integral afterwards: s accumulated through a fault means nothing.
+        self.pf.qd_c = None
+        self.u_fb = z.copy()
+        return InnerLoopOutput(
+            tau=tau, compensator=self.active, u_c=z, u_fb=z, u_r=self.residual.u_r.copy(),
+            s=z, V=0.0, s_K_s=0.0, s_u_fb=0.0, saturated=False, fallback=True, reason=reason,
+            blend=1.0,
+        )

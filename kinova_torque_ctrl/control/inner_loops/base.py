@@ -1,0 +1,35 @@
+"""What every inner loop sees each tick, and the one interface they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class LoopInput:
+    """One tick's input: M (7, 7), C (7, 7), g (7,) at the measured q; q̇ (7,) rad/s;
+    q̈c (7,) rad/s² from the task QP; dt (s) the loop's own time step."""
+
+    M: np.ndarray
+    C: np.ndarray
+    g: np.ndarray
+    qd: np.ndarray
+    qdd_c: np.ndarray
+    dt: float
+
+
+class Compensator(Protocol):
+    """u_fb, the torque an inner loop adds to the computed torque u_c (eq. 25)."""
+
+    name: str
+
+    def feedback(self, x: LoopInput) -> np.ndarray:
+        """u_fb (7,) N m for this tick (advances the loop's own state)."""
+        ...
+
+    def start(self, x: LoopInput, previous_feedback: np.ndarray) -> None:
+        """Called when the loop is switched in, with the feedback torque applied until now."""
+        ...

@@ -1,0 +1,114 @@
+"""The task-space QP: from the measured (q, q̇), the commanded acceleration q̈c (section V).
+
+min_q̈  Σ_tasks ½ q̈ᵀ H q̈ + cᵀ q̈   s.t.  lower <= G q̈ <= upper for every limit,
+
+solved by OSQP. The sparsity pattern (full upper triangle of P, dense A) is set up once and
+only the values are updated each tick, warm-started from the last solution: OSQP refuses an
+in-place update whose pattern differs from the set-up one, and the tool Jacobian's zero last
+column would otherwise change the pattern.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ..config import TaskConfig
+from ..model import Dynamics, JointLimits
+from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
+from .qp_types import QPContext
+from .tasks import OrientationTask, PositionTask, PostureTask
+
+NV = 7
+
+
+@dataclass
+class QPResult:
+    """q̈c (7,) rad/s²; ok False when OSQP did not solve (q̈c is then zeros, not to be used)."""
+
+    qdd: np.ndarray
+    ok: bool
+    status: str
+    iterations: int
+    solve_time_us: float
+
+
+class TaskQP:
+    """Sum of tasks (position, posture, optional orientation) under acceleration, velocity and
+    torque limits."""
+
+    def __init__(self, config: TaskConfig, limits: JointLimits) -> None:
+        self.config = config
+        self.position = PositionTask(config.dp, config.dd)
+        self.posture = PostureTask(config.home_q, config.posture_kp, config.posture_kd,
+                                   config.posture_weight)
+        self.tasks: list = [self.position, self.posture]
+        if config.orientation_weight > 0:
+            self.tasks.append(OrientationTask(config.orientation_kp, config.orientation_kd,
+                                              config.orientation_weight))
+        a_max = config.acceleration_limit
+        self.limits = [
+            AccelerationLimit(a_max),
+            VelocityLimit(limits.velocity, config.velocity_horizon, a_max),
+            TorqueLimit(config.torque_margin * limits.effort),
+        ]
+        self.m = sum(lim.rows for lim in self.limits)
+        # Fixed patterns: P's full upper triangle (column-major), A dense (column-major).
+        self._pr, self._pc = np.triu_indices(NV)
+        order = np.lexsort((self._pr, self._pc))
+        self._pr, self._pc = self._pr[order], self._pc[order]
+        self._A = np.zeros((self.m, NV))
+        self._l = np.zeros(self.m)
+        self._u = np.zeros(self.m)
+        self._solver: osqp.OSQP | None = None
+
+    # -- assembly --------------------------------------------------------------------------
+    def _assemble(self, ctx: QPContext) -> tuple[np.ndarray, np.ndarray]:
+        H = np.zeros((NV, NV))
+        c = np.zeros(NV)
+        for task in self.tasks:
+            obj = task.objective(ctx)
+            H += obj.H
+            c += obj.c
+        row = 0
+        for lim in self.limits:
+            con = lim.constraint(ctx)
+            n = lim.rows
+            self._A[row:row + n] = con.G
+            self._l[row:row + n] = con.lower
+            self._u[row:row + n] = con.upper
+            row += n
+        return H, c
+
+    def _setup(self, H: np.ndarray, c: np.ndarray) -> None:
+        P = sp.csc_matrix((H[self._pr, self._pc], (self._pr, self._pc)), shape=(NV, NV))
+        ar, ac = np.meshgrid(np.arange(self.m), np.arange(NV), indexing="ij")
+        A = sp.csc_matrix((self._A.ravel(), (ar.ravel(), ac.ravel())), shape=(self.m, NV))
+        # Guard: the matrices must keep every structural entry, zeros included.
+        assert P.nnz == len(self._pr) and A.nnz == self.m * NV
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, c, A, self._l, self._u, verbose=False, warm_starting=True,
+                           polishing=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000,
+                           check_termination=10, adaptive_rho=True)
+
+    def solve(self, q: np.ndarray, qd: np.ndarray, dyn: Dynamics,
+              target: tuple[np.ndarray, np.ndarray, np.ndarray]) -> QPResult:
+        """One tick: set the position target (xd, ẋd, ẍd) and solve for q̈c."""
+        self.position.set_target(*target)
+        ctx = QPContext(q=q, qd=qd, dyn=dyn)
+        H, c = self._assemble(ctx)
+        if self._solver is None:
+            self._setup(H, c)
+        else:
+            self._solver.update(q=c, l=self._l, u=self._u, Px=H[self._pr, self._pc],
+                                Ax=self._A.ravel(order="F"))
+        assert self._solver is not None
+        res = self._solver.solve()
+        ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and bool(
+            np.all(np.isfinite(res.x)))
+        qdd = res.x.copy() if ok else np.zeros(NV)
+        return QPResult(qdd=qdd, ok=ok, status=str(res.info.status),
+                        iterations=int(res.info.iter), solve_time_us=res.info.solve_time * 1e6)

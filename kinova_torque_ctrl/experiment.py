@@ -1,0 +1,186 @@
+"""Section V's protocol, headless: the MuJoCo plant driven by the very objects the ROS nodes
+wrap (TaskController, InnerLoop), without ROS transport; the run is written to a bag with
+the graph's topics and the tracking error is reported over the tracking phase.
+
+Protocol: settle at home (the reference holds the start pose), a minimum-jerk move to the
+circle's start, a ramp of the angular speed, then N periods of the circle; RMSE per axis over
+the N periods only.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import messages as m
+from .bag import BEST_EFFORT_QOS, BagWriter
+from .config import ConfigError, SetupConfig, deep_merge, load_setup
+from .control import InnerLoop, TaskController
+from .model import RobotModel
+from .sim.plant import MujocoPlant
+from .sim.plant_config import PlantConfig
+
+
+@dataclass
+class RunOptions:
+    """What a user sets on the command line (None: the config file's value)."""
+
+    compensator: str | None = None
+    payload_kg: float | None = None
+    periods: int | None = None
+    pf: Mapping[str, float] | None = None
+    et_lambda: float | list[float] | None = None
+    plant: Mapping[str, Any] | None = None  # extra plant overrides (tests, studies)
+
+    def overrides(self) -> dict[str, dict[str, Any]]:
+        inner: dict[str, Any] = {}
+        if self.compensator is not None:
+            inner["compensator"] = self.compensator
+        if self.pf:
+            inner["pf"] = dict(self.pf)
+        if self.et_lambda is not None:
+            inner["et"] = {"lambda": self.et_lambda}
+        plant: dict[str, Any] = dict(self.plant or {})
+        if self.payload_kg is not None:
+            if not np.isfinite(self.payload_kg) or self.payload_kg < 0:
+                raise ConfigError(f"--payload: must be >= 0 kg, got {self.payload_kg}")
+            plant = deep_merge(plant, {"payload": {"mass": float(self.payload_kg)}})
+        qp: dict[str, Any] = {}
+        if self.periods is not None:
+            if self.periods < 1:
+                raise ConfigError(f"--periods: must be >= 1, got {self.periods}")
+            qp["reference"] = {"periods": int(self.periods)}
+        return {"inner_loop": inner, "sim_bridge": {"plant": plant}, "task_qp": qp}
+
+
+@dataclass
+class RunResult:
+    compensator: str
+    payload_kg: float
+    rmse_mm: dict[str, float]
+    max_error_mm: float
+    bag: str | None
+    sim_time_s: float
+    wall_time_s: float
+    fallbacks: int
+    qp_failures: int
+    saturated_ticks: int
+    t: np.ndarray = field(repr=False)
+    reference: np.ndarray = field(repr=False)  # (N, 3) m
+    position: np.ndarray = field(repr=False)  # (N, 3) m, from the measured joints
+    tracking: np.ndarray = field(repr=False)  # (N,) bool
+
+    def as_json(self) -> dict[str, Any]:
+        return {
+            "compensator": self.compensator,
+            "payload_kg": self.payload_kg,
+            "rmse_mm": self.rmse_mm,
+            "max_error_mm": self.max_error_mm,
+            "bag": self.bag,
+        }
+
+
+def rmse_mm(reference: np.ndarray, position: np.ndarray) -> tuple[dict[str, float], float]:
+    """Per-axis RMSE and the largest error norm, both in mm, of (N, 3) arrays in m."""
+    err = position - reference
+    rms = np.sqrt(np.mean(err**2, axis=0)) * 1000
+    return ({"x": float(rms[0]), "y": float(rms[1]), "z": float(rms[2])},
+            float(np.max(np.linalg.norm(err, axis=1)) * 1000))
+
+
+class HeadlessRun:
+    """Plant + controller objects, stepped in one process."""
+
+    def __init__(self, setup: SetupConfig) -> None:
+        self.setup = setup
+        self.plant_config = PlantConfig.from_dict(setup.plant, source=setup.source)
+        self.plant = MujocoPlant(self.plant_config)
+        self.model = RobotModel(armature=setup.model.model_armature)
+        self.task = TaskController(setup.task, setup.reference, self.model,
+                                   source=setup.source)
+        self.inner = InnerLoop(setup.inner_loop, self.model.limits.effort, self.model)
+        if abs(self.plant.dt - setup.dt) > 1e-12:
+            raise ConfigError(f"{setup.source}: plant.timestep {self.plant.dt} s differs from "
+                              f"1/rate_hz = {setup.dt} s")
+
+    def run(self, bag_path: Path | None = None, duration: float | None = None,
+            on_tick=None) -> RunResult:
+        plant, task, inner, dt = self.plant, self.task, self.inner, self.setup.dt
+        plant.reset()
+        s0 = plant.state()
+        task.start(s0.t, s0.q)
+        total = task.duration if duration is None else duration
+        n = int(round(total / dt))
+        ts = np.zeros(n)
+        ref = np.zeros((n, 3))
+        pos = np.zeros((n, 3))
+        tracking = np.zeros(n, dtype=bool)
+        fallbacks = saturated = 0
+        writer = BagWriter(bag_path) if bag_path is not None else None
+        if writer is not None:
+            for topic, type_name in m.TOPIC_TYPES.items():
+                writer.add_topic(topic, type_name, BEST_EFFORT_QOS)
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n):
+                st = plant.state()
+                out = task.step(st.t, st.q, st.qd)
+                il = inner.step(st.q, st.qd, out.qdd_c, st.tau_applied, dt, dyn=out.dyn)
+                plant.step(il.tau)
+                ts[k] = st.t
+                ref[k] = out.reference.position
+                pos[k] = out.position
+                tracking[k] = out.reference.phase == "track"
+                fallbacks += il.fallback
+                saturated += il.saturated
+                if writer is not None:
+                    self._record(writer, st, out, il)
+                if on_tick is not None:
+                    on_tick(k, st, out, il)
+        finally:
+            if writer is not None:
+                writer.close()
+        wall = time.perf_counter() - wall0
+        window = tracking if tracking.any() else np.ones(n, dtype=bool)
+        rmse, worst = rmse_mm(ref[window], pos[window])
+        return RunResult(
+            compensator=inner.active, payload_kg=self.plant_config.payload.mass, rmse_mm=rmse,
+            max_error_mm=worst, bag=str(bag_path) if bag_path else None, sim_time_s=n * dt,
+            wall_time_s=wall, fallbacks=fallbacks, qp_failures=task.failures,
+            saturated_ticks=saturated, t=ts, reference=ref, position=pos, tracking=tracking,
+        )
+
+    @staticmethod
+    def _record(writer: BagWriter, st, out, il) -> None:
+        t_ns = m.s_to_ns(st.t)
+        w = writer.write
+        w(m.CLOCK, m.clock(t_ns), t_ns)
+        w(m.JOINT_STATES, m.joint_state(t_ns, st.q, st.qd, st.tau_applied), t_ns)
+        w(m.COMMANDED_ACCELERATION, m.commanded_acceleration(t_ns, out.qdd_c), t_ns)
+        w(m.TASK_REFERENCE, m.pose_stamped(t_ns, out.reference.position), t_ns)
+        w(m.TASK_STATE, m.pose_stamped(t_ns, out.position), t_ns)
+        w(m.EFFORT_COMMAND, m.joint_state(t_ns, effort=il.tau), t_ns)
+        w(m.EXTERNAL_TORQUES, m.joint_state(t_ns, effort=il.u_r), t_ns)
+        w(m.DIAGNOSTICS, m.diagnostics(il, out.qp.ok), t_ns)
+
+
+def run_experiment(options: RunOptions, config: Path | str | None = None,
+                   out_dir: Path | str | None = "bags", name: str | None = None) -> RunResult:
+    """`ktc experiment`: validate everything first, then run and (optionally) record."""
+    setup = load_setup(config, options.overrides())
+    run = HeadlessRun(setup)
+    bag_path = None
+    if out_dir is not None:
+        stamp = time.strftime("%Y%m%d_%H%M%S")
+        label = name or f"headless_{setup.inner_loop.compensator}"
+        bag_path = Path(out_dir) / f"{label}_{stamp}.mcap"
+        i = 1
+        while bag_path.exists():
+            bag_path = Path(out_dir) / f"{label}_{stamp}_{i}.mcap"
+            i += 1
+    return run.run(bag_path)

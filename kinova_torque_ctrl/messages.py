@@ -1,0 +1,144 @@
+"""The graph's ROS messages, built from and read back into numpy (message packages only,
+no rclpy: the headless run writes the same messages into its bags as the nodes publish).
+
+Topics and types follow DESIGN.md ("The ROS graph").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from .model import JOINT_NAMES
+
+JOINT_STATES = "/joint_states"
+COMMANDED_ACCELERATION = "/commanded_acceleration"
+EFFORT_COMMAND = "/effort_command"
+EFFORT_CONTROLLER_COMMANDS = "/effort_controller/commands"
+TASK_REFERENCE = "/task/reference"
+TASK_STATE = "/task/state"
+EXTERNAL_TORQUES = "/inner_loop/external_joint_torques"
+DIAGNOSTICS = "/inner_loop/diagnostics"
+CLOCK = "/clock"
+
+TOPIC_TYPES: dict[str, str] = {
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    COMMANDED_ACCELERATION: "trajectory_msgs/msg/JointTrajectory",
+    EFFORT_COMMAND: "sensor_msgs/msg/JointState",
+    TASK_REFERENCE: "geometry_msgs/msg/PoseStamped",
+    TASK_STATE: "geometry_msgs/msg/PoseStamped",
+    EXTERNAL_TORQUES: "sensor_msgs/msg/JointState",
+    DIAGNOSTICS: "std_msgs/msg/Float64MultiArray",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+}
+FRAME = "base_link"
+COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
+DIAGNOSTICS_LAYOUT = (
+    "compensator(0=ID,1=PF,2=ET),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
+    "s[7],u_fb[7],u_r[7],qp_ok"
+)
+
+
+def ns_to_time(t_ns: int) -> Time:
+    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def time_to_ns(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def s_to_ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+def joint_state(t_ns: int, q=None, qd=None, effort=None) -> JointState:
+    """sensor_msgs/JointState, names joint_1..joint_7, rad, rad/s, N m."""
+    msg = JointState()
+    msg.header.stamp = ns_to_time(t_ns)
+    msg.name = list(JOINT_NAMES)
+    if q is not None:
+        msg.position = np.asarray(q, dtype=float).tolist()
+    if qd is not None:
+        msg.velocity = np.asarray(qd, dtype=float).tolist()
+    if effort is not None:
+        msg.effort = np.asarray(effort, dtype=float).tolist()
+    return msg
+
+
+def commanded_acceleration(t_ns: int, qdd) -> JointTrajectory:
+    """One point whose accelerations are q̈c; the stamp is the answered joint state's."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_to_time(t_ns)
+    msg.joint_names = list(JOINT_NAMES)
+    point = JointTrajectoryPoint()
+    point.accelerations = np.asarray(qdd, dtype=float).tolist()
+    msg.points = [point]
+    return msg
+
+
+def pose_stamped(t_ns: int, position) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_time(t_ns)
+    msg.header.frame_id = FRAME
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def clock(t_ns: int) -> Clock:
+    return Clock(clock=ns_to_time(t_ns))
+
+
+def float_array(values) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    msg.data = np.asarray(values, dtype=float).tolist()
+    return msg
+
+
+def diagnostics(out, qp_ok: bool = True) -> Float64MultiArray:
+    """The inner loop's power logging (an InnerLoopOutput) as a labelled Float64MultiArray."""
+    data = np.concatenate([
+        [COMPENSATOR_CODES[out.compensator], out.V, out.s_K_s, out.s_u_fb, float(out.fallback),
+         out.blend, float(out.saturated)],
+        out.s, out.u_fb, out.u_r, [float(qp_ok)],
+    ])
+    msg = float_array(data)
+    msg.layout.dim = [MultiArrayDimension(label=DIAGNOSTICS_LAYOUT, size=len(data),
+                                          stride=len(data))]
+    return msg
+
+
+@dataclass
+class Diagnostics:
+    """A decoded /inner_loop/diagnostics message."""
+
+    compensator: str
+    V: float
+    s_K_s: float
+    s_u_fb: float
+    fallback: bool
+    blend: float
+    saturated: bool
+    s: np.ndarray
+    u_fb: np.ndarray
+    u_r: np.ndarray
+    qp_ok: bool
+
+
+def read_diagnostics(msg: Float64MultiArray) -> Diagnostics:
+    d = np.asarray(msg.data, dtype=float)
+    if d.shape != (29,):
+        raise ValueError(f"diagnostics: expected 29 values, got {d.shape}")
+    names = {v: k for k, v in COMPENSATOR_CODES.items()}
+    return Diagnostics(
+        compensator=names[float(d[0])], V=float(d[1]), s_K_s=float(d[2]), s_u_fb=float(d[3]),
+        fallback=bool(d[4]), blend=float(d[5]), saturated=bool(d[6]), s=d[7:14],
+        u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]),
+    )
