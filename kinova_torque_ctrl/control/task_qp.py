@@ -106,7 +106,7 @@ class TaskQP:
             self._solver.update(q=c, l=self._l, u=self._u, Px=H[self._pr, self._pc],
                                 Ax=self._A.ravel(order="F"))
         assert self._solver is not None
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and bool(
             np.all(np.isfinite(res.x)))
         qdd = res.x.copy() if ok else np.zeros(NV)
