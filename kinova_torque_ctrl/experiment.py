@@ -18,12 +18,15 @@ from typing import Any
 import numpy as np
 
 from . import messages as m
-from .bag import BEST_EFFORT_QOS, BagWriter
+from .bag import BEST_EFFORT_QOS, BagWriter, QosProfile
 from .config import ConfigError, SetupConfig, deep_merge, load_setup
 from .control import InnerLoop, TaskController
 from .model import RobotModel
 from .sim.plant import MujocoPlant
 from .sim.plant_config import PlantConfig
+
+# /task/phase is published on change only: late joiners need the last value.
+LATCHED_QOS = QosProfile(reliability="reliable", durability="transient_local", depth=1)
 
 
 @dataclass
@@ -115,7 +118,7 @@ class HeadlessRun:
         s0 = plant.state()
         task.start(s0.t, s0.q)
         total = task.duration if duration is None else duration
-        n = int(round(total / dt))
+        n = round(total / dt)
         ts = np.zeros(n)
         ref = np.zeros((n, 3))
         pos = np.zeros((n, 3))
@@ -124,7 +127,9 @@ class HeadlessRun:
         writer = BagWriter(bag_path) if bag_path is not None else None
         if writer is not None:
             for topic, type_name in m.TOPIC_TYPES.items():
-                writer.add_topic(topic, type_name, BEST_EFFORT_QOS)
+                qos = LATCHED_QOS if topic == m.TASK_PHASE else BEST_EFFORT_QOS
+                writer.add_topic(topic, type_name, qos)
+        phase = ""
         wall0 = time.perf_counter()
         try:
             for k in range(n):
@@ -139,11 +144,15 @@ class HeadlessRun:
                 fallbacks += il.fallback
                 saturated += il.saturated
                 if writer is not None:
+                    if out.reference.phase != phase:
+                        phase = out.reference.phase
+                        writer.write(m.TASK_PHASE, m.phase(phase), m.s_to_ns(st.t))
                     self._record(writer, st, out, il)
                 if on_tick is not None:
                     on_tick(k, st, out, il)
         finally:
             if writer is not None:
+                writer.write(m.TASK_PHASE, m.phase("done"), m.s_to_ns(plant.time))
                 writer.close()
         wall = time.perf_counter() - wall0
         window = tracking if tracking.any() else np.ones(n, dtype=bool)

@@ -13,7 +13,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from .model import JOINT_NAMES
@@ -27,6 +27,7 @@ TASK_STATE = "/task/state"
 EXTERNAL_TORQUES = "/inner_loop/external_joint_torques"
 DIAGNOSTICS = "/inner_loop/diagnostics"
 CLOCK = "/clock"
+TASK_PHASE = "/task/phase"
 
 TOPIC_TYPES: dict[str, str] = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
@@ -37,6 +38,7 @@ TOPIC_TYPES: dict[str, str] = {
     EXTERNAL_TORQUES: "sensor_msgs/msg/JointState",
     DIAGNOSTICS: "std_msgs/msg/Float64MultiArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
+    TASK_PHASE: "std_msgs/msg/String",
 }
 FRAME = "base_link"
 COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
@@ -90,6 +92,11 @@ def pose_stamped(t_ns: int, position) -> PoseStamped:
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
     msg.pose.orientation.w = 1.0
     return msg
+
+
+def phase(name: str) -> String:
+    """The reference phase (settle, approach, ramp, track, done), published on change."""
+    return String(data=name)
 
 
 def clock(t_ns: int) -> Clock:

@@ -22,7 +22,7 @@ def share_dir() -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory(PACKAGE)))
-    except Exception:  # noqa: BLE001 - not on an ament index: fall through to the prefix
+    except Exception:
         pass
     candidates.append(Path(sys.prefix) / "share" / PACKAGE)
     for c in candidates:

@@ -121,14 +121,14 @@ def test_jacobian_and_dJdq_against_finite_differences(model):
 
 def test_missing_urdf_is_refused(tmp_path):
     missing = tmp_path / "nope.urdf"
-    with pytest.raises(ModelError, match="nope.urdf.*not found"):
+    with pytest.raises(ModelError, match=r"nope\.urdf.*not found"):
         RobotModel(missing)
 
 
 def test_unreadable_urdf_is_refused(tmp_path):
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot><link name='a'>")
-    with pytest.raises(ModelError, match="bad.urdf.*cannot read"):
+    with pytest.raises(ModelError, match=r"bad\.urdf.*cannot read"):
         RobotModel(bad)
 
 

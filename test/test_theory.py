@@ -97,7 +97,7 @@ def test_et_residual_follows_first_order_response():
     run(plant, task, loop, int(3 / lam / DT) + 2, lambda st, out, il: ur.append(il.u_r))
     ur = np.array(ur)
     big = np.abs(U_D) > 0.1
-    k63 = int(round(1 / lam / DT))
+    k63 = round(1 / lam / DT)
     ratio = ur[k63, big] / U_D[big]
     assert np.all(np.abs(ratio - (1 - np.exp(-1))) < 0.05 * (1 - np.exp(-1))), ratio
     # and the whole curve, including 95 % at 3/Λ

@@ -8,6 +8,7 @@ rows and solves once.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -38,3 +39,13 @@ class Constraint:
     G: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+
+
+class Task(Protocol):
+    def objective(self, ctx: QPContext) -> Objective: ...
+
+
+class Limit(Protocol):
+    rows: int  # a fixed row count keeps the constraint matrix's pattern fixed
+
+    def constraint(self, ctx: QPContext) -> Constraint: ...

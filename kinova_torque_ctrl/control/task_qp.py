@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from ..config import TaskConfig
 from ..model import Dynamics, JointLimits
 from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
-from .qp_types import QPContext
+from .qp_types import Limit, QPContext, Task
 from .tasks import OrientationTask, PositionTask, PostureTask
 
 NV = 7
@@ -45,12 +45,12 @@ class TaskQP:
         self.position = PositionTask(config.dp, config.dd)
         self.posture = PostureTask(config.home_q, config.posture_kp, config.posture_kd,
                                    config.posture_weight)
-        self.tasks: list = [self.position, self.posture]
+        self.tasks: list[Task] = [self.position, self.posture]
         if config.orientation_weight > 0:
             self.tasks.append(OrientationTask(config.orientation_kp, config.orientation_kd,
                                               config.orientation_weight))
         a_max = config.acceleration_limit
-        self.limits = [
+        self.limits: list[Limit] = [
             AccelerationLimit(a_max),
             VelocityLimit(limits.velocity, config.velocity_horizon, a_max),
             TorqueLimit(config.torque_margin * limits.effort),

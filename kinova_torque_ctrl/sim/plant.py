@@ -129,7 +129,7 @@ def read_urdf_facts(path: Path, root: ET.Element) -> UrdfFacts:
                 f"fixed joints only"
             )
         chain.append(j)
-        link = j.find("parent").get("link")  # type: ignore[union-attr]
+        link = j.find("parent").get("link")  # type: ignore[union-attr,assignment]
     pos, rot = np.zeros(3), np.eye(3)
     for j in reversed(chain):  # compose from the last link downwards
         xyz, r = _origin(j)

@@ -1,0 +1,135 @@
+"""CDR serialisation with the exact length.
+
+``rclpy.serialization.serialize_message`` (rmw_fastrtps, Jazzy) returns a buffer as long as
+Fast CDR's *estimated* size, which for nested sequences (e.g. ``JointTrajectory.points``)
+is several bytes more than what was written; the tail is uninitialised memory. rclpy and
+``mcap_ros2`` ignore it, but strict readers do not (``rosbags`` refuses such a message:
+"CDR message size mismatch"), and a message received off the wire is never padded that way.
+:func:`serialize` therefore measures the real XCDR1 length of the message from its type's
+introspection data (``SLOT_TYPES``) and cuts the buffer to it.
+
+Only ``rclpy.serialization`` is imported, lazily.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["cdr_size", "serialize"]
+
+_ENCAPSULATION = 4  # the representation header before the payload
+
+_PRIMITIVE_SIZE = {
+    "boolean": 1,
+    "octet": 1,
+    "char": 1,
+    "int8": 1,
+    "uint8": 1,
+    "int16": 2,
+    "uint16": 2,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "int64": 8,
+    "uint64": 8,
+    "double": 8,
+}
+
+
+class _UnmeasurableError(Exception):
+    """A type this module does not measure (wide strings, long double)."""
+
+
+# Plan opcodes: how to measure one field.
+_PRIM, _STR, _STRUCT, _PRIM_SEQ, _STR_SEQ, _STRUCT_SEQ = range(6)
+_PLANS: dict[type, list[tuple[str, int, int, bool]]] = {}
+
+
+def _plan(cls: type) -> list[tuple[str, int, int, bool]]:
+    """(field, opcode, element size, has a length prefix) for every field of ``cls``."""
+    plan = _PLANS.get(cls)
+    if plan is not None:
+        return plan
+    from rosidl_parser import definition as d
+
+    def size_of(t: Any) -> int:
+        size = _PRIMITIVE_SIZE.get(t.typename)
+        if size is None:
+            raise _UnmeasurableError(t.typename)
+        return size
+
+    plan = []
+    fields = cls.get_fields_and_field_types()  # type: ignore[attr-defined]
+    slots = cls.SLOT_TYPES  # type: ignore[attr-defined]
+    for name, t in zip(fields, slots, strict=True):
+        prefix = False
+        if isinstance(t, d.AbstractNestedType):
+            prefix = isinstance(t, d.AbstractSequence)
+            vt = t.value_type
+            if isinstance(vt, d.BasicType):
+                plan.append((name, _PRIM_SEQ, size_of(vt), prefix))
+            elif isinstance(vt, d.AbstractWString):
+                raise _UnmeasurableError("wstring")
+            elif isinstance(vt, d.AbstractString):
+                plan.append((name, _STR_SEQ, 0, prefix))
+            else:
+                plan.append((name, _STRUCT_SEQ, 0, prefix))
+        elif isinstance(t, d.BasicType):
+            plan.append((name, _PRIM, size_of(t), prefix))
+        elif isinstance(t, d.AbstractWString):
+            raise _UnmeasurableError("wstring")
+        elif isinstance(t, d.AbstractString):
+            plan.append((name, _STR, 0, prefix))
+        else:
+            plan.append((name, _STRUCT, 0, prefix))
+    _PLANS[cls] = plan
+    return plan
+
+
+def _struct(msg: Any, off: int) -> int:
+    plan = _plan(type(msg))
+    if not plan:  # an empty .msg gets one uint8 member in the generated C type
+        return off + 1
+    for name, op, size, prefix in plan:
+        value = getattr(msg, name)
+        if op == _PRIM:
+            off += -off % size + size
+            continue
+        if op == _STR:
+            off += -off % 4 + 5 + len(value.encode("utf-8"))
+            continue
+        if op == _STRUCT:
+            off = _struct(value, off)
+            continue
+        if prefix:
+            off += -off % 4 + 4
+        if op == _PRIM_SEQ:
+            n = len(value)
+            if n:
+                off += -off % size + n * size
+        elif op == _STR_SEQ:
+            for item in value:
+                off += -off % 4 + 5 + len(item.encode("utf-8"))
+        else:
+            for item in value:
+                off = _struct(item, off)
+    return off
+
+
+def cdr_size(msg: Any) -> int | None:
+    """The exact CDR length of ``msg`` (with the 4-byte header), or None if not measurable."""
+    try:
+        return _ENCAPSULATION + _struct(msg, 0)
+    except _UnmeasurableError:
+        return None
+
+
+def serialize(msg: Any) -> bytes:
+    """Serialise a ROS message to CDR bytes of the exact length (see the module doc)."""
+    from rclpy.serialization import serialize_message
+
+    data = serialize_message(msg)
+    size = cdr_size(msg)
+    if size is not None and size < len(data):
+        return data[:size]
+    return data

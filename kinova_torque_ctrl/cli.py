@@ -1,0 +1,192 @@
+"""`ktc`: the command line of kinova_torque_ctrl.
+
+Headless (no ROS transport): `experiment`, `study`, `check`; bags: `bag info`, `analyse`,
+`plot`; the ROS graph: `bringup`, `switch`, `param`, `demo`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .config import COMPENSATORS
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="ROS params file (default: config/gen3_sim.yaml)")
+    p.add_argument("--out", default="bags", help="folder for the bag (default: bags)")
+
+
+def cmd_experiment(a: argparse.Namespace) -> int:
+    from .experiment import RunOptions, run_experiment
+
+    res = run_experiment(RunOptions(compensator=a.compensator, payload_kg=a.payload,
+                                    periods=a.periods), config=a.config, out_dir=a.out)
+    if a.json:
+        print(json.dumps(res.as_json()))
+        return 0
+    r = res.rmse_mm
+    print(f"{res.compensator} with a {res.payload_kg:g} kg payload: RMSE over the tracking "
+          f"phase x {r['x']:.1f} mm, y {r['y']:.1f} mm, z {r['z']:.1f} mm; "
+          f"max error {res.max_error_mm:.1f} mm")
+    print(f"  {res.sim_time_s:.1f} s simulated in {res.wall_time_s:.1f} s "
+          f"({res.sim_time_s / res.wall_time_s:.1f}x real time); fallbacks {res.fallbacks}, "
+          f"QP failures {res.qp_failures}, saturated ticks {res.saturated_ticks}")
+    print(f"  bag: {res.bag}")
+    return 0
+
+
+def cmd_study(a: argparse.Namespace) -> int:
+    from .study import format_table, run_study
+
+    rows = run_study(config=a.config, out_dir=a.out, periods=a.periods, jobs=a.jobs)
+    if a.json:
+        print(json.dumps([{**res, "name": r.name, "paper_rmse_mm": r.paper_rmse_mm}
+                          for r, res in rows]))
+        return 0
+    print("Section V reproduced headless on the MuJoCo plant (RMSE over the tracking phase)\n")
+    print(format_table(rows))
+    for r, res in rows:
+        print(f"  {r.name}: {res['bag']}")
+    return 0
+
+
+def cmd_check(a: argparse.Namespace) -> int:
+    """The model and plant cross-check, for a person to read."""
+    from .config import HOME_Q
+    from .model import RobotModel
+    from .sim.plant import MujocoPlant
+    from .sim.plant_config import PlantConfig
+
+    model = RobotModel()
+    plant = MujocoPlant(PlantConfig.ideal())
+    rng = np.random.default_rng(0)
+    worst_m = worst_b = 0.0
+    for _ in range(100):
+        q = rng.uniform(-2.0, 2.0, 7)
+        qd = rng.uniform(-1, 1, 7)
+        plant.reset(q, qd)
+        d = model.dynamics(q, qd)
+        worst_m = max(worst_m, np.abs(plant.mass_matrix() - d.M).max() / np.abs(d.M).max())
+        b = d.C @ qd + d.g
+        worst_b = max(worst_b, np.abs(plant.bias_forces() - b).max() / np.abs(b).max())
+    q = np.array(HOME_Q)
+    print(f"model: {model.urdf}")
+    print(f"  total mass {model.total_mass:.4f} kg, 7 joints, tool frame at home "
+          f"{np.round(model.tool_position(q), 4).tolist()} m")
+    print(f"  effort limits {model.limits.effort.tolist()} N m")
+    print("MuJoCo plant (every extra off) against Pinocchio, 100 random states:")
+    print(f"  mass matrix max relative difference {worst_m:.1e}")
+    print(f"  bias forces C q̇ + g max relative difference {worst_b:.1e}")
+    return 0 if max(worst_m, worst_b) < 1e-6 else 1
+
+
+def cmd_bag_info(a: argparse.Namespace) -> int:
+    from .bag import bag_info
+
+    print(bag_info(a.bag))
+    return 0
+
+
+def cmd_analyse(a: argparse.Namespace) -> int:
+    from .analysis import analyse_bag
+
+    out = []
+    for path in a.bags:
+        r = analyse_bag(path, whole_run=a.whole_run)
+        out.append(r)
+        if not a.json:
+            e = r.rmse_mm
+            print(f"{path}: {r.compensator}: RMSE x {e['x']:.1f} y {e['y']:.1f} "
+                  f"z {e['z']:.1f} mm, max {r.max_error_mm:.1f} mm over {r.samples} samples")
+    if a.json:
+        print(json.dumps([{"bag": r.bag, "compensator": r.compensator, "rmse_mm": r.rmse_mm,
+                           "max_error_mm": r.max_error_mm} for r in out]))
+    return 0
+
+
+def cmd_plot(a: argparse.Namespace) -> int:
+    from .analysis import plot_bag
+
+    for path in a.bags:
+        print(plot_bag(path))
+    return 0
+
+
+def _ros(name: str):
+    def run(a: argparse.Namespace) -> int:
+        from . import ros_cli
+
+        return int(getattr(ros_cli, name)(a.rest) or 0)
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ktc", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("experiment", help="section V's protocol, headless, one compensator")
+    e.add_argument("--compensator", choices=COMPENSATORS, default=None)
+    e.add_argument("--payload", type=float, default=None, metavar="KG")
+    e.add_argument("--periods", type=int, default=None, metavar="N")
+    e.add_argument("--json", action="store_true")
+    _add_run_args(e)
+    e.set_defaults(func=cmd_experiment)
+
+    s = sub.add_parser("study", help="the paper's matrix headless, beside Tables I and II")
+    s.add_argument("--periods", type=int, default=None)
+    s.add_argument("--jobs", type=int, default=None, help="parallel runs (default: cores)")
+    s.add_argument("--json", action="store_true")
+    _add_run_args(s)
+    s.set_defaults(func=cmd_study)
+
+    c = sub.add_parser("check", help="model and plant cross-check")
+    c.set_defaults(func=cmd_check)
+
+    b = sub.add_parser("bag", help="bag tools")
+    bsub = b.add_subparsers(dest="bag_command", required=True)
+    bi = bsub.add_parser("info", help="topics, types, counts, duration")
+    bi.add_argument("bag")
+    bi.set_defaults(func=cmd_bag_info)
+
+    an = sub.add_parser("analyse", aliases=["analyze"], help="RMSE from recorded bags")
+    an.add_argument("bags", nargs="+")
+    an.add_argument("--whole-run", action="store_true", help="measure the whole run")
+    an.add_argument("--json", action="store_true")
+    an.set_defaults(func=cmd_analyse)
+
+    pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")
+    pl.add_argument("bags", nargs="+")
+    pl.set_defaults(func=cmd_plot)
+
+    for name, helptext in (("bringup", "start the ROS graph (sim bridge, QP, inner loop)"),
+                           ("switch", "switch the running inner loop: ktc switch ET"),
+                           ("param", "ktc param get|set NODE NAME [VALUE]"),
+                           ("demo", "the paper's study through the ROS graph")):
+        r = sub.add_parser(name, help=helptext, add_help=False)
+        r.add_argument("rest", nargs=argparse.REMAINDER)
+        r.set_defaults(func=_ros(f"{name}_main"))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .bag import BagError
+    from .config import ConfigError
+    from .model import ModelError
+    from .sim.plant_config import PlantConfigError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ModelError, BagError, PlantConfigError, FileNotFoundError) as exc:
+        print(f"ktc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

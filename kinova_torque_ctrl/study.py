@@ -1,0 +1,97 @@
+"""The paper's experiment matrix (config/study.yaml): each run, then our RMSE beside
+Tables I and II. The runs are headless here; `ktc demo` runs the same matrix through the
+ROS graph and reads the table back from the bags."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .config import ConfigError
+from .paths import config_file
+
+
+@dataclass
+class StudyRun:
+    name: str
+    table: str
+    row: str
+    compensator: str
+    payload_kg: float
+    pf: dict[str, float] | None
+    et_lambda: float | None
+    paper_rmse_mm: dict[str, float]
+
+
+def load_study(path: Path | str | None = None) -> list[StudyRun]:
+    path = Path(path) if path is not None else config_file("study.yaml")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read the study: {exc}") from exc
+    runs = []
+    for i, r in enumerate(doc.get("runs", []) if isinstance(doc, dict) else []):
+        try:
+            runs.append(StudyRun(
+                name=str(r["name"]), table=str(r["table"]), row=str(r["row"]),
+                compensator=str(r["compensator"]), payload_kg=float(r.get("payload_kg", 0.0)),
+                pf=dict(r["pf"]) if "pf" in r else None,
+                et_lambda=float(r["et"]["lambda"]) if "et" in r else None,
+                paper_rmse_mm={k: float(v) for k, v in r["paper_rmse_mm"].items()},
+            ))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{path}: runs[{i}]: {exc!r}") from exc
+    if not runs:
+        raise ConfigError(f"{path}: runs: no runs listed")
+    return runs
+
+
+def _headless(args: tuple[StudyRun, str | None, str | None, int | None]) -> dict[str, Any]:
+    from .experiment import RunOptions, run_experiment
+
+    run, config, out_dir, periods = args
+    res = run_experiment(
+        RunOptions(compensator=run.compensator, payload_kg=run.payload_kg, pf=run.pf,
+                   et_lambda=run.et_lambda, periods=periods),
+        config=config, out_dir=out_dir, name=run.name)
+    return {**res.as_json(), "speed": res.sim_time_s / res.wall_time_s}
+
+
+def run_study(config: str | None = None, out_dir: str | None = "bags",
+              study: str | None = None, periods: int | None = None, jobs: int | None = None,
+              runner: Callable[..., Any] | None = None) -> list[tuple[StudyRun, dict[str, Any]]]:
+    runs = load_study(study)
+    jobs = jobs or min(len(runs), os.cpu_count() or 1)
+    args = [(r, config, out_dir, periods) for r in runs]
+    if runner is not None:
+        results = [runner(a) for a in args]
+    elif jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            results = list(pool.map(_headless, args))
+    else:
+        results = [_headless(a) for a in args]
+    return list(zip(runs, results, strict=True))
+
+
+def format_table(rows: list[tuple[StudyRun, dict[str, Any]]]) -> str:
+    lines = []
+    for table, title in (("I", "Table I: free motion"), ("II", "Table II: 1.25 kg payload, "
+                                                                 "not in the model")):
+        sel = [(r, res) for r, res in rows if r.table == table]
+        if not sel:
+            continue
+        lines.append(f"{title}")
+        lines.append(f"  {'':28s} {'ours: x     y     z (mm)':>26s}   "
+                     f"{'paper: x     y     z (mm)':>27s}")
+        for r, res in sel:
+            o, p = res["rmse_mm"], r.paper_rmse_mm
+            lines.append(f"  {r.row:28s} {o['x']:8.1f} {o['y']:6.1f} {o['z']:6.1f}   "
+                         f"{p['x']:9.1f} {p['y']:6.1f} {p['z']:6.1f}")
+        lines.append("")
+    return "\n".join(lines)
