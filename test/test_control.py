@@ -1,0 +1,232 @@
+"""The task QP, the reference, the inner loop's safety and the validation of every input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kinova_torque_ctrl.config import (
+    ConfigError,
+    InnerLoopConfig,
+    ReferenceConfig,
+    TaskConfig,
+    load_setup,
+)
+from kinova_torque_ctrl.control import CircleReference, InnerLoop, TaskQP, check_reachable
+from kinova_torque_ctrl.control.safety import SafeHold
+from kinova_torque_ctrl.experiment import RunOptions, run_experiment
+from kinova_torque_ctrl.model import RobotModel
+
+HOME = np.array([0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633])
+rng = np.random.default_rng(11)
+
+
+@pytest.fixture(scope="module")
+def model() -> RobotModel:
+    return RobotModel(armature=[0.4] * 4 + [0.22] * 3)
+
+
+# -- the QP -----------------------------------------------------------------------------------
+def kkt_solution(dyn, q, qd, cfg: TaskConfig, target):
+    """The unconstrained optimum by hand: (JᵀJ + w I) q̈ = Jᵀ(x̃̈ − J̇q̇) + w q̈p."""
+    J = dyn.J[:3]
+    xdd = target[2] + cfg.dd * (target[1] - J @ qd) + cfg.dp * (target[0] - dyn.position)
+    err = cfg.home_q - q
+    err = np.pi - np.mod(np.pi - err, 2 * np.pi)
+    qdd_p = cfg.posture_kp * err - cfg.posture_kd * qd
+    w = cfg.posture_weight
+    return np.linalg.solve(J.T @ J + w * np.eye(7), J.T @ (xdd - dyn.dJdq[:3]) + w * qdd_p)
+
+
+def test_qp_equals_the_least_squares_solution_when_no_limit_is_active(model):
+    cfg = TaskConfig()
+    qp = TaskQP(cfg, model.limits)
+    for _ in range(30):
+        q = HOME + rng.uniform(-0.2, 0.2, 7)
+        qd = rng.uniform(-0.1, 0.1, 7)
+        dyn = model.dynamics(q, qd)
+        target = (dyn.position + rng.uniform(-0.01, 0.01, 3), rng.uniform(-0.05, 0.05, 3),
+                  np.zeros(3))
+        res = qp.solve(q, qd, dyn, target)
+        expected = kkt_solution(dyn, q, qd, cfg, target)
+        assert res.ok
+        if np.all(np.abs(expected) < 0.9 * cfg.acceleration_limit):
+            assert np.allclose(res.qdd, expected, atol=1e-3 * max(1, np.abs(expected).max()))
+
+
+def test_qp_respects_torque_and_acceleration_limits(model):
+    cfg = TaskConfig()
+    qp = TaskQP(cfg, model.limits)
+    q, qd = HOME.copy(), np.zeros(7)
+    dyn = model.dynamics(q, qd)
+    far = (dyn.position + np.array([0.0, 0.5, 0.5]), np.zeros(3), np.zeros(3))  # a huge step
+    res = qp.solve(q, qd, dyn, far)
+    assert res.ok
+    tau = dyn.M @ res.qdd + dyn.C @ qd + dyn.g
+    tau_max = cfg.torque_margin * model.limits.effort
+    assert np.all(np.abs(tau) <= tau_max * (1 + 1e-3))
+    assert np.all(np.abs(res.qdd) <= cfg.acceleration_limit * (1 + 1e-3))
+    # the limit is active: the unconstrained optimum would exceed it
+    free = kkt_solution(dyn, q, qd, cfg, far)
+    assert np.any(np.abs(dyn.M @ free + dyn.g) > tau_max) or np.any(
+        np.abs(free) > cfg.acceleration_limit)
+
+
+def test_qp_keeps_velocity_within_limits_over_its_horizon(model):
+    cfg = TaskConfig()
+    qp = TaskQP(cfg, model.limits)
+    qd = 0.98 * model.limits.velocity
+    dyn = model.dynamics(HOME, qd)
+    res = qp.solve(HOME, qd, dyn, (dyn.position + 0.3, np.ones(3), np.zeros(3)))
+    assert res.ok
+    assert np.all(qd + cfg.velocity_horizon * res.qdd <= model.limits.velocity * (1 + 1e-3))
+
+
+def test_qp_is_warm_started_and_updated_in_place(model):
+    qp = TaskQP(TaskConfig(), model.limits)
+    dyn = model.dynamics(HOME, np.zeros(7))
+    target = (dyn.position + 0.01, np.zeros(3), np.zeros(3))
+    first = qp.solve(HOME, np.zeros(7), dyn, target)
+    solver = qp._solver
+    again = qp.solve(HOME, np.zeros(7), dyn, target)
+    assert qp._solver is solver  # same OSQP object: updated, not rebuilt
+    assert again.iterations <= first.iterations
+    assert np.allclose(again.qdd, first.qdd, atol=1e-3)
+
+
+def test_infeasible_qp_yields_nan_and_the_inner_loop_falls_back(model):
+    setup = load_setup()
+    from kinova_torque_ctrl.control import TaskController
+
+    tc = TaskController(setup.task, setup.reference, model, check=False)
+    # gravity needs more than 5 % of the peak torque and the box allows almost no q̈:
+    # the torque rows contradict the acceleration bounds
+    tight = dataclasses.replace(setup.task, torque_margin=0.05,
+                                acceleration_limit=np.full(7, 0.01))
+    tc.qp = TaskQP(tight, model.limits)
+    q = HOME.copy()
+    q[1] = 1.2  # shoulder far out: large gravity torque
+    out = tc.step(0.0, q, np.zeros(7))
+    assert not out.qp.ok and np.all(np.isnan(out.qdd_c))
+    loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
+    il = loop.step(q, np.zeros(7), out.qdd_c, np.zeros(7), 1e-3)
+    assert il.fallback and "commanded acceleration" in il.reason
+    expected = SafeHold(model, setup.inner_loop.fallback_damping).torque(q, np.zeros(7))
+    assert np.allclose(il.tau, expected)
+
+
+# -- the inner loop's safety ------------------------------------------------------------------
+def test_nan_state_never_yields_a_torque(model):
+    loop = InnerLoop(InnerLoopConfig(), model.limits.effort, model)
+    q = HOME.copy()
+    q[3] = np.nan
+    il = loop.step(q, np.zeros(7), np.zeros(7), np.zeros(7), 1e-3)
+    assert il.fallback and np.all(il.tau == 0.0)
+    qd = np.full(7, np.inf)
+    il = loop.step(HOME, qd, np.zeros(7), np.zeros(7), 1e-3)
+    assert il.fallback and np.all(np.isfinite(il.tau))
+
+
+def test_torque_is_clipped_to_the_effort_limits(model):
+    loop = InnerLoop(InnerLoopConfig(compensator="ID"), model.limits.effort, model)
+    il = loop.step(HOME, np.zeros(7), np.full(7, 1e4), np.zeros(7), 1e-3)
+    assert il.saturated and not il.fallback
+    assert np.all(np.abs(il.tau) <= model.limits.effort)
+
+
+def test_et_residual_runs_in_every_mode(model):
+    """The estimate is ready when ET is switched in: it ran while ID was active."""
+    loop = InnerLoop(InnerLoopConfig(compensator="ID"), model.limits.effort, model)
+    for _ in range(300):
+        # the arm is held at rest by torques that are short of gravity by 1 N m on joint 2
+        tau = model.gravity(HOME) - np.array([0, 1.0, 0, 0, 0, 0, 0])
+        loop.step(HOME, np.zeros(7), np.zeros(7), tau, 1e-3)
+    # at rest, eq. 5 says the residual sees u_d = g − u: 1 N m on joint 2
+    assert loop.residual.u_r[1] == pytest.approx(1.0, rel=0.02)
+    assert loop.active == "ID"
+
+
+# -- the reference ------------------------------------------------------------------------
+def test_reference_is_smooth_and_consistent():
+    cfg = ReferenceConfig()
+    start = np.array([0.457, 0.0013, 0.434])
+    ref = CircleReference(cfg, start)
+    dt = 1e-4
+    ts = np.arange(0, ref.duration, dt)
+    P = np.array([ref.sample(t).position for t in ts])
+    V = np.array([ref.sample(t).velocity for t in ts])
+    A = np.array([ref.sample(t).acceleration for t in ts])
+    # velocity and acceleration are the derivatives of position and velocity
+    assert np.allclose(np.gradient(P, dt, axis=0)[1:-1], V[1:-1], atol=1e-3)
+    assert np.allclose(np.gradient(V, dt, axis=0)[1:-1], A[1:-1], atol=2e-2)
+    # no jump in acceleration anywhere (phase boundaries included)
+    assert np.abs(np.diff(A, axis=0)).max() < 0.01
+    # the tracking phase is the circle: radius r, angular speed ω, in the y–z plane
+    tr = np.array([ref.sample(t).phase == "track" for t in ts])
+    rel = P[tr] - cfg.center
+    assert np.allclose(np.linalg.norm(rel, axis=1), cfg.radius, atol=1e-9)
+    assert np.allclose(rel[:, 0], 0.0, atol=1e-12)
+    assert np.allclose(np.linalg.norm(V[tr], axis=1), cfg.radius * cfg.omega, atol=1e-9)
+    assert tr.sum() * dt == pytest.approx(cfg.periods * 2 * np.pi / cfg.omega, abs=2 * dt)
+    assert np.allclose(P[0], start)
+
+
+def test_unreachable_circle_centre_is_refused(model):
+    cfg = ReferenceConfig(center=np.array([1.2, 0.0, 0.4]))
+    with pytest.raises(ConfigError, match=r"reference\.center.*not reachable"):
+        check_reachable(cfg, model, HOME)
+    check_reachable(ReferenceConfig(), model, HOME)  # the default one is fine
+
+
+# -- bad input ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"inner_loop": {"compensator": "XY"}}, "compensator"),
+        ({"inner_loop": {"pf": {"k_mass": -1.0}}}, "pf.k_mass"),
+        ({"inner_loop": {"pf": {"k_mass": 0.0, "k_identity": 0.0}}}, "pf.k_mass"),
+        ({"inner_loop": {"et": {"lambda": 0.0}}}, "et.lambda"),
+        ({"inner_loop": {"et": {"lambda": [1.0, 2.0]}}}, "et.lambda"),
+        ({"task_qp": {"task": {"dp": 0.0}}}, "task.dp"),
+        ({"task_qp": {"task": {"dd": -2.0}}}, "task.dd"),
+        ({"task_qp": {"reference": {"radius": -0.1}}}, "reference.radius"),
+    ],
+)
+def test_bad_values_are_refused_with_field_and_value(overrides, field):
+    with pytest.raises(ConfigError) as err:
+        load_setup(overrides=overrides)
+    assert field in str(err.value)
+    assert "gen3_sim.yaml" in str(err.value)
+
+
+def test_unreachable_centre_refuses_the_run_before_it_starts(tmp_path):
+    with pytest.raises(ConfigError, match="not reachable"):
+        run_experiment(RunOptions(), out_dir=tmp_path, config=_config_with(
+            tmp_path, "center: [0.45, 0.0, 0.45]", "center: [1.5, 0.0, 0.45]"))
+    assert not list(tmp_path.glob("*.mcap"))  # nothing ran, nothing written
+
+
+def _config_with(tmp_path, old, new):
+    from kinova_torque_ctrl.config import default_config_path
+
+    text = default_config_path().read_text()
+    assert old in text
+    p = tmp_path / "cfg.yaml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def test_set_gains_refuses_and_changes_nothing(model):
+    loop = InnerLoop(InnerLoopConfig(), model.limits.effort, model)
+    before = (loop.pf.k_mass, loop.pf.k_identity, loop.residual.Lambda.copy())
+    for kwargs in ({"k_mass": -1}, {"k_mass": 0, "k_identity": 0}, {"et_lambda": [1, 2]},
+                   {"et_lambda": -3.0}, {"k_identity": float("nan")}):
+        with pytest.raises(ConfigError):
+            loop.set_gains(**kwargs)
+        assert (loop.pf.k_mass, loop.pf.k_identity) == before[:2]
+        assert np.array_equal(loop.residual.Lambda, before[2])
+    with pytest.raises(ConfigError, match="one of"):
+        loop.switch("XY")
+    assert loop.active == "PF"
