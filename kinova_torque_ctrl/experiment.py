@@ -127,6 +127,8 @@ class HeadlessRun:
         writer = BagWriter(bag_path) if bag_path is not None else None
         if writer is not None:
             for topic, type_name in m.TOPIC_TYPES.items():
+                if topic == m.CLOCK:
+                    continue
                 qos = LATCHED_QOS if topic == m.TASK_PHASE else BEST_EFFORT_QOS
                 writer.add_topic(topic, type_name, qos)
         phase = ""
@@ -167,8 +169,7 @@ class HeadlessRun:
     @staticmethod
     def _record(writer: BagWriter, st, out, il) -> None:
         t_ns = m.s_to_ns(st.t)
-        w = writer.write
-        w(m.CLOCK, m.clock(t_ns), t_ns)
+        w = writer.write  # no /clock: headless, the stamps are the sim time
         w(m.JOINT_STATES, m.joint_state(t_ns, st.q, st.qd, st.tau_applied), t_ns)
         w(m.COMMANDED_ACCELERATION, m.commanded_acceleration(t_ns, out.qdd_c), t_ns)
         w(m.TASK_REFERENCE, m.pose_stamped(t_ns, out.reference.position), t_ns)

@@ -6,6 +6,7 @@ Topics and types follow DESIGN.md ("The ROS graph").
 
 from __future__ import annotations
 
+import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,13 @@ DIAGNOSTICS_LAYOUT = (
 )
 
 
+def f64(values) -> array.array:
+    """A float64[] field value: array('d') skips the generated setter's per-item checks."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
 def ns_to_time(t_ns: int) -> Time:
     return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
 
@@ -66,11 +74,11 @@ def joint_state(t_ns: int, q=None, qd=None, effort=None) -> JointState:
     msg.header.stamp = ns_to_time(t_ns)
     msg.name = list(JOINT_NAMES)
     if q is not None:
-        msg.position = np.asarray(q, dtype=float).tolist()
+        msg.position = f64(q)
     if qd is not None:
-        msg.velocity = np.asarray(qd, dtype=float).tolist()
+        msg.velocity = f64(qd)
     if effort is not None:
-        msg.effort = np.asarray(effort, dtype=float).tolist()
+        msg.effort = f64(effort)
     return msg
 
 
@@ -80,7 +88,7 @@ def commanded_acceleration(t_ns: int, qdd) -> JointTrajectory:
     msg.header.stamp = ns_to_time(t_ns)
     msg.joint_names = list(JOINT_NAMES)
     point = JointTrajectoryPoint()
-    point.accelerations = np.asarray(qdd, dtype=float).tolist()
+    point.accelerations = f64(qdd)
     msg.points = [point]
     return msg
 
@@ -105,7 +113,7 @@ def clock(t_ns: int) -> Clock:
 
 def float_array(values) -> Float64MultiArray:
     msg = Float64MultiArray()
-    msg.data = np.asarray(values, dtype=float).tolist()
+    msg.data = f64(values)
     return msg
 
 

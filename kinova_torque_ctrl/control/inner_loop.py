@@ -10,6 +10,7 @@ is then the safe command g − D q̇ (or zero when even that is not finite).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,8 @@ class InnerLoopOutput:
 
 
 def _finite(*arrays: np.ndarray) -> bool:
-    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+    """All entries finite (a sum is NaN/inf if any entry is, or if they are absurdly large)."""
+    return all(math.isfinite(float(np.sum(a))) for a in arrays)
 
 
 class InnerLoop:
@@ -141,10 +143,9 @@ class InnerLoop:
             self._pending = None
             self.loops[self.active].start(x, self.u_fb)
             self._blend_left = self.config.switch_blend_time
-        # PF's integral runs in every mode (for s); its feedback is used only when active.
-        fb = {"PF": self.pf.feedback(x)}
-        fb["ET"] = -self.residual.u_r
-        fb["ID"] = np.zeros(7)
+        # Every loop runs every tick (PF's integral gives s in any mode); the active one's
+        # feedback is applied.
+        fb = {name: loop.feedback(x) for name, loop in self.loops.items()}
         blend = 1.0
         u_fb = fb[self.active]
         if self._previous is not None and self._blend_left > 0:
@@ -161,10 +162,10 @@ class InnerLoop:
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         self.u_fb = u_fb
         s = self.pf.s
-        K = self.pf.gain(x.M)
+        Ks = self.pf.K @ s
         return InnerLoopOutput(
             tau=tau, compensator=self.active, u_c=u_c, u_fb=u_fb, u_r=self.residual.u_r.copy(),
-            s=s.copy(), V=0.5 * float(s @ x.M @ s), s_K_s=float(s @ K @ s),
+            s=s.copy(), V=0.5 * float(s @ (x.M @ s)), s_K_s=float(s @ Ks),
             s_u_fb=float(s @ u_fb), saturated=saturated, fallback=False, reason="",
             blend=blend,
         )

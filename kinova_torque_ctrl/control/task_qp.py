@@ -10,6 +10,7 @@ column would otherwise change the pattern.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,13 +103,18 @@ class TaskQP:
         H, c = self._assemble(ctx)
         if self._solver is None:
             self._setup(H, c)
-        else:
-            self._solver.update(q=c, l=self._l, u=self._u, Px=H[self._pr, self._pc],
-                                Ax=self._A.ravel(order="F"))
         assert self._solver is not None
-        res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and bool(
-            np.all(np.isfinite(res.x)))
-        qdd = res.x.copy() if ok else np.zeros(NV)
-        return QPResult(qdd=qdd, ok=ok, status=str(res.info.status),
-                        iterations=int(res.info.iter), solve_time_us=res.info.solve_time * 1e6)
+        # The compiled solver is driven directly: osqp's Python wrapper spends ~50 µs a tick
+        # on bookkeeping (derivative caches, namespaces) that a 1 kHz loop does not need.
+        # Our bounds are finite, so its clamp to ±OSQP_INFTY is not needed either.
+        core = self._solver._solver
+        core.update_data_vec(q=c, l=self._l, u=self._u)
+        core.update_data_mat(P_x=H[self._pr, self._pc], P_i=None,
+                             A_x=self._A.ravel(order="F"), A_i=None)
+        core.solve()
+        info = core.info
+        x = core.solution.x
+        ok = info.status_val == osqp.SolverStatus.OSQP_SOLVED and math.isfinite(float(x.sum()))
+        qdd = np.array(x) if ok else np.zeros(NV)
+        return QPResult(qdd=qdd, ok=ok, status=str(info.status), iterations=int(info.iter),
+                        solve_time_us=info.solve_time * 1e6)

@@ -100,6 +100,13 @@ class RobotModel:
         self._idx_q = [self.model.joints[i].idx_q for i in range(1, self.model.njoints)]
         self._qpin = pin.neutral(self.model)
         self._zero = np.zeros(NV)
+        # Index maps for the vectorised 7 -> 11 conversion (continuous joints as cos, sin).
+        idx = np.array(self._idx_q)
+        self._cont = np.flatnonzero(self._continuous)
+        self._rev = np.flatnonzero(~self._continuous)
+        self._cos_at, self._sin_at = idx[self._cont], idx[self._cont] + 1
+        self._rev_at = idx[self._rev]
+        self._lower = np.tril_indices(NV, -1)
         lower = np.full(NV, -np.inf)
         upper = np.full(NV, np.inf)
         for k in range(NV):
@@ -117,13 +124,10 @@ class RobotModel:
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """7 joint angles (rad) -> Pinocchio's configuration (11,)."""
         qp = self._qpin
-        for k in range(NV):
-            i = self._idx_q[k]
-            if self._continuous[k]:
-                qp[i] = np.cos(q[k])
-                qp[i + 1] = np.sin(q[k])
-            else:
-                qp[i] = q[k]
+        qc = q[self._cont]
+        qp[self._cos_at] = np.cos(qc)
+        qp[self._sin_at] = np.sin(qc)
+        qp[self._rev_at] = q[self._rev]
         return qp
 
     @property
@@ -137,7 +141,7 @@ class RobotModel:
         qp = self.to_pinocchio(q)
         pin.forwardKinematics(m, d, qp, qd, self._zero)
         pin.crba(m, d, qp)
-        M = np.triu(d.M) + np.triu(d.M, 1).T
+        M = self._symmetric(d.M)
         C = pin.computeCoriolisMatrix(m, d, qp, qd).copy()
         g = pin.computeGeneralizedGravity(m, d, qp).copy()
         pin.computeJointJacobians(m, d, qp)
@@ -154,6 +158,12 @@ class RobotModel:
             position=oMf.translation.copy(),
             rotation=oMf.rotation.copy(),
         )
+
+    def _symmetric(self, upper: np.ndarray) -> np.ndarray:
+        """CRBA fills the upper triangle only (the lower one holds stale values): mirror it."""
+        M = upper.copy()
+        M[self._lower] = M.T[self._lower]
+        return M
 
     def tool_position(self, q: np.ndarray) -> np.ndarray:
         """Tool-frame origin (3,) m, world frame."""
@@ -176,5 +186,4 @@ class RobotModel:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         pin.crba(self.model, self.data, self.to_pinocchio(q))
-        M = self.data.M
-        return np.triu(M) + np.triu(M, 1).T
+        return self._symmetric(self.data.M)

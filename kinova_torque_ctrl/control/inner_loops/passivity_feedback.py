@@ -19,10 +19,12 @@ class PassivityFeedback:
         self.k_identity = k_identity  # b, N m s/rad
         self.qd_c: np.ndarray | None = None  # q̇c (7,) rad/s
         self.s = np.zeros(7)  # last s (7,) rad/s
+        self._eye = np.eye(7)
+        self.K = np.zeros((7, 7))  # the last K used
 
     def gain(self, M: np.ndarray) -> np.ndarray:
         """K (7, 7) = a M + b I."""
-        return self.k_mass * M + self.k_identity * np.eye(7)
+        return self.k_mass * M + self.k_identity * self._eye
 
     def start(self, x: LoopInput, previous_feedback: np.ndarray) -> None:
         """Restart q̇c so that (C + K) s equals the feedback applied until now: bumpless.
@@ -33,10 +35,11 @@ class PassivityFeedback:
         self.qd_c = x.qd + np.linalg.solve(L, previous_feedback)
 
     def feedback(self, x: LoopInput) -> np.ndarray:
-        """(C + K) s (7,) N m; then q̇c ← q̇c + q̈c dt (eq. 3)."""
+        """(C + K) s (7,) N m; then q̇c ← q̇c + q̈c dt (eq. 3). Keeps K for diagnostics."""
         if self.qd_c is None:
             self.qd_c = x.qd.copy()
         self.s = self.qd_c - x.qd
-        u_fb = (x.C + self.gain(x.M)) @ self.s
+        self.K = K = self.gain(x.M)
+        u_fb = (x.C + K) @ self.s
         self.qd_c = self.qd_c + x.qdd_c * x.dt
         return u_fb
