@@ -31,6 +31,7 @@ setup(
             f"task_qp = {PACKAGE}.nodes.task_qp:main",
             f"inner_loop = {PACKAGE}.nodes.inner_loop:main",
             f"recorder = {PACKAGE}.nodes.recorder:main",
+            f"kortex_bridge = {PACKAGE}.nodes.kortex_bridge:main",
         ],
     },
 )

@@ -1,0 +1,45 @@
+# kinova_torque_ctrl: the Kortex low-level torque bridge (real Gen3 or its emulation), in ROS 2
+# params-file format:
+#   kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p ip:=192.168.1.10
+#   kortex_bridge --emulated --ros-args --params-file config/gen3_kortex.yaml   # no robot
+# The other nodes (task_qp, inner_loop) take their gains from config/gen3_sim.yaml.
+/**:
+  ros__parameters:
+    rate_hz: 1000.0                   # cyclic rate; below ~800 Hz the actuators degrade
+    model:
+      rotor_inertia: true             # the safe hold's gravity model (armature: no effect on g)
+      armature: [0.40, 0.40, 0.40, 0.40, 0.22, 0.22, 0.22]  # kg m²
+
+kortex_bridge:
+  ros__parameters:
+    emulated: false                   # true: the MuJoCo-emulated arm (plant below), no robot
+    ip: 192.168.1.10                  # the arm's factory address
+    username: admin                   # Kinova's factory credentials: change them on the arm
+    password: admin
+    tcp_port: 10000                   # configuration router (sessions, modes)
+    udp_port: 10001                   # cyclic router (BaseCyclic.Refresh)
+    session_inactivity_timeout_ms: 60000
+    connection_inactivity_timeout_ms: 2000
+    effort_limit: [39.0, 39.0, 39.0, 39.0, 9.0, 9.0, 9.0]   # N m, every torque clipped to it
+    velocity_limit: [1.3963, 1.3963, 1.3963, 1.3963, 1.2218, 1.2218, 1.2218]  # rad/s -> hold
+    watchdog_timeout: 0.010           # s without /effort_command -> safe hold (gravity + damping)
+    hold_damping: 5.0                 # N m s/rad, damping of the safe hold
+    reply_timeout: 0.003              # s, a Refresh's timeout (Kinova's example: 3 ms)
+    max_missed_replies: 20            # missed replies in a row -> torque control ends
+    measured_torque_sign: 1.0         # -1 if the arm's torque feedback is reversed (check it!)
+    effort_source: commanded          # /joint_states effort: commanded | measured
+    duration: 0.0                     # s of torque control, then a clean stop (0: until Ctrl-C)
+    plant:                            # the emulated arm only (same fields as gen3_sim.yaml)
+      timestep: 0.001
+      integrator: implicitfast
+      friction:
+        enabled: true
+        coulomb: [3.0, 3.0, 3.0, 3.0, 1.25, 1.25, 1.25]     # N m
+        viscous: [2.416, 2.416, 2.416, 2.416, 1.1, 1.1, 1.1]  # N m s/rad
+      armature:
+        enabled: true
+        values: [0.40, 0.40, 0.40, 0.40, 0.22, 0.22, 0.22]  # kg m²
+      payload:
+        mass: 0.0
+        offset: [0.0, 0.0, 0.0]
+      initial_q: [0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633]

@@ -1,0 +1,466 @@
+"""The Kortex low-level torque bridge core, without ROS: the safe sequence and the 1 kHz cycle.
+
+`KortexBridge` drives any `KortexArm` (the real one or the emulated one):
+
+- `start()`: the safe sequence of kortex.md, step by step: single-level servoing; one
+  RefreshFeedback (refused if a fault bank is set or the arm is moving); the first command
+  built from that feedback (position = measured, SERVO_ENABLE, torque = measured);
+  LOW_LEVEL_SERVOING; one Refresh with it; only then TORQUE mode for device ids 1..7;
+- `step(tau_cmd | None, now)`: one cycle. A finite (7,) command (N m) feeds the
+  `CommandWatchdog`; None means "nothing new" and the last command stays in force until the
+  watchdog trips, then the `SafeHold` (gravity − damping) is sent until commands come back.
+  A non-finite or misshapen command is counted and never sent. A measured velocity beyond
+  `velocity_limit` latches the safe hold and a reported fault (torque control stays on: the
+  hold needs it). Every torque is clipped to the effort limits; the command's position is
+  the measured one (following-error safety); frame_id advances modulo 65536 and is copied
+  into every command_id. `max_missed_replies` missed replies in a row (lost link) or any
+  non-zero fault bank end torque control through `shutdown()`;
+- `shutdown()`: on every exit path (normal, exception, fault, lost link), idempotent: a valid
+  position command, POSITION mode for every actuator, then SINGLE_LEVEL_SERVOING. Each call is
+  tried even if the one before failed: a dead UDP link must not stop the TCP mode changes.
+
+The bridge is also a context manager (`with KortexBridge(...) as b:` starts it and shuts it
+down and closes the arm whatever happens). `events` logs every transition for the tests.
+Times are seconds on the caller's clock (a monotonic wall clock, or the emulation's ticks).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..config import Fields
+from ..control.safety import SafeHold
+from ..model.robot_model import JOINT_NAMES
+from .kortex_client import (
+    DEVICE_IDS,
+    FRAME_ID_MODULO,
+    NV,
+    SERVO_ENABLE,
+    ControlMode,
+    CyclicCommand,
+    CyclicFeedback,
+    KortexArm,
+    KortexError,
+    ReplyTimeoutError,
+    ServoingMode,
+)
+from .kortex_units import CONTINUOUS, JointUnwrapper, command_position_deg, degps_to_radps
+from .watchdog import CommandWatchdog
+
+#: (level, message) with level in {"info", "warning", "error"}.
+LogFn = Callable[[str, str], None]
+
+_logger = logging.getLogger(__name__)
+GEN3_EFFORT = (39.0,) * 4 + (9.0,) * 3  # N m, peak effort (reference/README.md)
+GEN3_VELOCITY = (1.3963,) * 4 + (1.2218,) * 3  # rad/s (reference/README.md)
+
+
+def _default_log(level: str, msg: str) -> None:
+    _logger.log(getattr(logging, level.upper(), logging.INFO), msg)
+
+
+class KortexBridgeError(KortexError):
+    """The bridge could not start torque control (the arm was put back in position mode)."""
+
+
+class BridgeState(enum.Enum):
+    IDLE = "idle"  # not started
+    TORQUE = "torque"  # low-level servoing, actuators in TORQUE mode
+    STOPPED = "stopped"  # shutdown ran: POSITION mode, single-level servoing
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """The bridge's figures. rate Hz; limits (7,) N m and rad/s; times s."""
+
+    rate_hz: float = 1000.0
+    effort_limit: tuple[float, ...] = GEN3_EFFORT  # N m: every torque is clipped to this
+    velocity_limit: tuple[float, ...] = GEN3_VELOCITY  # rad/s: beyond -> safe hold + fault
+    watchdog_timeout: float = 0.010  # s without a valid command -> safe hold
+    reply_timeout: float = 0.003  # s a Refresh may take (Kinova's example: 3 ms)
+    max_missed_replies: int = 20  # in a row -> the link is lost: torque control ends
+    start_retries: int = 3  # attempts at the first Refresh (Kinova's SendCallWithRetry)
+    start_velocity_tolerance: float = 0.05  # rad/s: the arm must be at rest to start
+    measured_torque_sign: float = 1.0  # -1 if the arm's torque feedback is reversed
+    unwrap_reference: tuple[float, ...] | None = None  # rad: branch of continuous joints
+    first_frame_id: int = 0
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> BridgeConfig:
+        """From a params dict (the `kortex_bridge` section), validated (ConfigError)."""
+        f = Fields(d, source)
+        ref = d.get("unwrap_reference")
+        reference = None
+        if ref is not None and not (isinstance(ref, list | tuple) and len(ref) == 0):
+            reference = tuple(f.vector("unwrap_reference", None, NV).tolist())
+        sign = f.number("measured_torque_sign", 1.0)
+        if sign not in (1.0, -1.0):
+            f.fail("measured_torque_sign", f"must be 1 or -1, got {sign}")
+        return cls(
+            rate_hz=f.number("rate_hz", 1000.0, lo=100.0, hi=4000.0),
+            effort_limit=tuple(f.vector("effort_limit", GEN3_EFFORT, NV, positive=True)),
+            velocity_limit=tuple(f.vector("velocity_limit", GEN3_VELOCITY, NV, positive=True)),
+            watchdog_timeout=f.number("watchdog_timeout", 0.010, positive=True),
+            reply_timeout=f.number("reply_timeout", 0.003, positive=True, hi=1.0),
+            max_missed_replies=max(1, f.integer("max_missed_replies", 20)),
+            start_retries=max(1, f.integer("start_retries", 3)),
+            start_velocity_tolerance=f.number("start_velocity_tolerance", 0.05, positive=True),
+            measured_torque_sign=sign,
+            unwrap_reference=reference,
+        )
+
+
+@dataclass(frozen=True)
+class JointFeedback:
+    """One cycle's result in ROS units.
+
+    t s (caller's clock); q (7,) rad, continuous joints unwrapped; qd (7,) rad/s;
+    tau_measured (7,) N m (sign-corrected feedback); tau_command (7,) N m, the torque sent
+    this cycle (zeros when nothing was sent); status "command" | "hold" | "stopped";
+    fault: the latched fault, or None; fresh: False when this cycle's reply was lost (the
+    state is then the previous one).
+    """
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau_measured: np.ndarray
+    tau_command: np.ndarray
+    status: str
+    fault: str | None
+    fresh: bool = True
+
+
+@dataclass(frozen=True)
+class BridgeEvent:
+    t: float  # s, caller's clock (nan when not known)
+    kind: str
+    detail: str = ""
+
+
+@dataclass
+class BridgeStats:
+    cycles: int = 0  # steps that sent a command
+    commanded: int = 0  # ... with the controller's torque
+    held: int = 0  # ... with the safe hold
+    invalid_commands: int = 0  # non-finite or misshapen: never sent
+    clipped: int = 0  # cycles whose torque hit an effort limit
+    watchdog_trips: int = 0
+    missed_replies: int = 0  # total
+    max_missed_in_row: int = 0
+
+    def summary(self) -> str:
+        return (f"{self.cycles} cycles ({self.commanded} commanded, {self.held} held), "
+                f"{self.invalid_commands} invalid commands, {self.clipped} clipped, "
+                f"{self.watchdog_trips} watchdog trips, {self.missed_replies} missed replies "
+                f"(at most {self.max_missed_in_row} in a row)")
+
+
+@dataclass
+class _Last:
+    """The latest feedback, raw and in ROS units."""
+
+    raw: CyclicFeedback
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    tau_command: np.ndarray = field(default_factory=lambda: np.zeros(NV))
+
+
+class KortexBridge:
+    """Safe sequence + 1 kHz cycle + safe exit over a `KortexArm` (module docstring)."""
+
+    def __init__(self, arm: KortexArm, hold: SafeHold, config: BridgeConfig | None = None,
+                 log: LogFn | None = None) -> None:
+        self.arm = arm
+        self.hold = hold
+        self.config = c = config if config is not None else BridgeConfig()
+        self.log = log if log is not None else _default_log
+        self.state = BridgeState.IDLE
+        self.events: list[BridgeEvent] = []
+        self.stats = BridgeStats()
+        self.watchdog = CommandWatchdog(c.watchdog_timeout)
+        self.fault: str | None = None  # latched: overspeed, or what ended torque control
+        self.stop_reason: str | None = None
+        self._effort = np.asarray(c.effort_limit, dtype=float)
+        self._vlim = np.asarray(c.velocity_limit, dtype=float)
+        ref = None if c.unwrap_reference is None else np.asarray(c.unwrap_reference)
+        self._unwrap = JointUnwrapper(CONTINUOUS, ref)
+        self._cmd = CyclicCommand()
+        self._frame = c.first_frame_id % FRAME_ID_MODULO
+        self._tau_cmd = np.zeros(NV)  # the controller's latest valid command, N m
+        self._tau = np.zeros(NV)  # what goes out this cycle
+        self._missed = 0
+        self._overspeed = False
+        self._low_level = False  # set before asking for LOW_LEVEL: the exit must undo it
+        self._in_low_level = False  # the arm confirmed LOW_LEVEL: Refresh is allowed
+        self._shut = False
+        self._last: _Last | None = None
+        self._now = math.nan
+
+    # -- bookkeeping -----------------------------------------------------------------------
+    def _event(self, kind: str, detail: str = "", level: str | None = None) -> None:
+        self.events.append(BridgeEvent(self._now, kind, detail))
+        if level is not None:
+            self.log(level, f"{kind}: {detail}" if detail else kind)
+
+    def event_kinds(self) -> list[str]:
+        return [e.kind for e in self.events]
+
+    @property
+    def active(self) -> bool:
+        """True while torque control runs."""
+        return self.state == BridgeState.TORQUE
+
+    def _take(self, raw: CyclicFeedback) -> _Last:
+        last = _Last(
+            raw=raw,
+            q=self._unwrap(raw.position),
+            qd=degps_to_radps(raw.velocity),
+            tau=self.config.measured_torque_sign * np.asarray(raw.torque, dtype=float),
+        )
+        self._last = last
+        return last
+
+    def _next_command(self, raw: CyclicFeedback, torque: np.ndarray) -> CyclicCommand:
+        """The command for this cycle: measured position, the torque, the next frame id."""
+        cmd = self._cmd
+        self._frame = (self._frame + 1) % FRAME_ID_MODULO
+        cmd.frame_id = self._frame
+        cmd.command_id[:] = self._frame
+        cmd.flags[:] = SERVO_ENABLE
+        cmd.position = command_position_deg(raw.position)
+        cmd.velocity[:] = 0.0
+        cmd.torque_joint[:] = torque
+        return cmd
+
+    def _result(self, status: str, fresh: bool = True) -> JointFeedback:
+        last = self._last
+        assert last is not None
+        return JointFeedback(self._now, last.q.copy(), last.qd.copy(), last.tau.copy(),
+                             last.tau_command.copy(), status, self.fault, fresh)
+
+    # -- the safe sequence -----------------------------------------------------------------
+    def start(self, now: float = 0.0) -> JointFeedback:
+        """Single-level -> feedback -> first command -> LOW_LEVEL -> Refresh -> TORQUE x 7."""
+        if self.state != BridgeState.IDLE:
+            raise KortexBridgeError(f"start: the bridge is {self.state.value}, not idle")
+        self._now = now
+        c = self.config
+        try:
+            self.arm.set_servoing_mode(ServoingMode.SINGLE_LEVEL_SERVOING)
+            self._event("servoing", "SINGLE_LEVEL_SERVOING")
+            raw = self.arm.refresh_feedback()
+            self._event("refresh_feedback")
+            faults = raw.faults()
+            if faults:
+                raise KortexBridgeError(
+                    "the arm reports faults: " + "; ".join(faults)
+                    + " (clear them, e.g. from the web app, before torque control)")
+            last = self._take(raw)
+            if not (np.all(np.isfinite(last.q)) and np.all(np.isfinite(last.qd))):
+                raise KortexBridgeError(f"non-finite feedback: q={last.q}, qd={last.qd}")
+            moving = np.abs(last.qd) > c.start_velocity_tolerance
+            if moving.any():
+                names = [JOINT_NAMES[k] for k in np.flatnonzero(moving)]
+                raise KortexBridgeError(f"the arm is moving ({names}, qd={last.qd.round(3)}): "
+                                        "torque control starts from rest only")
+            # Continuity: in torque mode the actuators start from the torque they measure.
+            first = self._next_command(raw, last.tau)
+            self._event("first_command", f"frame {first.frame_id}")
+            self._low_level = True
+            self.arm.set_servoing_mode(ServoingMode.LOW_LEVEL_SERVOING)
+            self._in_low_level = True
+            self._event("servoing", "LOW_LEVEL_SERVOING", "info")
+            raw = self._first_refresh(first)
+            self._take(raw)
+            faults = raw.faults()
+            if faults:
+                raise KortexBridgeError("fault after the first low-level command: "
+                                        + "; ".join(faults))
+            for dev in DEVICE_IDS:
+                self.arm.set_control_mode(dev, ControlMode.TORQUE)
+                self._event("control_mode", f"{dev}:TORQUE")
+        except Exception as exc:
+            self.fault = f"start failed: {exc}"
+            self.shutdown(f"start failed: {exc}")
+            if isinstance(exc, KortexBridgeError):
+                raise
+            raise KortexBridgeError(f"start failed: {exc}") from exc
+        self.state = BridgeState.TORQUE
+        self._event("torque_control", f"{NV} actuators in TORQUE mode at {c.rate_hz:.0f} Hz",
+                    "info")
+        return self._result("hold")
+
+    def _first_refresh(self, first: CyclicCommand) -> CyclicFeedback:
+        c = self.config
+        for attempt in range(1, c.start_retries + 1):
+            try:
+                raw = self.arm.send(first, c.reply_timeout)
+                self._event("refresh", f"first low-level command, attempt {attempt}")
+                return raw
+            except ReplyTimeoutError:
+                if attempt == c.start_retries:
+                    raise
+                first = self._next_command(first_raw(first), first.torque_joint.copy())
+        raise AssertionError("unreachable")
+
+    # -- the cycle -------------------------------------------------------------------------
+    def step(self, tau_cmd: np.ndarray | None, now: float) -> JointFeedback:
+        """One cycle: the torque to send (N m, or None: no new command) -> the new feedback."""
+        self._now = now
+        if self.state != BridgeState.TORQUE:
+            if self._last is None:
+                raise KortexBridgeError("step: the bridge was never started")
+            return self._result("stopped", fresh=False)
+        try:
+            return self._cycle(tau_cmd, now)
+        except Exception as exc:
+            self.fault = self.fault or f"exception: {exc!r}"
+            self.shutdown(f"exception in the cycle: {exc!r}")
+            raise
+
+    def _cycle(self, tau_cmd: np.ndarray | None, now: float) -> JointFeedback:
+        c, st, last = self.config, self.stats, self._last
+        assert last is not None
+        if tau_cmd is not None:
+            u = np.asarray(tau_cmd, dtype=float)
+            if u.shape == (NV,) and math.isfinite(float(u.sum())):
+                self._tau_cmd[:] = u
+                if self.watchdog.feed(now) is not None:
+                    self._event("watchdog_recover", f"commands again at t = {now:.3f} s",
+                                "info")
+            else:
+                st.invalid_commands += 1
+                if st.invalid_commands == 1:
+                    self._event("invalid_command", f"refused (not sent): {u!r}", "warning")
+        ev = self.watchdog.check(now)
+        if ev is not None:
+            st.watchdog_trips += 1
+            self._event("watchdog_trip", f"no command for {ev.silence * 1e3:.1f} ms: "
+                        "safe hold", "warning")
+        if not self._overspeed:
+            over = np.abs(last.qd) > self._vlim
+            if over.any():
+                self._overspeed = True
+                k = int(np.flatnonzero(over)[0])
+                self.fault = (f"velocity limit: {JOINT_NAMES[k]} at {last.qd[k]:+.3f} rad/s, "
+                              f"limit {self._vlim[k]:.3f} rad/s")
+                self._event("overspeed", self.fault + ": safe hold (latched)", "error")
+        tau = self._tau
+        if self._overspeed or self.watchdog.tripped:
+            tau[:] = self.hold.torque(last.q, last.qd)
+            status = "hold"
+            st.held += 1
+        else:
+            tau[:] = self._tau_cmd
+            status = "command"
+            st.commanded += 1
+        if np.any(np.abs(tau) > self._effort):
+            st.clipped += 1
+            np.clip(tau, -self._effort, self._effort, out=tau)
+        if not math.isfinite(float(tau.sum())):
+            tau[:] = 0.0  # never send a NaN; SafeHold already gives zeros on a bad state
+        cmd = self._next_command(last.raw, tau)
+        st.cycles += 1
+        try:
+            raw = self.arm.send(cmd, c.reply_timeout)
+        except ReplyTimeoutError as exc:
+            self._missed += 1
+            st.missed_replies += 1
+            st.max_missed_in_row = max(st.max_missed_in_row, self._missed)
+            last.tau_command = tau.copy()
+            if self._missed >= c.max_missed_replies:
+                self._end(f"lost link: {self._missed} missed replies in a row ({exc})")
+                return self._result("stopped", fresh=False)
+            return self._result(status, fresh=False)
+        self._missed = 0
+        new = self._take(raw)
+        new.tau_command = tau.copy()
+        faults = raw.faults()
+        if faults:
+            self._end("fault bank set: " + "; ".join(faults))
+            return self._result("stopped")
+        return self._result(status)
+
+    def _end(self, reason: str) -> None:
+        self.fault = reason
+        self._event("torque_control_ended", reason, "error")
+        self.shutdown(reason)
+
+    # -- the safe exit ---------------------------------------------------------------------
+    def shutdown(self, reason: str = "normal stop") -> None:
+        """Position command, POSITION for every actuator, SINGLE_LEVEL_SERVOING. Idempotent."""
+        if self._shut:
+            return
+        self._shut = True
+        self.state = BridgeState.STOPPED
+        self.stop_reason = reason
+        self._event("shutdown", reason, "info")
+        if not self._low_level:
+            return  # nothing was changed on the arm
+        c = self.config
+        try:
+            if not self._in_low_level:
+                raise KortexBridgeError("low-level servoing was never confirmed")
+            raw = self._last.raw if self._last is not None else self.arm.refresh_feedback()
+            last = self._last if self._last is not None else self._take(raw)
+            # Actuators still in TORQUE mode keep holding gravity until they switch.
+            tau = np.clip(self.hold.torque(last.q, last.qd), -self._effort, self._effort)
+            raw = self.arm.send(self._next_command(raw, tau), c.reply_timeout)
+            self._take(raw)
+            self._event("position_command", "measured position, hold torque")
+        except Exception as exc:  # a lost link: the TCP mode changes below still run
+            self._event("position_command_failed", repr(exc), "warning")
+        failed = []
+        for dev in DEVICE_IDS:
+            try:
+                self.arm.set_control_mode(dev, ControlMode.POSITION)
+                self._event("control_mode", f"{dev}:POSITION")
+            except Exception as exc:
+                failed.append(dev)
+                self._event("control_mode_failed", f"{dev}:POSITION: {exc!r}", "error")
+        try:
+            self.arm.set_servoing_mode(ServoingMode.SINGLE_LEVEL_SERVOING)
+            self._event("servoing", "SINGLE_LEVEL_SERVOING")
+        except Exception as exc:
+            self._event("servoing_failed", f"SINGLE_LEVEL_SERVOING: {exc!r}", "error")
+            failed.append(0)
+        if failed:
+            self._event("stopped", f"NOT all back in position mode (failed: {failed})", "error")
+        else:
+            self._event("stopped", "all actuators back in POSITION mode, single-level "
+                        "servoing", "info")
+
+    def close(self) -> None:
+        """shutdown(), then close the arm's sessions. Idempotent."""
+        try:
+            self.shutdown()
+        finally:
+            self.arm.close()
+
+    def __enter__(self) -> KortexBridge:
+        self.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc is not None:
+            self.fault = self.fault or f"exception: {exc!r}"
+            self.shutdown(f"exception: {exc!r}")
+        self.close()
+
+
+def first_raw(cmd: CyclicCommand) -> CyclicFeedback:
+    """A feedback holding a command's positions: a retried first command keeps them."""
+    return CyclicFeedback(position=cmd.position.copy())

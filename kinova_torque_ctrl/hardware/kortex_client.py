@@ -1,0 +1,369 @@
+"""The hardware boundary: the few Kortex calls a torque bridge needs, as a Protocol.
+
+`KortexArm` is what `KortexBridge` talks to. Two implementations:
+
+- `KortexApiArm`: the real Gen3 through Kinova's `kortex_api` (TCP 10000 for configuration,
+  UDP 10001 for the 1 kHz cyclic exchange, one session each), imported lazily so that this
+  package imports, and the emulated arm runs, without Kinova's wheel;
+- `hardware.emulated_arm.EmulatedKortexArm`: the same calls on top of the MuJoCo plant,
+  in Kortex's own units and semantics (the project's only test double).
+
+The messages are plain numpy dataclasses in Kortex units (deg, deg/s, N m, A), not protobuf,
+so that the bridge and the emulation never depend on `kortex_api`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+NV = 7
+SERVO_ENABLE = 1  # ActuatorCommand.flags bit: the actuator follows this command
+DEVICE_IDS: tuple[int, ...] = tuple(range(1, NV + 1))  # actuator device ids start at 1
+FRAME_ID_MODULO = 65536  # frame_id is 16 bits
+
+INSTALL_HINT = (
+    "the Kortex Python API (kortex_api) is not installed. It is Kinova's wheel, not on PyPI: "
+    "download kortex_api-2.6.0.post3-py3-none-any.whl from Kinova's releases "
+    "(https://github.com/Kinovarobotics/kortex, 'Releases' / Kinova's artifactory) and run "
+    "`pip install kortex_api-2.6.0.post3-py3-none-any.whl` in this environment "
+    "(it pins protobuf 3.20; use a separate virtualenv if that conflicts). "
+    "Without a robot, run the bridge against the emulated arm: `kortex_bridge --emulated` "
+    "or `-p emulated:=true`."
+)
+
+
+class ServoingMode(enum.IntEnum):
+    """Base.ServoingMode (Base.proto values)."""
+
+    UNSPECIFIED_SERVOING_MODE = 0
+    SINGLE_LEVEL_SERVOING = 2
+    LOW_LEVEL_SERVOING = 3
+    BYPASS_SERVOING = 4
+
+
+class ControlMode(enum.IntEnum):
+    """ActuatorConfig.ControlMode (ActuatorConfig.proto values)."""
+
+    NONE = 0
+    POSITION = 1
+    VELOCITY = 2
+    TORQUE = 3
+    CURRENT = 4
+    CUSTOM = 5
+    TORQUE_HIGH_VELOCITY = 6  # reported buggy by users: never used here
+
+
+# -- errors ---------------------------------------------------------------------------------
+class KortexError(RuntimeError):
+    """Anything the arm or its link refused."""
+
+
+class KortexUnavailableError(KortexError):
+    """`kortex_api` is not installed (the message says how to install it)."""
+
+
+class KortexConnectionError(KortexError):
+    """Could not connect or open a session."""
+
+
+class ReplyTimeoutError(KortexError):
+    """A cyclic Refresh got no reply within its timeout (one missed reply)."""
+
+
+class KortexCommandError(KortexError):
+    """The arm answered a call with an error (KServerException, a refused mode change...)."""
+
+
+# -- messages -------------------------------------------------------------------------------
+def _zeros() -> np.ndarray:
+    return np.zeros(NV)
+
+
+def _izeros() -> np.ndarray:
+    return np.zeros(NV, dtype=np.int64)
+
+
+@dataclass
+class CyclicCommand:
+    """BaseCyclic.Command, one row per actuator (device id k + 1), Kortex units.
+
+    frame_id 0..65535; command_id (7,) = frame_id for every actuator (so that actuators can
+    drop late frames); flags (7,) SERVO_ENABLE; position (7,) deg, the measured one;
+    velocity (7,) deg/s; torque_joint (7,) N m; current_motor (7,) A.
+    """
+
+    frame_id: int = 0
+    command_id: np.ndarray = field(default_factory=_izeros)
+    flags: np.ndarray = field(default_factory=lambda: np.full(NV, SERVO_ENABLE, dtype=np.int64))
+    position: np.ndarray = field(default_factory=_zeros)
+    velocity: np.ndarray = field(default_factory=_zeros)
+    torque_joint: np.ndarray = field(default_factory=_zeros)
+    current_motor: np.ndarray = field(default_factory=_zeros)
+
+
+@dataclass
+class CyclicFeedback:
+    """BaseCyclic.Feedback, the fields the bridge reads, Kortex units.
+
+    position (7,) deg in [0, 360); velocity (7,) deg/s; torque (7,) N m (measured; its sign
+    is reported reversed on real arms: check it against gravity); current_motor (7,) A;
+    command_id (7,) the last command id each actuator took; fault/warning banks (7,) per
+    actuator and base_fault_bank_a/b of the base; active_state the base's ArmState value.
+    """
+
+    position: np.ndarray = field(default_factory=_zeros)
+    velocity: np.ndarray = field(default_factory=_zeros)
+    torque: np.ndarray = field(default_factory=_zeros)
+    current_motor: np.ndarray = field(default_factory=_zeros)
+    command_id: np.ndarray = field(default_factory=_izeros)
+    fault_bank_a: np.ndarray = field(default_factory=_izeros)
+    fault_bank_b: np.ndarray = field(default_factory=_izeros)
+    warning_bank_a: np.ndarray = field(default_factory=_izeros)
+    warning_bank_b: np.ndarray = field(default_factory=_izeros)
+    base_fault_bank_a: int = 0
+    base_fault_bank_b: int = 0
+    active_state: int = 0
+
+    def faults(self) -> list[str]:
+        """Every non-zero fault bank, as 'actuator 3 fault_bank_a=0x4' strings."""
+        out = [f"base fault_bank_{n}=0x{int(v):x}"
+               for n, v in (("a", self.base_fault_bank_a), ("b", self.base_fault_bank_b)) if v]
+        for k in range(NV):
+            for n, bank in (("a", self.fault_bank_a), ("b", self.fault_bank_b)):
+                if bank[k]:
+                    out.append(f"actuator {k + 1} fault_bank_{n}=0x{int(bank[k]):x}")
+        return out
+
+
+class KortexArm(Protocol):
+    """Exactly what `KortexBridge` needs from an arm. Actuators are device ids 1..7."""
+
+    def refresh_feedback(self) -> CyclicFeedback:
+        """BaseCyclic.RefreshFeedback: the current feedback, commanding nothing."""
+        ...
+
+    def set_servoing_mode(self, mode: ServoingMode) -> None:
+        """Base.SetServoingMode."""
+        ...
+
+    def set_control_mode(self, actuator: int, mode: ControlMode) -> None:
+        """ActuatorConfig.SetControlMode for one device id (1..7)."""
+        ...
+
+    def send(self, command: CyclicCommand, timeout: float) -> CyclicFeedback:
+        """BaseCyclic.Refresh(command): the feedback, or ReplyTimeoutError after `timeout` s."""
+        ...
+
+    def clear_faults(self) -> None:
+        """Base.ClearFaults."""
+        ...
+
+    def close(self) -> None:
+        """Close the sessions and disconnect (idempotent)."""
+        ...
+
+
+# -- the real arm ---------------------------------------------------------------------------
+def import_kortex_api() -> dict[str, Any]:
+    """Import the kortex_api modules the real arm uses, or raise KortexUnavailableError."""
+    import collections
+    import collections.abc
+
+    # kortex_api 2.6 still does `collections.MutableMapping` (removed in Python 3.10);
+    # Kinova's own examples alias it before importing.
+    if not hasattr(collections, "MutableMapping"):
+        collections.MutableMapping = collections.abc.MutableMapping  # type: ignore[attr-defined]
+    try:
+        from kortex_api.autogen.client_stubs.ActuatorConfigClientRpc import (
+            ActuatorConfigClient,
+        )
+        from kortex_api.autogen.client_stubs.BaseClientRpc import BaseClient
+        from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
+        from kortex_api.autogen.messages import (
+            ActuatorConfig_pb2,
+            Base_pb2,
+            BaseCyclic_pb2,
+            Session_pb2,
+        )
+        from kortex_api.Exceptions.KClientException import KClientException
+        from kortex_api.Exceptions.KServerException import KServerException
+        from kortex_api.RouterClient import RouterClient, RouterClientSendOptions
+        from kortex_api.SessionManager import SessionManager
+        from kortex_api.TCPTransport import TCPTransport
+        from kortex_api.UDPTransport import UDPTransport
+    except ImportError as exc:
+        raise KortexUnavailableError(f"{INSTALL_HINT} (import failed: {exc})") from exc
+    return {
+        "ActuatorConfigClient": ActuatorConfigClient, "BaseClient": BaseClient,
+        "BaseCyclicClient": BaseCyclicClient, "ActuatorConfig_pb2": ActuatorConfig_pb2,
+        "Base_pb2": Base_pb2, "BaseCyclic_pb2": BaseCyclic_pb2, "Session_pb2": Session_pb2,
+        "KClientException": KClientException, "KServerException": KServerException,
+        "RouterClient": RouterClient, "RouterClientSendOptions": RouterClientSendOptions,
+        "SessionManager": SessionManager, "TCPTransport": TCPTransport,
+        "UDPTransport": UDPTransport,
+    }
+
+
+@dataclass(frozen=True)
+class ConnectionConfig:
+    """Where the arm is and how to log in. Timeouts in ms (Kortex's units)."""
+
+    ip: str = "192.168.1.10"
+    username: str = "admin"
+    password: str = "admin"
+    tcp_port: int = 10000
+    udp_port: int = 10001
+    session_inactivity_timeout_ms: int = 60000
+    connection_inactivity_timeout_ms: int = 2000
+
+
+class KortexApiArm:
+    """`KortexArm` over Kinova's kortex_api: two routers (TCP config, UDP cyclic), sessions.
+
+    Construction connects and logs in; `close()` closes both sessions and disconnects, and is
+    safe to call on every exit path. Needs the kortex_api wheel (see INSTALL_HINT).
+    """
+
+    def __init__(self, conn: ConnectionConfig) -> None:
+        k = import_kortex_api()
+        self._k = k
+        self.conn = conn
+        self._closed = False
+        self._links: list[tuple[Any, Any]] = []  # (transport, session manager | None)
+        try:
+            self._router = self._connect(k["TCPTransport"](), conn.tcp_port)
+            self._router_rt = self._connect(k["UDPTransport"](), conn.udp_port)
+        except Exception as exc:
+            self.close()
+            raise KortexConnectionError(
+                f"cannot connect to the arm at {conn.ip} (TCP {conn.tcp_port}, "
+                f"UDP {conn.udp_port}) as {conn.username!r}: {exc}") from exc
+        self.base = k["BaseClient"](self._router)
+        self.actuator_config = k["ActuatorConfigClient"](self._router)
+        self.base_cyclic = k["BaseCyclicClient"](self._router_rt)
+        self._cmd = k["BaseCyclic_pb2"].Command()
+        for _ in range(NV):
+            self._cmd.actuators.add()
+        self._send_opts: dict[float, Any] = {}
+
+    def _connect(self, transport: Any, port: int) -> Any:
+        k, c = self._k, self.conn
+        # errorCallback=None: RouterClient then uses its own bound basicErrorCallback (passing
+        # the unbound `RouterClient.basicErrorCallback`, as Kinova's utilities do, would call
+        # it with the exception as `self`).
+        router = k["RouterClient"](transport, None)
+        transport.connect(c.ip, port)
+        info = k["Session_pb2"].CreateSessionInfo()
+        info.username = c.username
+        info.password = c.password
+        info.session_inactivity_timeout = c.session_inactivity_timeout_ms
+        info.connection_inactivity_timeout = c.connection_inactivity_timeout_ms
+        session = k["SessionManager"](router)
+        self._links.append((transport, None))
+        session.CreateSession(info)
+        self._links[-1] = (transport, session)
+        return router
+
+    def _options(self, timeout: float) -> Any:
+        opts = self._send_opts.get(timeout)
+        if opts is None:
+            opts = self._k["RouterClientSendOptions"]()
+            opts.andForget = False
+            opts.delay_ms = 0
+            opts.timeout_ms = max(1, round(timeout * 1e3))
+            self._send_opts[timeout] = opts
+        return opts
+
+    def _call(self, what: str, fn, *args) -> Any:
+        try:
+            return fn(*args)
+        except self._k["KServerException"] as exc:
+            raise KortexCommandError(f"{what}: the arm refused: {exc}") from exc
+        except (self._k["KClientException"], TimeoutError) as exc:
+            raise KortexCommandError(f"{what}: no answer: {exc}") from exc
+
+    # -- KortexArm -------------------------------------------------------------------------
+    def refresh_feedback(self) -> CyclicFeedback:
+        return _from_pb(self._call("RefreshFeedback", self.base_cyclic.RefreshFeedback))
+
+    def set_servoing_mode(self, mode: ServoingMode) -> None:
+        info = self._k["Base_pb2"].ServoingModeInformation()
+        info.servoing_mode = int(mode)
+        self._call(f"SetServoingMode({mode.name})", self.base.SetServoingMode, info)
+
+    def set_control_mode(self, actuator: int, mode: ControlMode) -> None:
+        if actuator not in DEVICE_IDS:
+            raise ValueError(f"actuator device id must be in 1..7, got {actuator}")
+        info = self._k["ActuatorConfig_pb2"].ControlModeInformation()
+        info.control_mode = int(mode)
+        self._call(f"SetControlMode({actuator}, {mode.name})",
+                   self.actuator_config.SetControlMode, info, actuator)
+
+    def send(self, command: CyclicCommand, timeout: float) -> CyclicFeedback:
+        cmd = self._cmd
+        cmd.frame_id = int(command.frame_id)
+        for k, a in enumerate(cmd.actuators):
+            a.command_id = int(command.command_id[k])
+            a.flags = int(command.flags[k])
+            a.position = float(command.position[k])
+            a.velocity = float(command.velocity[k])
+            a.torque_joint = float(command.torque_joint[k])
+            a.current_motor = float(command.current_motor[k])
+        try:
+            fb = self.base_cyclic.Refresh(cmd, 0, self._options(timeout))
+        except (self._k["KClientException"], TimeoutError) as exc:
+            raise ReplyTimeoutError(
+                f"Refresh: no reply within {timeout * 1e3:.1f} ms: {exc}") from exc
+        except self._k["KServerException"] as exc:
+            raise KortexCommandError(f"Refresh: the arm refused: {exc}") from exc
+        return _from_pb(fb)
+
+    def clear_faults(self) -> None:
+        self._call("ClearFaults", self.base.ClearFaults)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for transport, session in reversed(self._links):
+            try:
+                if session is not None:
+                    opts = self._k["RouterClientSendOptions"]()
+                    opts.timeout_ms = 1000
+                    session.CloseSession(opts)
+            except Exception:  # closing on an exit path: a dead link must not hide the cause
+                pass
+            try:
+                transport.disconnect()
+            except Exception:
+                pass
+        self._links.clear()
+
+
+def _from_pb(fb: Any) -> CyclicFeedback:
+    """BaseCyclic_pb2.Feedback -> CyclicFeedback (first 7 actuators)."""
+    acts = list(fb.actuators)[:NV]
+    if len(acts) != NV:
+        raise KortexCommandError(f"feedback has {len(acts)} actuators, expected {NV}")
+
+    def col(name: str, dtype: Any = float) -> np.ndarray:
+        return np.array([getattr(a, name) for a in acts], dtype=dtype)
+
+    return CyclicFeedback(
+        position=col("position"),
+        velocity=col("velocity"),
+        torque=col("torque"),
+        current_motor=col("current_motor"),
+        command_id=col("command_id", np.int64),
+        fault_bank_a=col("fault_bank_a", np.int64),
+        fault_bank_b=col("fault_bank_b", np.int64),
+        warning_bank_a=col("warning_bank_a", np.int64),
+        warning_bank_b=col("warning_bank_b", np.int64),
+        base_fault_bank_a=int(fb.base.fault_bank_a),
+        base_fault_bank_b=int(fb.base.fault_bank_b),
+        active_state=int(fb.base.active_state),
+    )
