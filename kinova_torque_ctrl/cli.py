@@ -117,7 +117,12 @@ def cmd_plot(a: argparse.Namespace) -> int:
 
 
 def _ros(name: str):
+    """The subcommands that start or talk to a ROS graph (rclpy imported only for them)."""
     def run(a: argparse.Namespace) -> int:
+        if name == "demo_main":
+            from .demo import demo_main
+
+            return demo_main(a.rest)
         from . import ros_cli
 
         return int(getattr(ros_cli, name)(a.rest) or 0)

@@ -1,0 +1,68 @@
+"""`make demo` / `ktc demo`: the paper's study through the ROS graph.
+
+Each run of config/study.yaml starts the graph (sim bridge, task QP, inner loop, recorder)
+as separate processes in lockstep, records it to bags/, and the table is then read back
+from the bags alone (`analysis.analyse_bag`), beside Tables I and II.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from .analysis import analyse_bag
+from .bringup import Graph, GraphOptions
+from .config import load_setup
+from .study import format_table, load_study
+
+
+def demo_main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="ktc demo", description=__doc__)
+    p.add_argument("--config", type=Path, default=None)
+    p.add_argument("--periods", type=int, default=None, help="circles per run (default 2)")
+    p.add_argument("--bag-dir", type=Path, default=Path("bags"))
+    a = p.parse_args(argv)
+    rows = []
+    wall0 = time.monotonic()
+    sim_total = 0.0
+    for run in load_study():
+        inner: dict[str, Any] = {"compensator": run.compensator}
+        if run.pf:
+            inner["pf"] = run.pf
+        if run.et_lambda is not None:
+            inner["et"] = {"lambda": run.et_lambda}
+        qp: dict[str, Any] = {}
+        if a.periods is not None:
+            qp = {"reference": {"periods": a.periods}}
+        setup = load_setup(a.config, {"inner_loop": inner, "task_qp": qp})
+        ref = setup.reference
+        duration = (ref.settle_time + ref.approach_time + ref.ramp_time
+                    + ref.periods * 2 * math.pi / ref.omega + 0.05)
+        with tempfile.TemporaryDirectory(prefix="ktc_demo_") as logs:
+            graph = Graph(GraphOptions(
+                config=a.config, compensator=run.compensator, payload=run.payload_kg,
+                duration=duration, stepping="lockstep", record=True, bag_dir=a.bag_dir,
+                bag_name=run.name, params={"inner_loop": inner, "task_qp": qp},
+                log_dir=Path(logs)), log=lambda s: None)
+            print(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
+                  "lockstep ...", flush=True)
+            t0 = time.monotonic()
+            code = graph.run()
+            wall = time.monotonic() - t0
+            if code != 0 or graph.bag is None or not graph.bag.exists():
+                for log in sorted(Path(logs).glob("*.log")):
+                    print(f"--- {log.name}\n{log.read_text()[-2000:]}")
+                print(f"ktc demo: the graph of {run.name} failed (exit {code})")
+                return 1
+        res = analyse_bag(graph.bag)
+        sim_total += duration
+        print(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
+        rows.append((run, {"rmse_mm": res.rmse_mm, "bag": str(graph.bag)}))
+    print("\nSection V through the ROS graph (lockstep), RMSE read back from the bags\n")
+    print(format_table(rows))
+    print(f"{sim_total:.0f} s simulated in {time.monotonic() - wall0:.0f} s")
+    return 0

@@ -1,0 +1,236 @@
+"""What every node shares: QoS profiles, parameters from the params file, `spin`, executors.
+
+QoS (written down in the README too):
+- the 1 kHz streams (/joint_states, /commanded_acceleration, /effort_command, /clock, ...):
+  best-effort, keep-last 1, volatile, what rclpy itself uses for /clock; a late sample is
+  worth nothing, and a reliable stream would block or queue behind a lost one;
+- /task/phase: reliable, transient-local, depth 1 (a latched topic: a late joiner gets the
+  current phase);
+- the recorder subscribes to the streams best-effort too (it must match) but with a deep
+  queue, so that a burst is not overwritten before its callback runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import os
+import sys
+from collections.abc import Mapping
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .. import messages as m
+from ..bag.qos import QosProfile as BagQos
+from ..config import (
+    InnerLoopConfig,
+    ModelConfig,
+    ReferenceConfig,
+    TaskConfig,
+    flatten,
+    unflatten,
+)
+from ..sim.plant_config import PlantConfig
+
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+if os.environ.get("KTC_STREAM_QOS") == "reliable":  # the benchmark's QoS lever only
+    STREAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+RECORD_STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+
+
+class GraphNode(Node):
+    """A node of the 1 kHz graph: publishers and subscriptions without rclpy's default QoS
+    event handlers (incompatible-QoS/type warnings). Each handler is a waitable that the
+    executor rebuilds into its wait set on every spin; with ~10 topics a node that cost
+    hundreds of µs a tick. Pass `event_callbacks` explicitly to get them back."""
+
+    def create_publisher(self, *args, **kwargs):  # type: ignore[override]
+        kwargs.setdefault("event_callbacks",
+                          PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(*args, **kwargs)
+
+    def create_subscription(self, *args, **kwargs):  # type: ignore[override]
+        kwargs.setdefault("event_callbacks",
+                          SubscriptionEventCallbacks(use_default_callbacks=False))
+        return super().create_subscription(*args, **kwargs)
+
+
+def topic_qos(topic: str) -> QoSProfile:
+    """The QoS a graph topic is published with."""
+    return LATCHED_QOS if topic == m.TASK_PHASE else STREAM_QOS
+
+
+def bag_qos(qos: QoSProfile) -> BagQos:
+    """An rclpy profile as the bag's `offered_qos_profiles` entry."""
+    return BagQos(
+        reliability="reliable" if qos.reliability == ReliabilityPolicy.RELIABLE
+        else "best_effort",
+        durability="transient_local" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else "volatile",
+        depth=int(qos.depth),
+    )
+
+
+# -- parameter defaults: the config dataclasses, under the params-file names ------------------
+def _plain(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, np.ndarray | tuple | list):
+        return [_plain(v) for v in np.asarray(x).tolist()] if isinstance(x, np.ndarray) \
+            else [_plain(v) for v in x]
+    return x
+
+
+def common_defaults() -> dict[str, Any]:
+    """The `/**` section: rate and the controller model."""
+    mc = ModelConfig()
+    return {
+        "rate_hz": 1.0 / PlantConfig().timestep,
+        "model": {"rotor_inertia": mc.rotor_inertia, "armature": _plain(mc.armature)},
+    }
+
+
+def inner_loop_defaults() -> dict[str, Any]:
+    c = InnerLoopConfig()
+    return {
+        **common_defaults(),
+        "compensator": c.compensator,
+        "pf": {"k_mass": c.k_mass, "k_identity": c.k_identity},
+        "et": {"lambda": _plain(c.et_lambda)},
+        "switch_blend_time": c.switch_blend_time,
+        "max_state_age": c.max_state_age,
+        "fallback_damping": c.fallback_damping,
+        "publish_float64_array": True,
+    }
+
+
+def task_qp_defaults() -> dict[str, Any]:
+    return {
+        **common_defaults(),
+        "task": _plain(asdict(TaskConfig())),
+        "reference": _plain(asdict(ReferenceConfig())),
+    }
+
+
+def sim_bridge_defaults() -> dict[str, Any]:
+    return {
+        **common_defaults(),
+        "stepping": "lockstep",
+        "watchdog_timeout": 0.010,
+        "hold_damping": InnerLoopConfig().fallback_damping,
+        "duration": 0.0,
+        "wait_for_subscribers": 0,
+        "start_delay": 0.0,
+        "plant": PlantConfig().to_dict(),
+    }
+
+
+def _python(v: Any) -> Any:
+    return list(v) if isinstance(v, array.array | tuple) else v
+
+
+def declare_params(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """Declare `defaults` (nested; ROS names are dotted: `pf.k_mass`) and every parameter the
+    params file or `-p` gave this node; return all their values, nested again.
+
+    Typing is dynamic: the config classes validate (an integer 20 is a fine gain).
+    """
+    flat = flatten(defaults)
+    overrides = getattr(node, "_parameter_overrides", {})  # what --params-file / -p gave
+    names = list(flat) + [n for n in overrides if n not in flat and n != "use_sim_time"]
+    dyn = ParameterDescriptor(dynamic_typing=True)
+    node.declare_parameters("", [(n, flat.get(n), dyn) for n in names])
+    return unflatten({n: _python(node.get_parameter(n).value) for n in names})
+
+
+# -- executors and spinning -------------------------------------------------------------------
+EXECUTORS = ("single", "multi", "events")
+
+
+def quiet_logger(node: Node):
+    """The node's logger without /rosout: usable after the context has shut down."""
+    return rclpy.logging.get_logger(f"{node.get_name()}_summary")
+
+
+def make_executor(name: str | None = None):
+    """SingleThreadedExecutor (default), MultiThreadedExecutor or the experimental
+    EventsExecutor: `--executor NAME` or KTC_EXECUTOR=NAME."""
+    name = name or os.environ.get("KTC_EXECUTOR", "single")
+    if name == "single":
+        return rclpy.executors.SingleThreadedExecutor()
+    if name == "multi":
+        return rclpy.executors.MultiThreadedExecutor()
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    raise SystemExit(f"--executor: must be one of {list(EXECUTORS)}, got {name!r}")
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, list[str]]:
+    """Our own options (before --ros-args) and the full argv for rclpy.init."""
+    argv = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--executor", choices=EXECUTORS, default=None)
+    ours, _ = parser.parse_known_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    return ours, argv
+
+
+def spin(make_node, argv: list[str] | None = None) -> int:
+    """rclpy.init, build the node(s), spin until shutdown; a normal stop prints no traceback.
+
+    `make_node()` returns a node or a list of nodes (one executor for all: the composed
+    mode). Each node may have `on_shutdown()`, called after spinning, and `exit_code`.
+    """
+    ours, argv = parse_args(argv)
+    rclpy.init(args=argv)
+    nodes: list[Node] = []
+    code = 0
+    try:
+        made = make_node()
+        nodes = list(made) if isinstance(made, list | tuple) else [made]
+        executor = make_executor(ours.executor)
+        for n in nodes:
+            executor.add_node(n)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception:  # a signal shut the context down under the executor's feet
+            if rclpy.ok():
+                raise
+        finally:
+            executor.shutdown(timeout_sec=0.5)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # ConfigError, PlantConfigError, ModelError: a refused config
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        for n in nodes:
+            hook = getattr(n, "on_shutdown", None)
+            if hook is not None:
+                hook()
+            code = code or int(getattr(n, "exit_code", 0))
+            n.destroy_node()
+        if rclpy.ok():
+            rclpy.try_shutdown()
+    return code

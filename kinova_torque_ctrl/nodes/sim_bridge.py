@@ -1,0 +1,116 @@
+"""sim_bridge: the MuJoCo plant on the graph (a `sim.stepper.Stepper`).
+
+Publishes /joint_states (stamp = sim time; effort = the torque applied over the last step)
+and /clock; takes /effort_command. Parameters: the `sim_bridge` section of the params file
+(`stepping`, `watchdog_timeout`, `hold_damping`, `duration`, `plant.*`;
+`wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
+subscribers, then that many seconds, so that a recorder sees the run from t = 0).
+
+    sim_bridge --ros-args --params-file config/gen3_sim.yaml -p duration:=5.0
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from .. import messages as m
+from ..config import ModelConfig
+from ..control.safety import SafeHold
+from ..model import RobotModel
+from ..sim.plant import MujocoPlant
+from ..sim.plant_config import PlantConfig
+from ..sim.stepper import Stepper
+from .common import (
+    STREAM_QOS,
+    GraphNode,
+    declare_params,
+    quiet_logger,
+    sim_bridge_defaults,
+    spin,
+)
+
+SOURCE = "sim_bridge parameters"
+
+
+class SimBridge(GraphNode):
+    def __init__(self) -> None:
+        super().__init__("sim_bridge")
+        p = declare_params(self, sim_bridge_defaults())
+        plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
+        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        self.stepper = Stepper(plant, SafeHold(model, p["hold_damping"]),
+                               float(p["watchdog_timeout"]), str(p["stepping"]),
+                               float(p["duration"]), log=self.get_logger().warning)
+        self.lockstep = self.stepper.mode == "lockstep"
+        self.wait_for_subscribers = int(p["wait_for_subscribers"])
+        self.start_delay = float(p["start_delay"])
+        self.ready_at: float | None = None
+        self.exit_code = 0
+        self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+        self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
+        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS)
+        # Wall-clock timer whatever use_sim_time says: this node makes the sim time.
+        self.timer = self.create_timer(self.stepper.dt, self.on_timer,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"{self.stepper.mode} at {1 / self.stepper.dt:.0f} Hz, watchdog "
+            f"{self.stepper.watchdog.timeout * 1e3:.1f} ms, payload {plant.config.payload.mass} kg"
+            + (f", for {self.stepper.duration} s" if self.stepper.duration else ""))
+        self.publish()
+
+    def publish(self) -> None:
+        if self.stepper.stats.published == 0 and not self.graph_ready():
+            return  # the graph is not all there yet (a recorder would miss the start)
+        st = self.stepper.state
+        t_ns = self.stepper.stamp
+        # The state first: it starts the next tick's chain; /clock is off its critical path.
+        self.state_pub.publish(m.joint_state(t_ns, st.q, st.qd, st.tau_applied))
+        self.clock_pub.publish(m.clock(t_ns))
+        self.stepper.published(time.monotonic())
+        if self.lockstep:
+            self.timer.reset()  # the timer fires only when the answer is late
+        if self.stepper.done:
+            self.get_logger().info(f"duration {self.stepper.duration} s reached")
+            rclpy.try_shutdown()
+
+    def graph_ready(self) -> bool:
+        """`wait_for_subscribers` on /joint_states, then `start_delay` s more (wall) for the
+        other nodes' endpoints to be discovered too."""
+        if self.state_pub.get_subscription_count() < self.wait_for_subscribers:
+            return False
+        if self.ready_at is None:
+            self.ready_at = time.monotonic() + self.start_delay
+        return time.monotonic() >= self.ready_at
+
+    def on_command(self, msg: JointState) -> None:
+        stamp = m.time_to_ns(msg.header.stamp)
+        if self.stepper.on_command(stamp, np.asarray(msg.effort), time.monotonic()):
+            self.publish()
+
+    def on_timer(self) -> None:
+        if self.stepper.done:
+            return
+        now = time.monotonic()
+        if self.lockstep:
+            if self.stepper.poll(now):
+                self.publish()
+        else:
+            self.stepper.tick(now)
+            self.publish()
+
+    def on_shutdown(self) -> None:
+        quiet_logger(self).info(f"t = {self.stepper.state.t:.3f} s: {self.stepper.stats.summary()}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return spin(SimBridge, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

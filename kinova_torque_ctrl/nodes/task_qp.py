@@ -1,0 +1,78 @@
+"""task_qp: the outer loop (a `control.TaskController`) on the graph.
+
+Takes /joint_states; publishes /commanded_acceleration (stamp = the joint state's),
+/task/reference, /task/state and /task/phase (on change, latched). The reference starts from
+the first joint state received. A failed QP gives NaN q̈c, published as is: the inner loop
+then holds safe. Parameters: `task.*`, `reference.*` and the `/**` section's `model.*`.
+
+    task_qp --ros-args --params-file config/gen3_sim.yaml -p use_sim_time:=true
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from .. import messages as m
+from ..config import ModelConfig, ReferenceConfig, TaskConfig
+from ..control import TaskController
+from ..model import RobotModel
+from .common import LATCHED_QOS, STREAM_QOS, GraphNode, declare_params, spin, task_qp_defaults
+
+SOURCE = "task_qp parameters"
+
+
+class TaskQP(GraphNode):
+    def __init__(self) -> None:
+        super().__init__("task_qp")
+        p = declare_params(self, task_qp_defaults())
+        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
+                                   ReferenceConfig.from_dict(p["reference"], SOURCE), model,
+                                   source=SOURCE)
+        self.last_stamp = -1
+        self.last_msg: JointTrajectory | None = None
+        self.phase = ""
+        self.acc_pub = self.create_publisher(JointTrajectory, m.COMMANDED_ACCELERATION,
+                                             STREAM_QOS)
+        self.ref_pub = self.create_publisher(PoseStamped, m.TASK_REFERENCE, STREAM_QOS)
+        self.state_pub = self.create_publisher(PoseStamped, m.TASK_STATE, STREAM_QOS)
+        self.phase_pub = self.create_publisher(String, m.TASK_PHASE, LATCHED_QOS)
+        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS)
+
+    def on_state(self, msg: JointState) -> None:
+        t_ns = m.time_to_ns(msg.header.stamp)
+        if t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
+            if t_ns == self.last_stamp and self.last_msg is not None:
+                self.acc_pub.publish(self.last_msg)
+            return
+        q, qd = np.asarray(msg.position), np.asarray(msg.velocity)
+        if q.shape != (7,) or qd.shape != (7,):
+            self.get_logger().error(f"joint state with {q.shape} positions and {qd.shape} "
+                                    "velocities: ignored", throttle_duration_sec=1.0)
+            return
+        out = self.task.step(t_ns * 1e-9, q, qd)
+        if not out.qp.ok:
+            self.get_logger().warning(f"QP failed at t = {t_ns * 1e-9:.3f} s "
+                                      f"({self.task.failures} so far): q̈c = NaN",
+                                      throttle_duration_sec=1.0)
+        self.last_stamp = t_ns
+        self.last_msg = m.commanded_acceleration(t_ns, out.qdd_c)
+        self.acc_pub.publish(self.last_msg)
+        self.ref_pub.publish(m.pose_stamped(t_ns, out.reference.position))
+        self.state_pub.publish(m.pose_stamped(t_ns, out.position))
+        if out.reference.phase != self.phase:
+            self.phase = out.reference.phase
+            self.phase_pub.publish(m.phase(self.phase))
+            self.get_logger().info(f"t = {t_ns * 1e-9:.3f} s: phase {self.phase}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return spin(TaskQP, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,216 @@
+"""The sim bridge's stepping, without ROS: lockstep or a real-time loop, with the watchdog.
+
+The caller (the `sim_bridge` node) passes wall-clock times in seconds (a monotonic clock)
+and publishes `state` after every step; everything else is here.
+
+Lockstep: the plant waits at `state` for the command answering its stamp (`on_command`),
+then steps. `poll(now)` runs on a wall timer: before the first command nothing steps (the
+rest of the graph is starting; sim time stands still) and the state is re-sent now and then;
+afterwards the state is re-sent once if the answer is late (a best-effort sample may be
+lost), and when no answer came within `timeout` the watchdog trips and the plant steps on
+the safe hold, one step per timeout/2 of wall time, until an answering command arrives again.
+The watchdog arms after the first ARM_TICKS commanded steps (the nodes' first ticks are
+slow: lazy set-up).
+
+Real time: `tick(now)` on a 1 kHz wall timer steps with the latest command (the safe hold
+once it is older than `timeout`) and counts missed deadlines: periods that went by with no
+tick; the plant steps through them too, so sim time keeps up with wall time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control.safety import SafeHold
+from ..hardware.watchdog import CommandWatchdog, WatchdogEvent
+from .plant import MujocoPlant, PlantState
+
+STEPPINGS = ("lockstep", "realtime")
+
+
+def stamp_ns(t: float) -> int:
+    """A plant time (s) as the integer ns stamp every message carries."""
+    return round(t * 1e9)
+
+
+@dataclass
+class StepperStats:
+    ticks: int = 0  # plant steps
+    commanded: int = 0  # steps on a controller command
+    held: int = 0  # steps on the safe hold
+    trips: int = 0
+    missed_deadlines: int = 0
+    stale_commands: int = 0  # answered another stamp than the one waited for
+    invalid_commands: int = 0  # wrong length or not finite
+    resent: int = 0
+    published: int = 0  # joint states sent (steps + re-sends + the first)
+    latencies: list[float] = field(default_factory=list)  # s, state published -> command
+    sim_time: float = 0.0  # s, stepped since the first command
+    wall_start: float | None = None  # wall time of the first command
+    wall_end: float = 0.0  # wall time of the last step
+
+    @property
+    def real_time_factor(self) -> float:
+        wall = self.wall_end - (self.wall_start or 0.0)
+        return self.sim_time / wall if self.wall_start is not None and wall > 0 else 0.0
+
+    def summary(self) -> str:
+        s = (f"{self.ticks} ticks ({self.commanded} commanded, {self.held} held), "
+             f"{self.trips} watchdog trips, {self.missed_deadlines} missed deadlines, "
+             f"{self.stale_commands} stale and {self.invalid_commands} invalid commands, "
+             f"{self.published} states published, "
+             f"real-time factor {self.real_time_factor:.3f}")
+        if self.latencies:
+            lat = np.asarray(self.latencies) * 1e3
+            s += (f", state->command latency median {np.median(lat):.3f} ms, "
+                  f"p99 {np.percentile(lat, 99):.3f} ms")
+        return s
+
+
+class Stepper:
+    """Plant + watchdog + safe hold; `lockstep` or real time (see the module docstring)."""
+
+    RESEND_FIRST = 0.05  # s between re-sends of the first state, until the first command
+    HOLD_PERIOD = 0.5  # of the timeout, wall time per held step: room for the graph to answer
+    RESEND_AFTER = 0.4  # of the timeout: re-send the state once (best-effort may lose one)
+    ARM_TICKS = 20  # commanded steps before the lockstep watchdog arms (start-up warm-up)
+
+    def __init__(self, plant: MujocoPlant, hold: SafeHold, timeout: float,
+                 mode: str = "lockstep", duration: float = 0.0,
+                 log: Callable[[str], None] = print) -> None:
+        if mode not in STEPPINGS:
+            raise ValueError(f"stepping: must be one of {list(STEPPINGS)}, got {mode!r}")
+        if not (math.isfinite(duration) and duration >= 0):
+            raise ValueError(f"duration: must be >= 0 s, got {duration}")
+        self.plant, self.hold, self.mode, self.log = plant, hold, mode, log
+        self.watchdog = CommandWatchdog(timeout)
+        self.dt = plant.dt
+        self.duration = duration
+        self.stats = StepperStats()
+        self.state: PlantState = plant.state()
+        self.stamp = stamp_ns(self.state.t)
+        self.sent_at: float | None = None  # wall time the current state was published
+        self._started = False
+        self._resent = False
+        self._tau = np.zeros(7)  # the latest valid command (real time)
+        self._next: float | None = None  # real time: when the next tick is due
+        self._sent: dict[int, float] = {}  # real time: stamp -> wall time published
+
+    @property
+    def done(self) -> bool:
+        return self.duration > 0 and self.state.t >= self.duration - 0.5 * self.dt
+
+    @property
+    def tripped(self) -> bool:
+        return self._started and self.watchdog.tripped
+
+    def published(self, now: float) -> None:
+        """The node has just published `state`."""
+        self.sent_at = now
+        self.stats.published += 1
+        if self.mode == "realtime":
+            self._sent[self.stamp] = now
+            if len(self._sent) > 64:
+                self._sent.pop(next(iter(self._sent)))
+
+    # -- commands ------------------------------------------------------------------------------
+    def on_command(self, stamp: int, tau: np.ndarray, now: float) -> bool:
+        """A command arrived; True when the plant stepped on it (lockstep)."""
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (7,) or not np.all(np.isfinite(tau)):
+            self.stats.invalid_commands += 1
+            return False
+        if self.mode == "realtime":
+            t_sent = self._sent.pop(stamp, None)
+            if t_sent is None:
+                self.stats.stale_commands += 1
+                return False
+            self.stats.latencies.append(now - t_sent)
+            self._tau = tau
+            self._feed(now)
+            return False
+        if stamp != self.stamp:
+            self.stats.stale_commands += 1
+            return False
+        self._feed(now)
+        self._step(tau, held=False, now=now)
+        return True
+
+    def _feed(self, now: float) -> None:
+        ev = self.watchdog.feed(now)
+        if ev is not None and self._started:
+            self._report(ev)
+        if not self._started:
+            self.stats.wall_start = now
+            self.stats.sim_time = 0.0
+        self._started = True
+
+    def _report(self, ev: WatchdogEvent) -> None:
+        if ev.tripped:
+            self.stats.trips += 1
+            self.log(f"watchdog tripped at t = {self.state.t:.3f} s: no command for "
+                     f"{ev.silence * 1e3:.1f} ms, applying the safe hold (gravity + damping)")
+        else:
+            self.log(f"watchdog recovered at t = {self.state.t:.3f} s: commands flow again")
+
+    # -- lockstep ------------------------------------------------------------------------------
+    def poll(self, now: float) -> bool:
+        """Lockstep wall timer. True when the node should publish `state` (a step or a
+        re-send)."""
+        if self.sent_at is None:
+            return True
+        waited = now - self.sent_at
+        if not self._started:
+            if waited >= self.RESEND_FIRST:
+                self.stats.resent += 1
+                return True
+            return False
+        if not self.watchdog.tripped:
+            if not self._resent and waited >= self.RESEND_AFTER * self.watchdog.timeout:
+                self._resent = True  # a lost sample: ask again once before tripping
+                self.stats.resent += 1
+                return True
+            ev = self.watchdog.check(now) if self.stats.commanded >= self.ARM_TICKS else None
+            if ev is None:
+                return False
+            self._report(ev)
+        elif waited < max(self.HOLD_PERIOD * self.watchdog.timeout, self.dt):
+            return False
+        self._step(self.hold.torque(self.state.q, self.state.qd), held=True, now=now)
+        return True
+
+    # -- real time -----------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        """Real-time wall timer (every dt): step with the latest command or the hold."""
+        if self._next is None:
+            self._next = now
+        late = int((now - self._next) // self.dt)  # whole periods with no tick
+        if late > 0:
+            self.stats.missed_deadlines += late
+        self._next += (late + 1) * self.dt if late > 0 else self.dt
+        ev = self.watchdog.check(now) if self._started else None
+        if ev is not None:
+            self._report(ev)
+        for _ in range(1 + max(late, 0)):
+            if self.tripped or not self._started:
+                self._step(self.hold.torque(self.state.q, self.state.qd), held=True, now=now)
+            else:
+                self._step(self._tau, held=False, now=now)
+
+    # -- stepping ------------------------------------------------------------------------------
+    def _step(self, tau: np.ndarray, held: bool, now: float) -> None:
+        self.plant.step(tau)
+        self.stats.sim_time += self.dt
+        self.stats.wall_end = now
+        self.state = self.plant.state()
+        self.stamp = stamp_ns(self.state.t)
+        self.stats.ticks += 1
+        self._resent = False
+        if held:
+            self.stats.held += 1
+        else:
+            self.stats.commanded += 1

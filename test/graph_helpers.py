@@ -1,0 +1,108 @@
+"""Shared by the end-to-end graph tests: real node processes, real DDS, on loopback, each
+test module in a DDS domain of its own (60-99)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.bag import read_messages
+from kinova_torque_ctrl.bringup import Graph, GraphOptions
+from kinova_torque_ctrl.config import default_config_path
+
+# A shorter protocol than section V's, so that 2 s of sim time include a tracking phase:
+# settle 0.1 s, approach 0.6 s, ramp 0.5 s, tracking from t = 1.2 s.
+FAST_REFERENCE = {"settle_time": 0.1, "approach_time": 0.6, "ramp_time": 0.5}
+TRACK_START = 1.2
+
+
+def module_domain(block: int) -> int:
+    """A DDS domain for one test module: block k (0..4) owns domains 60+8k .. 67+8k, and the
+    process id picks one, so that two sessions running the same tests at once (CI and a
+    developer) rarely meet on one domain."""
+    assert 0 <= block <= 4
+    return 60 + 8 * block + os.getpid() % 8
+
+
+def ros_env(domain: int, tmp: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOG_DIR"] = str(tmp / "ros_log")
+    prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *prefixes])
+    return env
+
+
+def fast_config(tmp: Path, watchdog_timeout: float | None = 0.5) -> Path:
+    """The package's params file with the short protocol. A long watchdog timeout keeps a
+    lockstep run deterministic on a loaded 2-core CI machine (a trip would hold the arm)."""
+    doc = yaml.safe_load(default_config_path().read_text())
+    doc["task_qp"]["ros__parameters"]["reference"].update(FAST_REFERENCE)
+    if watchdog_timeout is not None:
+        doc["sim_bridge"]["ros__parameters"]["watchdog_timeout"] = watchdog_timeout
+    path = tmp / "fast.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def fast_overrides(compensator: str | None = None) -> dict:
+    over: dict = {"task_qp": {"reference": dict(FAST_REFERENCE)}}
+    if compensator:
+        over["inner_loop"] = {"compensator": compensator}
+    return over
+
+
+def make_graph(tmp: Path, domain: int, **options) -> Graph:
+    options.setdefault("config", fast_config(tmp))
+    options.setdefault("log_dir", tmp / "logs")
+    options.setdefault("bag_dir", tmp / "bags")
+    return Graph(GraphOptions(**options), env=ros_env(domain, tmp), log=print)
+
+
+def run_graph(graph: Graph, timeout: float = 120.0) -> dict[str, int]:
+    """Start, wait for the bridge to finish its duration, stop all; exit codes."""
+    graph.start()
+    try:
+        first = graph.wait(timeout)
+        assert first is not None, f"graph still running after {timeout} s"
+        assert first == ("sim_bridge", 0), f"{first}: {read_log(graph, first[0])}"
+    finally:
+        codes = graph.stop()
+    return codes
+
+
+def read_log(graph: Graph, name: str) -> str:
+    p = graph.log_path(name)
+    return p.read_text(errors="replace") if p.exists() else ""
+
+
+def wait_for(pred, timeout: float, step: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+def stamped(bag: Path, topic: str, field) -> dict[int, np.ndarray]:
+    """{stamp ns: field(message)} for one topic of a bag (the first message of a stamp)."""
+    out: dict[int, np.ndarray] = {}
+    for b in read_messages(bag, topics=[topic]):
+        t = m.time_to_ns(b.message.header.stamp) if hasattr(b.message, "header") else \
+            b.log_time_ns
+        out.setdefault(t, np.asarray(field(b.message), dtype=float))
+    return out
+
+
+def position(msg) -> list[float]:
+    p = msg.pose.position
+    return [p.x, p.y, p.z]

@@ -1,0 +1,57 @@
+"""(d) A refused parameter returns successful=False with a reason and changes nothing; a good
+one is applied (a running inner_loop node, through the standard parameter services)."""
+
+from __future__ import annotations
+
+import pytest
+from graph_helpers import make_graph, module_domain, read_log, wait_for
+
+from kinova_torque_ctrl.param_client import ParamClient, ParamError
+
+DOMAIN = module_domain(3)
+
+
+@pytest.fixture(scope="module")
+def inner_loop(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("params")
+    graph = make_graph(tmp, DOMAIN)
+    graph.start_node("inner_loop")
+    client = ParamClient(domain_id=DOMAIN)
+    try:
+        def up():
+            try:
+                return client.get("inner_loop", "compensator", timeout=1.0) == "PF"
+            except ParamError:
+                return False
+        assert wait_for(up, 60), read_log(graph, "inner_loop")
+        yield client
+    finally:
+        client.close()
+        graph.stop()
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("compensator", "XY", "must be one of"),
+    ("compensator", 3, "must be one of"),
+    ("pf.k_mass", -1.0, "positive definite"),
+    ("pf.k_identity", "ten", "expected numbers"),
+    ("et.lambda", [1.0, 2.0, 3.0], "expected 1 or 7 values"),
+    ("et.lambda", [15.0, 15.0, 15.0, -1.0, 15.0, 15.0, 15.0], "must be > 0"),
+    ("switch_blend_time", 0.5, "cannot be changed while running"),
+])
+def test_refused_parameter_changes_nothing(inner_loop, name, value, words):
+    before = inner_loop.get("inner_loop", name)
+    result = inner_loop.set("inner_loop", name, value)
+    assert not result.successful
+    assert words in result.reason, result.reason
+    assert inner_loop.get("inner_loop", name) == before
+
+
+def test_gains_change_while_running(inner_loop):
+    assert inner_loop.set("inner_loop", "pf.k_mass", 20).successful
+    assert inner_loop.get("inner_loop", "pf.k_mass") == 20
+    assert inner_loop.set("inner_loop", "et.lambda", [10.0] * 7).successful
+    assert inner_loop.get("inner_loop", "et.lambda") == [10.0] * 7
+    assert inner_loop.set("inner_loop", "pf.k_mass", 15.0).successful
+    assert inner_loop.set("inner_loop", "compensator", "ID").successful
+    assert inner_loop.get("inner_loop", "compensator") == "ID"

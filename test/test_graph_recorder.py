@@ -1,0 +1,73 @@
+"""(e) The recorder: SIGINT leaves a finalised bag holding every message published; SIGKILL
+leaves a file whose complete chunks a reader recovers."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+import rclpy
+from graph_helpers import make_graph, module_domain, read_log, wait_for
+from rclpy.context import Context
+from sensor_msgs.msg import JointState
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.bag import bag_info, read_messages
+from kinova_torque_ctrl.nodes.common import STREAM_QOS
+
+DOMAIN = module_domain(4)
+N = 1500  # messages, about 1.5 s at 1 kHz
+
+
+@pytest.fixture
+def publisher():
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    node = rclpy.create_node("test_publisher", context=ctx)
+    pub = node.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+    yield pub
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def record(tmp_path, publisher, stop_signal):
+    graph = make_graph(tmp_path, DOMAIN, record=True, bag_name="rec",
+                       params={"recorder": {"chunk_size": 16 * 1024}})
+    graph.start_node("recorder")
+    try:
+        assert wait_for(lambda: publisher.get_subscription_count() > 0, 60), \
+            read_log(graph, "recorder")
+        time.sleep(0.2)
+        next_t = time.monotonic()
+        for k in range(N):
+            publisher.publish(m.joint_state(k * 1_000_000, [0.1] * 7, [0.0] * 7, [1.0] * 7))
+            next_t += 0.001
+            time.sleep(max(0.0, next_t - time.monotonic()))
+        time.sleep(0.3)
+        graph.signal("recorder", stop_signal)
+        assert wait_for(lambda: graph.procs["recorder"].poll() is not None, 20)
+    finally:
+        graph.stop()
+    return graph
+
+
+def test_sigint_finalises_the_bag(tmp_path, publisher):
+    graph = record(tmp_path, publisher, signal.SIGINT)
+    assert graph.procs["recorder"].returncode == 0, read_log(graph, "recorder")
+    info = bag_info(graph.bag)  # a complete file: summary, statistics, metadata
+    assert info.counts()[m.JOINT_STATES] == N
+    stamps = [m.time_to_ns(b.message.header.stamp)
+              for b in read_messages(graph.bag, topics=[m.JOINT_STATES])]
+    assert stamps == [k * 1_000_000 for k in range(N)]
+    assert f"{m.JOINT_STATES} {N}" in read_log(graph, "recorder")
+
+
+def test_sigkill_leaves_a_recoverable_bag(tmp_path, publisher):
+    graph = record(tmp_path, publisher, signal.SIGKILL)
+    assert graph.procs["recorder"].returncode == -signal.SIGKILL
+    got = [m.time_to_ns(b.message.header.stamp)
+           for b in read_messages(graph.bag, topics=[m.JOINT_STATES])]
+    print(f"recovered {len(got)} of {N} messages after SIGKILL")
+    assert len(got) >= N // 2  # every complete 16 KiB chunk (~50 messages each)
+    assert got == [k * 1_000_000 for k in range(len(got))]

@@ -1,0 +1,91 @@
+"""(b) PF -> ET while the arm moves, from another process through the SetParameters service:
+the recorded diagnostics show ET from the tick the switch was made at (within a few ticks)
+and the torque has no jump.
+
+Bound stated: within 50 ms of the switch, no per-tick torque change exceeds the largest
+per-tick change of the 200 ms before it by more than 50 %, nor 1 N m absolute.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from graph_helpers import make_graph, module_domain, read_log, stamped, wait_for
+from rosgraph_msgs.msg import Clock
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.bag import read_messages
+from kinova_torque_ctrl.nodes.common import STREAM_QOS
+from kinova_torque_ctrl.param_client import ParamClient
+
+DOMAIN = module_domain(1)
+SWITCH_AT = 1.0  # s of sim time (the ramp phase of the short protocol)
+TICK_NS = 1_000_000
+
+
+def diagnostics_by_stamp(bag):
+    """(stamps, compensator codes) of the recorded diagnostics. Float64MultiArray has no
+    header: each one is matched to the /effort_command the inner loop sent just before it in
+    the same tick (the nearest earlier send time)."""
+    cmd = sorted((b.publish_time_ns, m.time_to_ns(b.message.header.stamp))
+                 for b in read_messages(bag, topics=[m.EFFORT_COMMAND]))
+    sent = np.array([c[0] for c in cmd])
+    out = {}
+    for b in read_messages(bag, topics=[m.DIAGNOSTICS]):
+        k = int(np.searchsorted(sent, b.publish_time_ns, side="right")) - 1
+        assert k >= 0
+        out.setdefault(cmd[k][1], b.message.data[0])
+    stamps = sorted(out)
+    return stamps, np.array([out[s] for s in stamps])
+
+
+def test_pf_to_et_switch_through_parameter_service(tmp_path):
+    graph = make_graph(tmp_path, DOMAIN, compensator="PF", duration=1.6, record=True,
+                       bag_name="switch")
+    graph.start()
+    client = ParamClient(domain_id=DOMAIN)
+    try:
+        now = {"t": -1}
+
+        def on_clock(msg):
+            now["t"] = m.time_to_ns(msg.clock)
+
+        client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
+
+        def reached():
+            client.executor.spin_once(timeout_sec=0.05)
+            return now["t"] >= SWITCH_AT * 1e9
+
+        assert wait_for(reached, 120, step=0), read_log(graph, "sim_bridge")
+        t_before = now["t"]
+        result = client.set("inner_loop", "compensator", "ET")
+        client.executor.spin_once(timeout_sec=0.01)
+        t_after = now["t"]
+        assert result.successful, result.reason
+        assert client.get("inner_loop", "compensator") == "ET"
+        first = graph.wait(120)
+        assert first == ("sim_bridge", 0), first
+    finally:
+        client.close()
+        graph.stop()
+
+    stamps, codes = diagnostics_by_stamp(graph.bag)
+    assert codes[0] == m.COMPENSATOR_CODES["PF"]
+    et = np.flatnonzero(codes == m.COMPENSATOR_CODES["ET"])
+    assert et.size, "the switch never showed in the diagnostics"
+    t_switch = stamps[et[0]]
+    assert np.all(codes[et[0]:] == m.COMPENSATOR_CODES["ET"])  # stays switched
+    print(f"switch asked between t = {t_before / 1e6:.0f} and {t_after / 1e6:.0f} ms, "
+          f"ET from t = {t_switch / 1e6:.0f} ms")
+    # The loop switches at the next tick after the request reached it.
+    assert t_before <= t_switch <= t_after + 3 * TICK_NS
+
+    tau = stamped(graph.bag, m.EFFORT_COMMAND, lambda msg: msg.effort)
+    ts = np.array(sorted(tau))
+    T = np.array([tau[t] for t in ts])
+    assert np.all(np.diff(ts) == TICK_NS), "lockstep run: every tick recorded"
+    jumps = np.abs(np.diff(T, axis=0)).max(axis=1)  # jumps[k]: ts[k] -> ts[k+1]
+    k0 = int(np.searchsorted(ts, t_switch))
+    before = jumps[max(0, k0 - 200):k0 - 1].max()
+    after = jumps[k0 - 1:k0 + 50].max()
+    print(f"largest per-tick torque change: {before:.3f} N m before, {after:.3f} N m after")
+    assert after <= max(1.5 * before, 1e-3) and after <= 1.0

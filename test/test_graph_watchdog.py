@@ -1,0 +1,61 @@
+"""(c) SIGKILL the inner loop: the bridge's watchdog trips (it says so), the plant keeps
+stepping on the safe hold; a restarted inner loop brings the commands back (recovered)."""
+
+from __future__ import annotations
+
+import signal
+
+from graph_helpers import fast_config, make_graph, module_domain, read_log, wait_for
+from rosgraph_msgs.msg import Clock
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.nodes.common import STREAM_QOS
+from kinova_torque_ctrl.param_client import ParamClient
+
+DOMAIN = module_domain(2)
+
+
+def test_killed_inner_loop_trips_watchdog_and_recovers(tmp_path):
+    # The default 10 ms watchdog; duration 0: the bridge runs until stopped.
+    graph = make_graph(tmp_path, DOMAIN, config=fast_config(tmp_path, None), duration=0.0)
+    graph.start()
+    client = ParamClient(domain_id=DOMAIN)
+    now = {"t": -1}
+
+    def on_clock(msg):
+        now["t"] = m.time_to_ns(msg.clock)
+
+    client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
+
+    def sim_time_beyond(t_ns):
+        def pred():
+            client.executor.spin_once(timeout_sec=0.05)
+            return now["t"] > t_ns
+        return pred
+
+    def log():
+        return read_log(graph, "sim_bridge")
+
+    try:
+        assert wait_for(sim_time_beyond(300e6), 120, step=0), log()
+        trips_before = log().count("watchdog tripped")
+        graph.signal("inner_loop", signal.SIGKILL)
+        assert wait_for(lambda: graph.procs["inner_loop"].poll() is not None, 10)
+        assert wait_for(lambda: log().count("watchdog tripped") > trips_before, 10), log()
+        # Still stepping, on the safe hold.
+        t_held = now["t"]
+        assert wait_for(sim_time_beyond(t_held + 20e6), 10, step=0), log()
+        assert graph.procs["sim_bridge"].poll() is None
+        recovered_before = log().count("watchdog recovered")
+        graph.start_node("inner_loop")
+        assert wait_for(lambda: log().count("watchdog recovered") > recovered_before, 60), log()
+        t_back = now["t"]
+        assert wait_for(sim_time_beyond(t_back + 100e6), 30, step=0), log()
+    finally:
+        client.close()
+        codes = graph.stop()
+    assert codes["sim_bridge"] in (0, -signal.SIGINT), codes
+    text = log()
+    print("\n".join(line for line in text.splitlines() if "watchdog" in line))
+    assert "applying the safe hold" in text
+    assert "watchdog trips" in text  # the summary at exit
