@@ -1,8 +1,10 @@
 """Tracking error from a recorded bag: the same RMSE whoever wrote the bag (headless or graph).
 
-The tracking window is read from the bag itself: `/task/phase` says when `track` started
-and ended; `/task/reference` and `/task/state` are paired by their header stamps (the
-task QP stamps both with the joint state it answered).
+The tracking window is read from the bag itself: `/task/phase` says at which stamp `track`
+started and ended; `/task/reference` and `/task/state` are paired by their header stamps
+(the task QP stamps both with the joint state it answered). Only stamps are compared, never
+receive times: a bag recorded by the graph's recorder has wall-clock log times, a headless
+one sim-time log times, and both give the same window.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ def analyse_bag(path: Path | str, whole_run: bool = False) -> BagAnalysis:
     """RMSE per axis (mm) of /task/state against /task/reference over the tracking phase."""
     path = Path(path)
     refs: dict[int, tuple[float, float, float]] = {}
+    ref_log: dict[int, int] = {}  # reference stamp -> its log time (to place diagnostics)
     states: dict[int, tuple[float, float, float]] = {}
     phases: list[tuple[int, str]] = []
     modes: list[tuple[int, str]] = []
@@ -51,10 +54,11 @@ def analyse_bag(path: Path | str, whole_run: bool = False) -> BagAnalysis:
                                     m.DIAGNOSTICS]):
         if rec.topic == m.TASK_REFERENCE:
             refs[_stamp(rec.message)] = _xyz(rec.message)
+            ref_log[_stamp(rec.message)] = rec.log_time_ns
         elif rec.topic == m.TASK_STATE:
             states[_stamp(rec.message)] = _xyz(rec.message)
         elif rec.topic == m.TASK_PHASE:
-            phases.append((rec.log_time_ns, rec.message.data))
+            phases.append((m.time_to_ns(rec.message.stamp), rec.message.frame_id))
         elif rec.message.data:
             modes.append((rec.log_time_ns, names.get(float(rec.message.data[0]), "?")))
     stamps = np.array(sorted(set(refs) & set(states)), dtype=np.int64)
@@ -74,7 +78,12 @@ def analyse_bag(path: Path | str, whole_run: bool = False) -> BagAnalysis:
     ref = np.array([refs[int(s)] for s in sel])
     pos = np.array([states[int(s)] for s in sel])
     rmse, worst = rmse_mm(ref, pos)
-    in_window = [c for t, c in modes if lo <= t < hi] or [c for _, c in modes] or ["?"]
+    if sel.size == 0:
+        raise BagError(f"{path}: no paired /task/reference and /task/state samples in the "
+                       f"tracking window [{lo / 1e9:.3f}, {hi / 1e9:.3f}) s")
+    log_lo, log_hi = ref_log[int(sel[0])], ref_log[int(sel[-1])]
+    in_window = ([c for t, c in modes if log_lo <= t <= log_hi] or [c for _, c in modes]
+                 or ["?"])
     uniq = list(dict.fromkeys(in_window))
     return BagAnalysis(
         bag=str(path), compensator="->".join(uniq), rmse_mm=rmse, max_error_mm=worst,

@@ -129,6 +129,9 @@ def _ros(name: str):
     return run
 
 
+ROS_COMMANDS = ("bringup", "switch", "param", "demo")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ktc", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -183,7 +186,12 @@ def main(argv: list[str] | None = None) -> int:
     from .model import ModelError
     from .sim.plant_config import PlantConfigError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ROS_COMMANDS:
+        # These parse their own options (argparse.REMAINDER would refuse a leading --flag).
+        args = argparse.Namespace(func=_ros(f"{argv[0]}_main"), rest=argv[1:])
+    else:
+        args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (ConfigError, ModelError, BagError, PlantConfigError, FileNotFoundError) as exc:

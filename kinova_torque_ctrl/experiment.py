@@ -136,7 +136,10 @@ class HeadlessRun:
         try:
             for k in range(n):
                 st = plant.state()
-                out = task.step(st.t, st.q, st.qd)
+                # Time as the graph sees it: the ns stamp a joint state carries (MuJoCo's
+                # summed time drifts by ulps, enough to move a phase boundary by a tick).
+                t = m.s_to_ns(st.t) * 1e-9
+                out = task.step(t, st.q, st.qd)
                 il = inner.step(st.q, st.qd, out.qdd_c, st.tau_applied, dt, dyn=out.dyn)
                 plant.step(il.tau)
                 ts[k] = st.t
@@ -148,13 +151,15 @@ class HeadlessRun:
                 if writer is not None:
                     if out.reference.phase != phase:
                         phase = out.reference.phase
-                        writer.write(m.TASK_PHASE, m.phase(phase), m.s_to_ns(st.t))
+                        writer.write(m.TASK_PHASE, m.phase(m.s_to_ns(st.t), phase),
+                                     m.s_to_ns(st.t))
                     self._record(writer, st, out, il)
                 if on_tick is not None:
                     on_tick(k, st, out, il)
         finally:
             if writer is not None:
-                writer.write(m.TASK_PHASE, m.phase("done"), m.s_to_ns(plant.time))
+                t_end = m.s_to_ns(plant.time)
+                writer.write(m.TASK_PHASE, m.phase(t_end, "done"), t_end)
                 writer.close()
         wall = time.perf_counter() - wall0
         window = tracking if tracking.any() else np.ones(n, dtype=bool)

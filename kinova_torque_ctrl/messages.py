@@ -14,7 +14,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from .model import JOINT_NAMES
@@ -39,7 +39,7 @@ TOPIC_TYPES: dict[str, str] = {
     EXTERNAL_TORQUES: "sensor_msgs/msg/JointState",
     DIAGNOSTICS: "std_msgs/msg/Float64MultiArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
-    TASK_PHASE: "std_msgs/msg/String",
+    TASK_PHASE: "std_msgs/msg/Header",
 }
 FRAME = "base_link"
 COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
@@ -102,9 +102,11 @@ def pose_stamped(t_ns: int, position) -> PoseStamped:
     return msg
 
 
-def phase(name: str) -> String:
-    """The reference phase (settle, approach, ramp, track, done), published on change."""
-    return String(data=name)
+def phase(t_ns: int, name: str) -> Header:
+    """The reference phase (settle, approach, ramp, track, done) in `frame_id`, stamped with
+    the joint state at which it began; published on change. A stamp, not the receive time,
+    marks the tracking window, so a bag recorded on wall time gives the headless window."""
+    return Header(stamp=ns_to_time(t_ns), frame_id=name)
 
 
 def clock(t_ns: int) -> Clock:

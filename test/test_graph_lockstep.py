@@ -66,6 +66,25 @@ def test_graph_rmse_matches_headless(runs, comp):
     assert f"{int(DURATION * 1000)} ticks" in summary
 
 
+@pytest.mark.parametrize("comp", ["PF", "ET"])
+def test_bag_analysis_agrees_between_graph_and_headless_bags(runs, comp, tmp_path):
+    """`ktc analyse` reads the tracking window from /task/phase stamps: the graph's bag (log
+    times on the wall clock) and the headless bag (log times = sim time) give one answer."""
+    from kinova_torque_ctrl.analysis import analyse_bag
+
+    graph = runs[comp]
+    setup = load_setup(graph.config, fast_overrides(comp))
+    head_bag = tmp_path / "headless.mcap"
+    HeadlessRun(setup).run(head_bag, duration=DURATION)
+    g, h = analyse_bag(graph.bag), analyse_bag(head_bag)
+    assert g.window_s[0] == pytest.approx(TRACK_START, abs=0.002)
+    assert g.window_s[0] == pytest.approx(h.window_s[0], abs=1e-9)
+    assert abs(g.samples - h.samples) <= 0.01 * h.samples
+    assert g.compensator == h.compensator == comp
+    for axis in "xyz":
+        assert g.rmse_mm[axis] == pytest.approx(h.rmse_mm[axis], rel=0.02, abs=0.01)
+
+
 @pytest.mark.parametrize("comp", ["ID", "PF", "ET"])
 def test_effort_command_finite_and_within_limits(runs, comp):
     graph = runs[comp]

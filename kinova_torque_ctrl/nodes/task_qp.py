@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 
 from .. import messages as m
@@ -40,7 +40,7 @@ class TaskQP(GraphNode):
                                              STREAM_QOS)
         self.ref_pub = self.create_publisher(PoseStamped, m.TASK_REFERENCE, STREAM_QOS)
         self.state_pub = self.create_publisher(PoseStamped, m.TASK_STATE, STREAM_QOS)
-        self.phase_pub = self.create_publisher(String, m.TASK_PHASE, LATCHED_QOS)
+        self.phase_pub = self.create_publisher(Header, m.TASK_PHASE, LATCHED_QOS)
         self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS)
 
     def on_state(self, msg: JointState) -> None:
@@ -66,7 +66,7 @@ class TaskQP(GraphNode):
         self.state_pub.publish(m.pose_stamped(t_ns, out.position))
         if out.reference.phase != self.phase:
             self.phase = out.reference.phase
-            self.phase_pub.publish(m.phase(self.phase))
+            self.phase_pub.publish(m.phase(t_ns, self.phase))
             self.get_logger().info(f"t = {t_ns * 1e-9:.3f} s: phase {self.phase}")
 
 
