@@ -1,5 +1,6 @@
 """The URDF and the Pinocchio model against Kinova's reference figures and against theory."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,9 @@ import pytest
 
 from kinova_torque_ctrl.model import JOINT_NAMES, ModelError, RobotModel
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference"
+# Kinova's reference figures live in shared/ beside the checkout (CI lays it there).
+REFERENCE = Path(os.environ.get("KTC_REFERENCE_DIR",
+                                Path(__file__).resolve().parents[2] / "shared" / "reference"))
 REF_URDF = REFERENCE / "kinova_gen3_7dof_vision.urdf"
 REF_LINKS = [
     "Shoulder_Link", "HalfArm1_Link", "HalfArm2_Link", "ForeArm_Link",
@@ -31,7 +34,9 @@ def random_states(model: RobotModel, n: int):
 
 def _ref_model():
     if not REF_URDF.is_file():
-        pytest.skip(f"reference URDF not found at {REF_URDF}")
+        if os.environ.get("CI"):  # CI must compare against Kinova's figures, not skip
+            pytest.fail(f"reference URDF not found at {REF_URDF}")
+        pytest.skip(f"reference URDF not found at {REF_URDF} (set KTC_REFERENCE_DIR)")
     return pin.buildModelFromUrdf(str(REF_URDF))
 
 

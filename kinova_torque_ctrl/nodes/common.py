@@ -211,7 +211,11 @@ def spin(make_node, argv: list[str] | None = None) -> int:
         for n in nodes:
             executor.add_node(n)
         try:
-            executor.spin()
+            # spin() would block in its wait forever if the shutdown's wake-up is missed
+            # (seen when another thread shuts the context down during the wait): a bounded
+            # wait re-checks rclpy.ok() every 0.1 s at no cost to the hot path.
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except Exception:  # a signal shut the context down under the executor's feet
