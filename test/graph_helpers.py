@@ -61,7 +61,8 @@ def fast_overrides(compensator: str | None = None) -> dict:
 
 
 def make_graph(tmp: Path, domain: int, **options) -> Graph:
-    options.setdefault("config", fast_config(tmp))
+    if "config" not in options:  # not setdefault: fast_config() would rewrite a given file
+        options["config"] = fast_config(tmp)
     options.setdefault("log_dir", tmp / "logs")
     options.setdefault("bag_dir", tmp / "bags")
     return Graph(GraphOptions(**options), env=ros_env(domain, tmp), log=print)
