@@ -38,7 +38,7 @@ def record(tmp_path, publisher, stop_signal):
     try:
         assert wait_for(lambda: publisher.get_subscription_count() > 0, 60), \
             read_log(graph, "recorder")
-        time.sleep(0.2)
+        time.sleep(1.0)  # discovery both ways: a best-effort sample sent earlier may be lost
         next_t = time.monotonic()
         for k in range(N):
             publisher.publish(m.joint_state(k * 1_000_000, [0.1] * 7, [0.0] * 7, [1.0] * 7))
@@ -70,4 +70,7 @@ def test_sigkill_leaves_a_recoverable_bag(tmp_path, publisher):
            for b in read_messages(graph.bag, topics=[m.JOINT_STATES])]
     print(f"recovered {len(got)} of {N} messages after SIGKILL")
     assert len(got) >= N // 2  # every complete 16 KiB chunk (~50 messages each)
-    assert got == [k * 1_000_000 for k in range(len(got))]
+    # In order and without a gap; the transport (best effort) may still have lost the very
+    # first samples, which is not the recorder's doing.
+    assert got[0] <= 5_000_000
+    assert got == [got[0] + k * 1_000_000 for k in range(len(got))]
