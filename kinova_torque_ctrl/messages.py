@@ -82,6 +82,25 @@ def joint_state(t_ns: int, q=None, qd=None, effort=None) -> JointState:
     return msg
 
 
+_ORDER = list(JOINT_NAMES)
+
+
+def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, effort) in joint_1..joint_7 order, whatever order the names came in (a
+    ros2_control broadcaster need not keep ours). A missing field or joint gives arrays of
+    another shape, which the callers refuse."""
+    q, qd, effort = np.asarray(msg.position), np.asarray(msg.velocity), np.asarray(msg.effort)
+    names = list(msg.name)
+    if names == _ORDER or not names:
+        return q, qd, effort
+    try:
+        idx = [names.index(n) for n in _ORDER]
+    except ValueError:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    n = len(names)
+    return tuple(a[idx] if a.shape == (n,) else a for a in (q, qd, effort))  # type: ignore
+
+
 def commanded_acceleration(t_ns: int, qdd) -> JointTrajectory:
     """One point whose accelerations are q̈c; the stamp is the answered joint state's."""
     msg = JointTrajectory()

@@ -230,3 +230,19 @@ def test_set_gains_refuses_and_changes_nothing(model):
     with pytest.raises(ConfigError, match="one of"):
         loop.switch("XY")
     assert loop.active == "PF"
+
+
+def test_joint_states_in_another_order_are_read_in_ours():
+    from kinova_torque_ctrl import messages as m
+
+    q = np.arange(7) * 0.1
+    msg = m.joint_state(0, q, q + 1, q + 2)
+    perm = [3, 0, 6, 1, 5, 2, 4]
+    msg.name = [msg.name[i] for i in perm]
+    msg.position = [q[i] for i in perm]
+    msg.velocity = [q[i] + 1 for i in perm]
+    msg.effort = [q[i] + 2 for i in perm]
+    a, b, c = m.joint_arrays(msg)
+    assert np.allclose(a, q) and np.allclose(b, q + 1) and np.allclose(c, q + 2)
+    msg.name = ["joint_1"] * 7  # not our joints: refused downstream (wrong shape)
+    assert m.joint_arrays(msg)[0].shape != (7,)

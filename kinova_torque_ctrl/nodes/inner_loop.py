@@ -126,7 +126,7 @@ class InnerLoopNode(GraphNode):
             self.get_logger().warning(f"joint state {age * 1e-6:.1f} ms old: not answered "
                                       f"({self.too_old} so far)", throttle_duration_sec=1.0)
             return
-        q, qd, tau_prev = np.asarray(st.position), np.asarray(st.velocity), np.asarray(st.effort)
+        q, qd, tau_prev = m.joint_arrays(st)
         if q.shape != (7,) or qd.shape != (7,):
             self.get_logger().error("joint state without 7 positions and velocities: ignored",
                                     throttle_duration_sec=1.0)

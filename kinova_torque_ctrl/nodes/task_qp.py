@@ -10,7 +10,6 @@ then holds safe. Parameters: `task.*`, `reference.*` and the `/**` section's `mo
 
 from __future__ import annotations
 
-import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -49,7 +48,7 @@ class TaskQP(GraphNode):
             if t_ns == self.last_stamp and self.last_msg is not None:
                 self.acc_pub.publish(self.last_msg)
             return
-        q, qd = np.asarray(msg.position), np.asarray(msg.velocity)
+        q, qd, _ = m.joint_arrays(msg)
         if q.shape != (7,) or qd.shape != (7,):
             self.get_logger().error(f"joint state with {q.shape} positions and {qd.shape} "
                                     "velocities: ignored", throttle_duration_sec=1.0)
