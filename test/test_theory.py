@@ -212,30 +212,95 @@ def test_pf_matches_velocity_error_dynamics_eq_12():
     assert np.max(np.abs(sdot - pred)) < 0.06 * np.abs(pred).max()
 
 
-@pytest.mark.parametrize("target", ["PF", "ET", "ID"])
-def test_switch_while_moving_is_bumpless(target):
-    """A switch mid-motion moves the torque no more than the motion itself does per tick."""
-    setup = load_setup(overrides={"inner_loop": {"compensator": "PF" if target != "PF" else
-                                                 "ET"}})
+def _moving_loop(first: str, blend: float, payload: float = 0.0):
+    """The default plant (friction, armature, payload), the circle protocol, one loop."""
+    over = {"inner_loop": {"compensator": first, "switch_blend_time": blend},
+            "sim_bridge": {"plant": {"payload": {"mass": payload}}}}
+    setup = load_setup(overrides=over)
     plant = MujocoPlant(PlantConfig.from_dict(setup.plant))
     model = RobotModel(armature=setup.model.model_armature)
     task = TaskController(setup.task, setup.reference, model, check=False)
     loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
     plant.reset()
     task.start(0.0, plant.state().q)
+    return plant, task, loop
+
+
+def _torque_steps(plant, task, loop, n, event_at, event):
     taus = []
-    switch_at = 2500  # during the approach move
-    for k in range(2600):
-        if k == switch_at:
-            loop.switch(target)
+    for k in range(n):
+        if k == event_at:
+            event(loop)
         st = plant.state()
         out = task.step(st.t, st.q, st.qd)
         il = loop.step(st.q, st.qd, out.qdd_c, st.tau_applied, DT, dyn=out.dyn)
         taus.append(il.tau)
         plant.step(il.tau)
-    taus = np.array(taus)
-    steps = np.abs(np.diff(taus, axis=0)).max(axis=1)
-    normal = np.percentile(steps[switch_at - 500:switch_at - 1], 99)
+    steps = np.abs(np.diff(np.array(taus), axis=0)).max(axis=1)
+    normal = np.percentile(steps[event_at - 500:event_at - 1], 99)
+    return steps[event_at - 1:event_at + 30].max(), normal
+
+
+@pytest.mark.parametrize(("first", "target", "blend"), [
+    ("ET", "PF", 0.02), ("PF", "ET", 0.02), ("PF", "ID", 0.02),
+    # without the cross-fade only PF's restart of q̇c keeps the switch into PF smooth
+    # (from ID, PF starts at s = 0 and its integral then ramps in at its own rate, K M⁻¹)
+    ("ET", "PF", 0.0),
+])
+def test_switch_while_moving_is_bumpless(first, target, blend):
+    """A switch mid-motion (the approach move, 1 kg payload so that the loops' feedbacks are
+    large, several N m) moves the torque per tick no more than the motion does, plus, when
+    the feedback itself must change (PF -> ID drops it to 0), its cross-fade over `blend`."""
+    plant, task, loop = _moving_loop(first, blend, payload=1.0)
+    before = {}
+
+    def switch(lp):
+        before["u_fb"] = lp.u_fb.copy()
+        lp.switch(target)
+
+    jump, normal = _torque_steps(plant, task, loop, 2600, 2500, switch)
     assert loop.active == target
-    assert steps[switch_at - 1:switch_at + 30].max() < max(5 * normal, 0.2), (
-        steps[switch_at - 1:switch_at + 30].max(), normal)
+    if first != "ID":
+        assert np.abs(before["u_fb"]).max() > 1.0  # a real feedback torque was running
+    fade = np.abs(before["u_fb"]).max() * DT / blend if (target == "ID" and blend) else 0.0
+    assert jump < 5 * normal + 1.1 * fade + 0.05, (jump, normal, fade)
+
+
+@pytest.mark.parametrize(("mode", "gains"), [
+    ("ET", {"et_lambda": 30.0}), ("PF", {"k_identity": 2.0}), ("PF", {"k_mass": 30.0})])
+def test_gain_change_while_moving_is_bumpless(mode, gains):
+    """A new Λ re-seeds the residual, a new K restarts PF's q̇c: no jump in the torque."""
+    plant, task, loop = _moving_loop(mode, 0.02, payload=1.0)
+    jump, normal = _torque_steps(plant, task, loop, 2600, 2500,
+                                 lambda lp: lp.set_gains(**gains))
+    assert jump < max(5 * normal, 0.2), (jump, normal)
+
+
+def test_asking_for_the_active_loop_cancels_a_pending_switch():
+    plant, task, loop = _moving_loop("PF", 0.02)
+    loop.switch("ET")
+    loop.switch("PF")
+    _torque_steps(plant, task, loop, 600, 550, lambda lp: None)
+    assert loop.active == "PF"
+
+
+def test_residual_stays_zero_in_free_motion_with_coriolis():
+    """Eq. 5 with u_d = 0 while the arm moves fast (q̇ ~ 1 rad/s, so Cᵀq̇ matters): the
+    residual must stay near zero. A wrong sign of Cᵀq̇ leaves it at about 1 N m."""
+    extras = {"armature": {"enabled": True, "values": ARMATURE}}
+    plant = MujocoPlant(PlantConfig.ideal(**extras))
+    model = RobotModel(armature=ARMATURE)
+    residual = MomentumResidual(15.0)
+    plant.reset(qd=np.array([1.0, -0.8, 1.0, 0.9, -1.0, 1.0, 1.0]))
+    worst = 0.0
+    coriolis = 0.0
+    for k in range(500):
+        st = plant.state()
+        d = model.dynamics(st.q, st.qd)
+        u_r = residual.update(d.M, d.C, d.g, st.qd, st.tau_applied, DT)
+        if k > 100:
+            worst = max(worst, np.abs(u_r).max())
+        coriolis = max(coriolis, np.abs(d.C.T @ st.qd).max())
+        plant.step(d.g)  # gravity compensation only: the arm coasts
+    assert coriolis > 0.5  # the Cᵀq̇ term is large here: the check has teeth
+    assert worst < 0.1, worst

@@ -3,9 +3,11 @@
 Every loop's state runs every tick, whichever is active: the momentum residual (so its
 estimate is ready when ET is switched in), and PF's q̇c (so s is always a diagnostic). A
 switch takes effect at the next tick and is bumpless: PF restarts q̇c so that its feedback
-equals the one applied until then, and the feedback term is cross-faded from the old loop to
-the new one over `switch_blend_time`. A non-finite input never yields a torque: the output
-is then the safe command g − D q̇ (or zero when even that is not finite).
+equals the one applied until then, and the feedback term is cross-faded from the one applied
+at the switch to the new loop's over `switch_blend_time` (a second switch during a fade
+starts from what is applied then). A gain change is bumpless too: PF restarts q̇c under the
+new K, the residual is re-seeded under the new Λ. A non-finite input never yields a torque:
+the output is then the safe command g − D q̇ (or zero when even that is not finite).
 """
 
 from __future__ import annotations
@@ -75,9 +77,11 @@ class InnerLoop:
         self.pf: PassivityFeedback = self.loops["PF"]  # type: ignore[assignment]
         self.active = config.compensator
         self._pending: str | None = None
-        self._previous: str | None = None  # the loop being faded out
+        self._fade_from = np.zeros(7)  # the feedback applied at the last switch, N m
         self._blend_left = 0.0
-        self.u_fb = np.zeros(7)
+        self._restart_pf = False  # K changed: restart PF's q̇c at the next tick
+        self.u_fb = np.zeros(7)  # the feedback applied on the last tick, N m
+        self.tau = np.zeros(7)  # the last command, N m
         self.ticks = 0
 
     # -- commands ------------------------------------------------------------------------------
@@ -90,8 +94,8 @@ class InnerLoop:
     def switch(self, name: str) -> None:
         """Ask for another loop; it takes over at the next tick."""
         name = self.check_compensator(name)
-        if name != self.active:
-            self._pending = name
+        # Asking for the active loop cancels a switch not yet taken.
+        self._pending = None if name == self.active else name
 
     def set_gains(self, k_mass: float | None = None, k_identity: float | None = None,
                   et_lambda: np.ndarray | float | None = None) -> None:
@@ -112,9 +116,11 @@ class InnerLoop:
             if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
                 raise ConfigError(f"et.lambda: every entry must be > 0, got {arr.tolist()}")
             lam = arr
-        self.pf.k_mass, self.pf.k_identity = a, b
+        if (a, b) != (self.pf.k_mass, self.pf.k_identity):
+            self.pf.k_mass, self.pf.k_identity = a, b
+            self._restart_pf = True
         if lam is not None:
-            self.residual.Lambda = np.diag(lam)
+            self.residual.set_gain(np.diag(lam))
 
     # -- the tick ------------------------------------------------------------------------------
     def step(self, q: np.ndarray, qd: np.ndarray, qdd_c: np.ndarray,
@@ -127,9 +133,12 @@ class InnerLoop:
             assert self.model is not None
             dyn = self.model.dynamics(q, qd)
         x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=qdd_c, dt=dt)
-        if not _finite(tau_applied_prev):
-            tau_applied_prev = np.zeros(7)
-        return self.compute(x, tau_applied_prev)
+        tau_prev = np.asarray(tau_applied_prev, dtype=float)
+        if tau_prev.shape != (7,) or not _finite(tau_prev):
+            # No report of the applied torque (a state without `effort`): the residual
+            # takes our own last command rather than zero, which it would read as −g.
+            tau_prev = self.tau
+        return self.compute(x, tau_prev)
 
     def compute(self, x: LoopInput, tau_applied_prev: np.ndarray) -> InnerLoopOutput:
         """The tick on given dynamics terms (the headless run and the tests drive this)."""
@@ -139,21 +148,24 @@ class InnerLoop:
             return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
                               x.M)
         if self._pending is not None:
-            self._previous, self.active = self.active, self._pending
-            self._pending = None
+            self.active, self._pending = self._pending, None
             self.loops[self.active].start(x, self.u_fb)
+            self._fade_from = self.u_fb.copy()
             self._blend_left = self.config.switch_blend_time
+            self._restart_pf = False
+        elif self._restart_pf:
+            self._restart_pf = False
+            if self.active == "PF":
+                self.pf.start(x, self.u_fb)
         # Every loop runs every tick (PF's integral gives s in any mode); the active one's
         # feedback is applied.
         fb = {name: loop.feedback(x) for name, loop in self.loops.items()}
         blend = 1.0
         u_fb = fb[self.active]
-        if self._previous is not None and self._blend_left > 0:
-            blend = 1.0 - self._blend_left / max(self.config.switch_blend_time, 1e-12)
-            u_fb = blend * u_fb + (1 - blend) * fb[self._previous]
+        if self._blend_left > 0:
+            blend = 1.0 - self._blend_left / self.config.switch_blend_time
+            u_fb = blend * u_fb + (1 - blend) * self._fade_from
             self._blend_left -= x.dt
-        else:
-            self._previous = None
         u_c = inverse_dynamics(x)
         tau = u_c + u_fb
         if not _finite(tau):
@@ -161,6 +173,7 @@ class InnerLoop:
         saturated = bool(np.any(np.abs(tau) > self.tau_max))
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         self.u_fb = u_fb
+        self.tau = tau
         s = self.pf.s
         Ks = self.pf.K @ s
         return InnerLoopOutput(
@@ -180,6 +193,7 @@ class InnerLoop:
         # Restart PF's integral afterwards: s accumulated through a fault means nothing.
         self.pf.qd_c = None
         self.u_fb = z.copy()
+        self.tau = tau
         return InnerLoopOutput(
             tau=tau, compensator=self.active, u_c=z, u_fb=z, u_r=self.residual.u_r.copy(),
             s=z, V=0.0, s_K_s=0.0, s_u_fb=0.0, saturated=False, fallback=True, reason=reason,

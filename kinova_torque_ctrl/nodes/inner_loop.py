@@ -47,6 +47,7 @@ class InnerLoopNode(GraphNode):
         self.acc: np.ndarray | None = None
         self.acc_ns = -1
         self.answered_ns = -1
+        self.prev_answered_ns = -1
         self.last_cmd: JointState | None = None
         self.too_old = 0
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
@@ -123,8 +124,11 @@ class InnerLoopNode(GraphNode):
         age = self.get_clock().now().nanoseconds - t_ns
         if age > self.max_age_ns:
             self.too_old += 1
+            hint = (" (the stamps look like sim time: run with -p use_sim_time:=true)"
+                    if age > 1_000_000 * 1_000_000_000 else "")
             self.get_logger().warning(f"joint state {age * 1e-6:.1f} ms old: not answered "
-                                      f"({self.too_old} so far)", throttle_duration_sec=1.0)
+                                      f"({self.too_old} so far){hint}",
+                                      throttle_duration_sec=1.0)
             return
         q, qd, tau_prev = m.joint_arrays(st)
         if q.shape != (7,) or qd.shape != (7,):
@@ -132,9 +136,10 @@ class InnerLoopNode(GraphNode):
                                     throttle_duration_sec=1.0)
             return
         if tau_prev.shape != (7,):
-            tau_prev = np.zeros(7)
+            self.get_logger().warning("joint state without the applied torque (effort): the "
+                                      "residual uses our last command", throttle_duration_sec=5.0)
         acc = self.acc if self.acc.shape == (7,) else np.full(7, np.nan)  # -> safe command
-        out = self.loop.step(q, qd, acc, tau_prev, self.dt)
+        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns))
         if out.fallback:
             self.get_logger().warning(f"safe command: {out.reason}", throttle_duration_sec=1.0)
         self.last_cmd = m.joint_state(t_ns, effort=out.tau)
@@ -143,6 +148,15 @@ class InnerLoopNode(GraphNode):
             self.array_pub.publish(m.float_array(out.tau))
         self.ext_pub.publish(m.joint_state(t_ns, effort=out.u_r))
         self.diag_pub.publish(m.diagnostics(out, bool(np.all(np.isfinite(acc)))))
+
+    def tick_dt(self, t_ns: int) -> float:
+        """The time since the last answered state (s): q̇c and the residual integrate over
+        what really went by when states were dropped or late (real time), within 1 to 20
+        nominal periods."""
+        prev, self.prev_answered_ns = self.prev_answered_ns, t_ns
+        if prev < 0:
+            return self.dt
+        return min(max((t_ns - prev) / 1e9, self.dt), 20 * self.dt)
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "

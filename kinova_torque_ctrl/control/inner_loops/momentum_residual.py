@@ -24,13 +24,22 @@ class MomentumResidual:
 
     def reset(self) -> None:
         self.p0: np.ndarray | None = None
+        self.p = np.zeros(7)  # the last momentum M q̇, N m s
         self.integral = np.zeros(7)
         self.u_r = np.zeros(7)  # N m
+
+    def set_gain(self, gain: np.ndarray) -> None:
+        """A new Λ (7, 7) while running, without a jump: the integral is re-seeded so that
+        u_r = Λ_new (p − p0 − I) still equals the current estimate (it then converges at
+        the new rate)."""
+        self.Lambda = np.asarray(gain, dtype=float).copy()
+        if self.p0 is not None:
+            self.integral = self.p - self.p0 - np.linalg.solve(self.Lambda, self.u_r)
 
     def update(self, M: np.ndarray, C: np.ndarray, g: np.ndarray, qd: np.ndarray,
                tau_applied_prev: np.ndarray, dt: float) -> np.ndarray:
         """u_r (7,) N m after this tick's measurement (eq. 6)."""
-        p = M @ qd
+        self.p = p = M @ qd
         if self.p0 is None:
             self.p0 = p.copy()
             return self.u_r
