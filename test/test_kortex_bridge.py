@@ -346,3 +346,37 @@ def test_units_of_the_feedback(model):
     np.testing.assert_allclose(raw.position, rad_to_deg360(true.q), atol=1e-9)
     assert np.all((raw.position >= 0) & (raw.position < 360))
     bridge.close()
+
+
+def test_close_during_a_shutdown_in_another_thread_waits_for_it(model):
+    """The node's exit (close) racing its cyclic thread's shutdown: the sessions are closed
+    only after every actuator is back in POSITION mode."""
+    import threading
+    import time
+
+    arm, bridge = make(model)
+    fb = bridge.start(0.0)
+    run_gravity(bridge, model, fb, 10)
+    slow_set_mode = arm.set_control_mode
+
+    def slow(actuator, mode):
+        time.sleep(0.02)  # a TCP round trip
+        slow_set_mode(actuator, mode)
+
+    arm.set_control_mode = slow
+    modes_at_close = {}
+    real_close = arm.close
+
+    def close():
+        modes_at_close["modes"] = list(arm.modes)
+        modes_at_close["servoing"] = arm.servoing
+        real_close()
+
+    arm.close = close
+    worker = threading.Thread(target=bridge.shutdown, args=("Ctrl-C",))
+    worker.start()
+    time.sleep(0.03)  # the worker is in the middle of the mode changes
+    bridge.close()
+    worker.join()
+    assert modes_at_close["modes"] == POSITION_ALL
+    assert modes_at_close["servoing"] == ServoingMode.SINGLE_LEVEL_SERVOING

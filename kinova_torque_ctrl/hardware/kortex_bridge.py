@@ -29,6 +29,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -206,6 +207,7 @@ class KortexBridge:
         self._low_level = False  # set before asking for LOW_LEVEL: the exit must undo it
         self._in_low_level = False  # the arm confirmed LOW_LEVEL: Refresh is allowed
         self._shut = False
+        self._shutdown_lock = threading.Lock()
         self._last: _Last | None = None
         self._now = math.nan
 
@@ -401,7 +403,13 @@ class KortexBridge:
 
     # -- the safe exit ---------------------------------------------------------------------
     def shutdown(self, reason: str = "normal stop") -> None:
-        """Position command, POSITION for every actuator, SINGLE_LEVEL_SERVOING. Idempotent."""
+        """Position command, POSITION for every actuator, SINGLE_LEVEL_SERVOING. Idempotent
+        and thread-safe: a second caller (the node's exit while its cyclic thread is
+        shutting down) waits until the sequence is complete, so `close()` never cuts it."""
+        with self._shutdown_lock:
+            self._shutdown(reason)
+
+    def _shutdown(self, reason: str) -> None:
         if self._shut:
             return
         self._shut = True

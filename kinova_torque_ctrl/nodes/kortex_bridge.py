@@ -180,7 +180,10 @@ class KortexBridgeNode(GraphNode):
                     self.overruns += 1
                     if delay < -5 * period:
                         next_t = time.monotonic()
-        except Exception as exc:  # step() already ran the bridge's shutdown()
+        except Exception as exc:
+            # step() shuts the bridge down on its own errors, not on a failed publish:
+            # shutdown() is idempotent, so leave torque mode here on every path.
+            self.bridge.shutdown(f"cyclic thread: {exc!r}")
             if rclpy.ok():  # (a publish racing a Ctrl-C is no error)
                 self.log.error(f"cyclic thread: {exc!r}")
                 self.exit_code = 1
