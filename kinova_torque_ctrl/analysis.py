@@ -77,10 +77,10 @@ def analyse_bag(path: Path | str, whole_run: bool = False) -> BagAnalysis:
     sel = stamps[(stamps >= lo) & (stamps < hi)]
     ref = np.array([refs[int(s)] for s in sel])
     pos = np.array([states[int(s)] for s in sel])
-    rmse, worst = rmse_mm(ref, pos)
     if sel.size == 0:
         raise BagError(f"{path}: no paired /task/reference and /task/state samples in the "
                        f"tracking window [{lo / 1e9:.3f}, {hi / 1e9:.3f}) s")
+    rmse, worst = rmse_mm(ref, pos)
     log_lo, log_hi = ref_log[int(sel[0])], ref_log[int(sel[-1])]
     in_window = ([c for t, c in modes if log_lo <= t <= log_hi] or [c for _, c in modes]
                  or ["?"])

@@ -8,6 +8,7 @@ same file through `node_params`, so there is one source for every gain. Every ch
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -115,6 +116,12 @@ class Fields:
     def fail(self, key: str, reason: str) -> None:
         raise ConfigError(f"{self.source}: {self.prefix}{key}: {reason}")
 
+    def known(self, *keys: str) -> None:
+        """Refuse a key that is not one of `keys`: a typo must not silently keep a default."""
+        unknown = sorted(set(self.d) - set(keys))
+        if unknown:
+            self.fail(unknown[0], f"unknown field (known here: {', '.join(sorted(keys))})")
+
     def number(self, key: str, default: float, *, positive: bool = False,
                nonneg: bool = False, lo: float | None = None, hi: float | None = None) -> float:
         v = self.d.get(key, default)
@@ -133,12 +140,15 @@ class Fields:
             self.fail(key, f"must be <= {hi}, got {v}")
         return v
 
-    def integer(self, key: str, default: int, *, nonneg: bool = True) -> int:
+    def integer(self, key: str, default: int, *, nonneg: bool = True,
+                lo: int | None = None) -> int:
         v = self.d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(key, f"expected an integer, got {v!r}")
         if nonneg and v < 0:
             self.fail(key, f"must be >= 0, got {v}")
+        if lo is not None and v < lo:
+            self.fail(key, f"must be >= {lo}, got {v}")
         return int(v)
 
     def vector(self, key: str, default: Any, n: int, *, positive: bool = False,
@@ -184,6 +194,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
         f = Fields(d, source, "model.")
+        f.known("rotor_inertia", "armature")
         return cls(
             rotor_inertia=f.boolean("rotor_inertia", True),
             armature=f.vector("armature", [0.4] * 4 + [0.22] * 3, 7, nonneg=True),
@@ -216,6 +227,7 @@ class TaskConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
         f = Fields(d, source, "task.")
+        f.known(*(x.name for x in dataclasses.fields(cls)))
         return cls(
             dp=f.number("dp", 60.0, positive=True),
             dd=f.number("dd", 15.5, positive=True),
@@ -249,6 +261,7 @@ class ReferenceConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
         f = Fields(d, source, "reference.")
+        f.known(*(x.name for x in dataclasses.fields(cls)))
         return cls(
             center=f.vector("center", [0.45, 0.0, 0.45], 3, broadcast=False),
             radius=f.number("radius", 0.25, positive=True),
@@ -256,8 +269,15 @@ class ReferenceConfig:
             settle_time=f.number("settle_time", 0.5, nonneg=True),
             approach_time=f.number("approach_time", 2.0, positive=True),
             ramp_time=f.number("ramp_time", 1.5, positive=True),
-            periods=f.integer("periods", 2),
+            periods=f.integer("periods", 2, lo=1),
         )
+
+
+# What the inner loop's section may hold: its own fields, the wildcard's, and ROS's own.
+COMMON_KEYS = ("use_sim_time", "rate_hz", "model")
+INNER_LOOP_KEYS = (*COMMON_KEYS, "compensator", "pf", "et", "switch_blend_time",
+                   "max_state_age", "fallback_damping", "publish_float64_array")
+TASK_QP_KEYS = (*COMMON_KEYS, "task", "reference")
 
 
 @dataclass(frozen=True)
@@ -275,7 +295,10 @@ class InnerLoopConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> InnerLoopConfig:
         f = Fields(d, source)
+        f.known(*INNER_LOOP_KEYS)
         pf = f.sub("pf")
+        pf.known("k_mass", "k_identity")
+        f.sub("et").known("lambda")
         k_mass = pf.number("k_mass", 15.0, nonneg=True)
         k_identity = pf.number("k_identity", 10.0, nonneg=True)
         if k_mass <= 0 and k_identity <= 0:
@@ -322,6 +345,7 @@ def load_setup(path: Path | str | None = None,
     il = sections.get("inner_loop", sections["/**"])
     br = sections.get("sim_bridge", sections["/**"])
     common = Fields(sections["/**"], src)
+    Fields(qp, src).known(*TASK_QP_KEYS)
     return SetupConfig(
         source=src,
         rate_hz=common.number("rate_hz", 1000.0, positive=True),

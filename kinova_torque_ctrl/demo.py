@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -53,6 +54,13 @@ def demo_main(argv: list[str] | None = None) -> int:
             t0 = time.monotonic()
             code = graph.run()
             wall = time.monotonic() - t0
+            summary = graph.log_path("sim_bridge").read_text(errors="replace")
+            held = re.search(r"(\d+) ticks \(\d+ commanded, (\d+) held\)", summary)
+            if held and int(held.group(2)) > 0:
+                # A held step is a watchdog trip: the run is no longer the deterministic one.
+                print(f"  warning: {held.group(2)} of {held.group(1)} steps were held by the "
+                      "bridge's watchdog (the machine was too busy for its timeout): this "
+                      "row is not the deterministic lockstep run")
             if code != 0 or graph.bag is None or not graph.bag.exists():
                 for log in sorted(Path(logs).glob("*.log")):
                     print(f"--- {log.name}\n{log.read_text()[-2000:]}")

@@ -192,6 +192,12 @@ def test_unreachable_circle_centre_is_refused(model):
         ({"task_qp": {"task": {"dp": 0.0}}}, "task.dp"),
         ({"task_qp": {"task": {"dd": -2.0}}}, "task.dd"),
         ({"task_qp": {"reference": {"radius": -0.1}}}, "reference.radius"),
+        ({"task_qp": {"reference": {"periods": 0}}}, "reference.periods"),
+        # typos are refused, not silently left at their defaults
+        ({"inner_loop": {"pf": {"k_mas": 30.0}}}, "pf.k_mas: unknown field"),
+        ({"inner_loop": {"compensater": "ET"}}, "compensater: unknown field"),
+        ({"task_qp": {"task": {"dpp": 1.0}}}, "task.dpp: unknown field"),
+        ({"task_qp": {"referense": {}}}, "referense: unknown field"),
     ],
 )
 def test_bad_values_are_refused_with_field_and_value(overrides, field):

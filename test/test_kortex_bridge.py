@@ -380,3 +380,11 @@ def test_close_during_a_shutdown_in_another_thread_waits_for_it(model):
     worker.join()
     assert modes_at_close["modes"] == POSITION_ALL
     assert modes_at_close["servoing"] == ServoingMode.SINGLE_LEVEL_SERVOING
+
+
+def test_bridge_default_limits_are_the_urdf_limits(model):
+    """The bridge's defaults must not drift from the model's (one set of Gen3 limits)."""
+    from kinova_torque_ctrl.hardware.kortex_bridge import GEN3_EFFORT, GEN3_VELOCITY
+
+    assert np.allclose(GEN3_EFFORT, model.limits.effort)
+    assert np.allclose(GEN3_VELOCITY, model.limits.velocity)

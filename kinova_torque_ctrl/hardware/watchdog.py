@@ -8,6 +8,7 @@ reported once so the bridge can log it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -20,8 +21,8 @@ class WatchdogEvent:
 
 class CommandWatchdog:
     def __init__(self, timeout: float) -> None:
-        if not timeout > 0:
-            raise ValueError(f"watchdog timeout must be > 0 s, got {timeout}")
+        if not (timeout > 0 and math.isfinite(timeout)):  # inf would never trip
+            raise ValueError(f"watchdog timeout must be finite and > 0 s, got {timeout}")
         self.timeout = timeout
         self.last_command: float | None = None
         self.tripped = True  # nothing commanded yet: hold until the first command

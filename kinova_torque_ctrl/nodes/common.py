@@ -39,6 +39,7 @@ from ..config import (
     unflatten,
 )
 from ..sim.plant_config import PlantConfig
+from ..sim.stepper import BridgeParams
 
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -131,16 +132,7 @@ def task_qp_defaults() -> dict[str, Any]:
 
 
 def sim_bridge_defaults() -> dict[str, Any]:
-    return {
-        **common_defaults(),
-        "stepping": "lockstep",
-        "watchdog_timeout": 0.010,
-        "hold_damping": InnerLoopConfig().fallback_damping,
-        "duration": 0.0,
-        "wait_for_subscribers": 0,
-        "start_delay": 0.0,
-        "plant": PlantConfig().to_dict(),
-    }
+    return {**common_defaults(), **asdict(BridgeParams()), "plant": PlantConfig().to_dict()}
 
 
 def _python(v: Any) -> Any:

@@ -26,11 +26,9 @@ import rclpy
 from sensor_msgs.msg import JointState
 
 from .. import messages as m
-from ..config import ModelConfig
+from ..config import InnerLoopConfig, ModelConfig
 from ..control.safety import SafeHold
 from ..hardware.kortex_bridge import (
-    GEN3_EFFORT,
-    GEN3_VELOCITY,
     BridgeConfig,
     JointFeedback,
     KortexBridge,
@@ -48,6 +46,7 @@ EFFORT_SOURCES = ("commanded", "measured")
 def kortex_bridge_defaults() -> dict:
     """Every parameter of the node, with the defaults of config/gen3_kortex.yaml."""
     c = ConnectionConfig()
+    b = BridgeConfig()
     return {
         **common_defaults(),
         "emulated": False,
@@ -58,13 +57,13 @@ def kortex_bridge_defaults() -> dict:
         "udp_port": c.udp_port,
         "session_inactivity_timeout_ms": c.session_inactivity_timeout_ms,
         "connection_inactivity_timeout_ms": c.connection_inactivity_timeout_ms,
-        "effort_limit": list(GEN3_EFFORT),
-        "velocity_limit": list(GEN3_VELOCITY),
-        "watchdog_timeout": 0.010,
-        "hold_damping": 5.0,
-        "reply_timeout": 0.003,
-        "max_missed_replies": 20,
-        "measured_torque_sign": 1.0,
+        "effort_limit": list(b.effort_limit),
+        "velocity_limit": list(b.velocity_limit),
+        "watchdog_timeout": b.watchdog_timeout,
+        "hold_damping": InnerLoopConfig.fallback_damping,  # the safe command's
+        "reply_timeout": b.reply_timeout,
+        "max_missed_replies": b.max_missed_replies,
+        "measured_torque_sign": b.measured_torque_sign,
         "effort_source": "commanded",
         "duration": 0.0,
         "plant": PlantConfig().to_dict(),

@@ -25,7 +25,7 @@ from ..control.safety import SafeHold
 from ..model import RobotModel
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
-from ..sim.stepper import Stepper
+from ..sim.stepper import BridgeParams, Stepper
 from .common import (
     STREAM_QOS,
     GraphNode,
@@ -44,12 +44,12 @@ class SimBridge(GraphNode):
         p = declare_params(self, sim_bridge_defaults())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
-        self.stepper = Stepper(plant, SafeHold(model, p["hold_damping"]),
-                               float(p["watchdog_timeout"]), str(p["stepping"]),
-                               float(p["duration"]), log=self.get_logger().warning)
+        bp = BridgeParams.from_dict(p, SOURCE)
+        self.stepper = Stepper(plant, SafeHold(model, bp.hold_damping), bp.watchdog_timeout,
+                               bp.stepping, bp.duration, log=self.get_logger().warning)
         self.lockstep = self.stepper.mode == "lockstep"
-        self.wait_for_subscribers = int(p["wait_for_subscribers"])
-        self.start_delay = float(p["start_delay"])
+        self.wait_for_subscribers = bp.wait_for_subscribers
+        self.start_delay = bp.start_delay
         self.ready_at: float | None = None
         self.exit_code = 0
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)

@@ -21,18 +21,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..config import HOME_Q  # one home pose for the plant and the posture task
+
 NV = 7
 
 #: Kinova's (and MuJoCo Menagerie's) "home" pose, rad.
-HOME_Q: tuple[float, ...] = (
-    0.0,
-    0.26179939,
-    3.14159265,
-    -2.26892803,
-    0.0,
-    0.95993109,
-    1.57079633,
-)
 DEFAULT_COULOMB: tuple[float, ...] = (3.0,) * 4 + (1.25,) * 3  # N m
 DEFAULT_VISCOUS: tuple[float, ...] = (2.416,) * 4 + (1.1,) * 3  # N m s/rad
 DEFAULT_ARMATURE: tuple[float, ...] = (0.40,) * 4 + (0.22,) * 3  # kg m², Ir * 100²

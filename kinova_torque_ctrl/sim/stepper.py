@@ -20,16 +20,42 @@ tick; the plant steps through them too, so sim time keeps up with wall time.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from ..config import Fields, InnerLoopConfig
 from ..control.safety import SafeHold
 from ..hardware.watchdog import CommandWatchdog, WatchdogEvent
 from .plant import MujocoPlant, PlantState
 
 STEPPINGS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class BridgeParams:
+    """The sim bridge's own parameters (the `sim_bridge` section), validated."""
+
+    stepping: str = "lockstep"
+    watchdog_timeout: float = 0.010  # s without an answering command -> safe hold
+    hold_damping: float = InnerLoopConfig.fallback_damping  # N m s/rad, the safe command's
+    duration: float = 0.0  # s of sim time, 0: until stopped
+    wait_for_subscribers: int = 0  # /joint_states subscribers before the first state
+    start_delay: float = 0.0  # s (wall) after that
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> BridgeParams:
+        f = Fields(d, source)
+        return cls(
+            stepping=f.choice("stepping", "lockstep", STEPPINGS),
+            watchdog_timeout=f.number("watchdog_timeout", 0.010, positive=True),
+            hold_damping=f.number("hold_damping", cls.hold_damping, nonneg=True),
+            duration=f.number("duration", 0.0, nonneg=True),
+            wait_for_subscribers=f.integer("wait_for_subscribers", 0),
+            start_delay=f.number("start_delay", 0.0, nonneg=True),
+        )
 
 
 def stamp_ns(t: float) -> int:
