@@ -22,6 +22,9 @@ from .paths import config_file
 
 COMPENSATORS = ("ID", "PF", "ET")
 HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
+# Reflected rotor inertia Ir · 100² (kg m²) of the Gen3's drives (reference/README.md): the
+# plant's armature and what the controller's model knows, one figure for both.
+ROTOR_INERTIA = (0.40,) * 4 + (0.22,) * 3
 
 
 class ConfigError(ValueError):
@@ -189,7 +192,7 @@ class ModelConfig:
     """What the controller's model knows: the reflected rotor inertia, or not."""
 
     rotor_inertia: bool = True
-    armature: np.ndarray = field(default_factory=lambda: np.array([0.4] * 4 + [0.22] * 3))
+    armature: np.ndarray = field(default_factory=lambda: np.array(ROTOR_INERTIA))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
@@ -197,7 +200,7 @@ class ModelConfig:
         f.known("rotor_inertia", "armature")
         return cls(
             rotor_inertia=f.boolean("rotor_inertia", True),
-            armature=f.vector("armature", [0.4] * 4 + [0.22] * 3, 7, nonneg=True),
+            armature=f.vector("armature", ROTOR_INERTIA, 7, nonneg=True),
         )
 
     @property

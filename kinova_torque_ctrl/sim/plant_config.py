@@ -21,14 +21,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import HOME_Q  # one home pose for the plant and the posture task
+from ..config import HOME_Q, ROTOR_INERTIA  # one figure each for plant and controller
 
 NV = 7
 
 #: Kinova's (and MuJoCo Menagerie's) "home" pose, rad.
 DEFAULT_COULOMB: tuple[float, ...] = (3.0,) * 4 + (1.25,) * 3  # N m
 DEFAULT_VISCOUS: tuple[float, ...] = (2.416,) * 4 + (1.1,) * 3  # N m s/rad
-DEFAULT_ARMATURE: tuple[float, ...] = (0.40,) * 4 + (0.22,) * 3  # kg m², Ir * 100²
+DEFAULT_ARMATURE: tuple[float, ...] = ROTOR_INERTIA  # kg m², Ir * 100²
 ZEROS7: tuple[float, ...] = (0.0,) * NV
 
 #: Integrators accepted. RK4 is left out: the plant splits each step (mj_step1/mj_step2) to
