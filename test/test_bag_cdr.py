@@ -6,10 +6,7 @@ check that (1) the trimmed bytes are exactly as long as rosbags' own CDR of the 
 (2) rosbags' strict decoder accepts them, (3) rclpy decodes them to the original message.
 """
 
-import os
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "41")
 
 import random
 import struct

@@ -1,10 +1,6 @@
 """Crash safety: a recorder killed with SIGKILL leaves a bag whose complete chunks read back."""
 
 import os
-
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "41")
-
 import signal
 import subprocess
 import sys

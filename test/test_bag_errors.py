@@ -1,9 +1,6 @@
 """Malformed inputs give a BagError that names the file and the problem."""
 
-import os
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "41")
 
 import random
 

@@ -5,10 +5,7 @@ and the QoS metadata on its own, (c) our reader decodes through rclpy. All three
 the very messages we wrote.
 """
 
-import os
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "41")
 
 import json
 import math

@@ -1,10 +1,6 @@
 """BagWriter behaviour, QoS YAML and schema text details."""
 
 import os
-
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "41")
-
 import subprocess
 import sys
 from pathlib import Path
