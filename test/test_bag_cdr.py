@@ -6,8 +6,6 @@ check that (1) the trimmed bytes are exactly as long as rosbags' own CDR of the 
 (2) rosbags' strict decoder accepts them, (3) rclpy decodes them to the original message.
 """
 
-
-
 import random
 import struct
 

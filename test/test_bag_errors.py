@@ -1,7 +1,5 @@
 """Malformed inputs give a BagError that names the file and the problem."""
 
-
-
 import random
 
 import pytest

@@ -5,8 +5,6 @@ and the QoS metadata on its own, (c) our reader decodes through rclpy. All three
 the very messages we wrote.
 """
 
-
-
 import json
 import math
 import sys
