@@ -197,10 +197,11 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
         f = Fields(d, source, "model.")
+        dflt = cls()
         f.known("rotor_inertia", "armature")
         return cls(
-            rotor_inertia=f.boolean("rotor_inertia", True),
-            armature=f.vector("armature", ROTOR_INERTIA, 7, nonneg=True),
+            rotor_inertia=f.boolean("rotor_inertia", dflt.rotor_inertia),
+            armature=f.vector("armature", dflt.armature, 7, nonneg=True),
         )
 
     @property
@@ -230,22 +231,22 @@ class TaskConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
         f = Fields(d, source, "task.")
+        dflt = cls()
         f.known(*(x.name for x in dataclasses.fields(cls)))
         return cls(
-            dp=f.number("dp", 60.0, positive=True),
-            dd=f.number("dd", 15.5, positive=True),
-            posture_weight=f.number("posture_weight", 1e-4, positive=True),
-            posture_kp=f.number("posture_kp", 10.0, nonneg=True),
-            posture_kd=f.number("posture_kd", 6.3, nonneg=True),
-            home_q=f.vector("home_q", HOME_Q, 7, broadcast=False),
-            orientation_weight=f.number("orientation_weight", 0.0, nonneg=True),
-            orientation_kp=f.number("orientation_kp", 60.0, positive=True),
-            orientation_kd=f.number("orientation_kd", 15.5, positive=True),
-            acceleration_limit=f.vector(
-                "acceleration_limit", [20.0] * 4 + [30.0] * 3, 7, positive=True
-            ),
-            velocity_horizon=f.number("velocity_horizon", 0.05, positive=True),
-            torque_margin=f.number("torque_margin", 0.95, positive=True, hi=1.0),
+            dp=f.number("dp", dflt.dp, positive=True),
+            dd=f.number("dd", dflt.dd, positive=True),
+            posture_weight=f.number("posture_weight", dflt.posture_weight, positive=True),
+            posture_kp=f.number("posture_kp", dflt.posture_kp, nonneg=True),
+            posture_kd=f.number("posture_kd", dflt.posture_kd, nonneg=True),
+            home_q=f.vector("home_q", dflt.home_q, 7, broadcast=False),
+            orientation_weight=f.number("orientation_weight", dflt.orientation_weight, nonneg=True),
+            orientation_kp=f.number("orientation_kp", dflt.orientation_kp, positive=True),
+            orientation_kd=f.number("orientation_kd", dflt.orientation_kd, positive=True),
+            acceleration_limit=f.vector("acceleration_limit", dflt.acceleration_limit, 7,
+                                        positive=True),
+            velocity_horizon=f.number("velocity_horizon", dflt.velocity_horizon, positive=True),
+            torque_margin=f.number("torque_margin", dflt.torque_margin, positive=True, hi=1.0),
         )
 
 
@@ -264,15 +265,16 @@ class ReferenceConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
         f = Fields(d, source, "reference.")
+        dflt = cls()
         f.known(*(x.name for x in dataclasses.fields(cls)))
         return cls(
-            center=f.vector("center", [0.45, 0.0, 0.45], 3, broadcast=False),
-            radius=f.number("radius", 0.25, positive=True),
-            omega=f.number("omega", 2.0, positive=True),
-            settle_time=f.number("settle_time", 0.5, nonneg=True),
-            approach_time=f.number("approach_time", 2.0, positive=True),
-            ramp_time=f.number("ramp_time", 1.5, positive=True),
-            periods=f.integer("periods", 2, lo=1),
+            center=f.vector("center", dflt.center, 3, broadcast=False),
+            radius=f.number("radius", dflt.radius, positive=True),
+            omega=f.number("omega", dflt.omega, positive=True),
+            settle_time=f.number("settle_time", dflt.settle_time, nonneg=True),
+            approach_time=f.number("approach_time", dflt.approach_time, positive=True),
+            ramp_time=f.number("ramp_time", dflt.ramp_time, positive=True),
+            periods=f.integer("periods", dflt.periods, lo=1),
         )
 
 
@@ -298,23 +300,24 @@ class InnerLoopConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> InnerLoopConfig:
         f = Fields(d, source)
+        dflt = cls()
         f.known(*INNER_LOOP_KEYS)
         pf = f.sub("pf")
         pf.known("k_mass", "k_identity")
         f.sub("et").known("lambda")
-        k_mass = pf.number("k_mass", 15.0, nonneg=True)
-        k_identity = pf.number("k_identity", 10.0, nonneg=True)
+        k_mass = pf.number("k_mass", dflt.k_mass, nonneg=True)
+        k_identity = pf.number("k_identity", dflt.k_identity, nonneg=True)
         if k_mass <= 0 and k_identity <= 0:
             pf.fail("k_mass", "K = k_mass M + k_identity I must be positive definite: "
                     f"got k_mass={k_mass}, k_identity={k_identity}")
         return cls(
-            compensator=f.choice("compensator", "PF", COMPENSATORS),
+            compensator=f.choice("compensator", dflt.compensator, COMPENSATORS),
             k_mass=k_mass,
             k_identity=k_identity,
-            et_lambda=f.sub("et").vector("lambda", 15.0, 7, positive=True),
-            switch_blend_time=f.number("switch_blend_time", 0.02, nonneg=True),
-            max_state_age=f.number("max_state_age", 0.005, positive=True),
-            fallback_damping=f.number("fallback_damping", 5.0, nonneg=True),
+            et_lambda=f.sub("et").vector("lambda", dflt.et_lambda, 7, positive=True),
+            switch_blend_time=f.number("switch_blend_time", dflt.switch_blend_time, nonneg=True),
+            max_state_age=f.number("max_state_age", dflt.max_state_age, positive=True),
+            fallback_damping=f.number("fallback_damping", dflt.fallback_damping, nonneg=True),
         )
 
 
