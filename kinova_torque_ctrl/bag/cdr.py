@@ -42,6 +42,7 @@ class _UnmeasurableError(Exception):
 
 # Plan opcodes: how to measure one field.
 _PRIM, _STR, _STRUCT, _PRIM_SEQ, _STR_SEQ, _STRUCT_SEQ = range(6)
+_SEQUENCE_OF = {_PRIM: _PRIM_SEQ, _STR: _STR_SEQ, _STRUCT: _STRUCT_SEQ}
 _PLANS: dict[type, list[tuple[str, int, int, bool]]] = {}
 
 
@@ -58,30 +59,26 @@ def _plan(cls: type) -> list[tuple[str, int, int, bool]]:
             raise _UnmeasurableError(t.typename)
         return size
 
+    def kind(t: Any) -> tuple[int, int]:
+        """(scalar opcode, primitive size) of a field's (or a sequence element's) type."""
+        if isinstance(t, d.BasicType):
+            return _PRIM, size_of(t)
+        if isinstance(t, d.AbstractWString):
+            raise _UnmeasurableError("wstring")
+        if isinstance(t, d.AbstractString):
+            return _STR, 0
+        return _STRUCT, 0
+
     plan = []
     fields = cls.get_fields_and_field_types()  # type: ignore[attr-defined]
     slots = cls.SLOT_TYPES  # type: ignore[attr-defined]
     for name, t in zip(fields, slots, strict=True):
-        prefix = False
         if isinstance(t, d.AbstractNestedType):
-            prefix = isinstance(t, d.AbstractSequence)
-            vt = t.value_type
-            if isinstance(vt, d.BasicType):
-                plan.append((name, _PRIM_SEQ, size_of(vt), prefix))
-            elif isinstance(vt, d.AbstractWString):
-                raise _UnmeasurableError("wstring")
-            elif isinstance(vt, d.AbstractString):
-                plan.append((name, _STR_SEQ, 0, prefix))
-            else:
-                plan.append((name, _STRUCT_SEQ, 0, prefix))
-        elif isinstance(t, d.BasicType):
-            plan.append((name, _PRIM, size_of(t), prefix))
-        elif isinstance(t, d.AbstractWString):
-            raise _UnmeasurableError("wstring")
-        elif isinstance(t, d.AbstractString):
-            plan.append((name, _STR, 0, prefix))
+            op, size = kind(t.value_type)
+            plan.append((name, _SEQUENCE_OF[op], size, isinstance(t, d.AbstractSequence)))
         else:
-            plan.append((name, _STRUCT, 0, prefix))
+            op, size = kind(t)
+            plan.append((name, op, size, False))
     _PLANS[cls] = plan
     return plan
 
