@@ -3,6 +3,11 @@
 Each run of config/study.yaml starts the graph (sim bridge, task QP, inner loop, recorder)
 as separate processes in lockstep, records it to bags/, and the table is then read back
 from the bags alone (`analysis.analyse_bag`), beside Tables I and II.
+
+The bridge's watchdog runs on wall time; at its 10 ms default one slow tick of a busy machine
+holds the arm for a step and the run is no longer the deterministic one. For this
+reproduction it is set to DEMO_WATCHDOG (a simulation, nothing to protect) and any held step
+is still reported.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from .analysis import analyse_bag
 from .bringup import Graph, GraphOptions
 from .config import load_setup
 from .study import format_table, load_study
+
+DEMO_WATCHDOG = 0.5  # s of wall time without an answer before the bridge holds the arm
 
 
 def demo_main(argv: list[str] | None = None) -> int:
@@ -47,7 +54,9 @@ def demo_main(argv: list[str] | None = None) -> int:
             graph = Graph(GraphOptions(
                 config=a.config, compensator=run.compensator, payload=run.payload_kg,
                 duration=duration, stepping="lockstep", record=True, bag_dir=a.bag_dir,
-                bag_name=run.name, params={"inner_loop": inner, "task_qp": qp},
+                bag_name=run.name,
+                params={"inner_loop": inner, "task_qp": qp,
+                        "sim_bridge": {"watchdog_timeout": DEMO_WATCHDOG}},
                 log_dir=Path(logs)), log=lambda s: None)
             print(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
                   "lockstep ...", flush=True)
