@@ -13,13 +13,14 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
 
 from .paths import config_file
 
+T = TypeVar("T")
 COMPENSATORS = ("ID", "PF", "ET")
 HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
 # Reflected rotor inertia Ir · 100² (kg m²) of the Gen3's drives (reference/README.md): the
@@ -110,6 +111,15 @@ class Fields:
         self.source = source
         self.prefix = prefix
 
+    @classmethod
+    def for_dataclass(cls, dc: type[T], d: Mapping[str, Any], source: str,
+                      prefix: str = "") -> tuple[Fields, T]:
+        """A reader for a section that holds exactly the dataclass `dc`'s fields (any other
+        key is refused), and `dc()` whose values are the defaults."""
+        f = cls(d, source, prefix)
+        f.known(*(x.name for x in dataclasses.fields(dc)))  # type: ignore[arg-type]
+        return f, dc()
+
     def sub(self, key: str) -> Fields:
         v = self.d.get(key, {})
         if not isinstance(v, Mapping):
@@ -196,9 +206,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
-        f = Fields(d, source, "model.")
-        dflt = cls()
-        f.known("rotor_inertia", "armature")
+        f, dflt = Fields.for_dataclass(cls, d, source, "model.")
         return cls(
             rotor_inertia=f.boolean("rotor_inertia", dflt.rotor_inertia),
             armature=f.vector("armature", dflt.armature, 7, nonneg=True),
@@ -230,9 +238,7 @@ class TaskConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
-        f = Fields(d, source, "task.")
-        dflt = cls()
-        f.known(*(x.name for x in dataclasses.fields(cls)))
+        f, dflt = Fields.for_dataclass(cls, d, source, "task.")
         return cls(
             dp=f.number("dp", dflt.dp, positive=True),
             dd=f.number("dd", dflt.dd, positive=True),
@@ -264,9 +270,7 @@ class ReferenceConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
-        f = Fields(d, source, "reference.")
-        dflt = cls()
-        f.known(*(x.name for x in dataclasses.fields(cls)))
+        f, dflt = Fields.for_dataclass(cls, d, source, "reference.")
         return cls(
             center=f.vector("center", dflt.center, 3, broadcast=False),
             radius=f.number("radius", dflt.radius, positive=True),
