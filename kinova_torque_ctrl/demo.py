@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .analysis import analyse_bag
+from .bag import bag_info
 from .bringup import Graph, GraphOptions
 from .config import load_setup
 from .study import format_table, load_study
@@ -50,6 +51,7 @@ def demo_main(argv: list[str] | None = None) -> int:
         ref = setup.reference
         duration = (ref.settle_time + ref.approach_time + ref.ramp_time
                     + ref.periods * 2 * math.pi / ref.omega + 0.05)
+        said: list[str] = []  # what the graph says about its processes: shown on a failure
         with tempfile.TemporaryDirectory(prefix="ktc_demo_") as logs:
             graph = Graph(GraphOptions(
                 config=a.config, compensator=run.compensator, payload=run.payload_kg,
@@ -57,7 +59,7 @@ def demo_main(argv: list[str] | None = None) -> int:
                 bag_name=run.name,
                 params={"inner_loop": inner, "task_qp": qp,
                         "sim_bridge": {"watchdog_timeout": DEMO_WATCHDOG}},
-                log_dir=Path(logs)), log=lambda s: None)
+                log_dir=Path(logs)), log=said.append)
             print(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
                   "lockstep ...", flush=True)
             t0 = time.monotonic()
@@ -70,11 +72,21 @@ def demo_main(argv: list[str] | None = None) -> int:
                 print(f"  warning: {held.group(2)} of {held.group(1)} steps were held by the "
                       "bridge's watchdog (the machine was too busy for its timeout): this "
                       "row is not the deterministic lockstep run")
-            if code != 0 or graph.bag is None or not graph.bag.exists():
+            finished = (graph.procs["sim_bridge"].returncode == 0 and "reached" in summary
+                        and graph.bag is not None and graph.bag.exists()
+                        and bag_info(graph.bag).complete)
+            if finished and code != 0:
+                # The run and its bag are whole; a node was slow to exit afterwards (rclpy's
+                # teardown can hang): say so, and keep the row.
+                trouble = [x for x in said if not x.startswith(("bag:", "sim_bridge stopped"))]
+                print("  warning: " + ("; ".join(trouble) or f"the graph exited {code}"))
+            if not finished:
                 for log in sorted(Path(logs).glob("*.log")):
                     print(f"--- {log.name}\n{log.read_text()[-2000:]}")
+                print("\n".join(said))
                 print(f"ktc demo: the graph of {run.name} failed (exit {code})")
                 return 1
+        assert graph.bag is not None  # `finished` checked it
         res = analyse_bag(graph.bag)
         sim_total += duration
         print(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
