@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 
 from .config import ConfigError, deep_merge, default_config_path, load_setup
+from .nodes import EXECUTORS
 from .paths import bags_dir
 from .sim.plant_config import PlantConfig
 
@@ -73,7 +74,9 @@ class GraphOptions:
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         over: dict[str, dict[str, Any]] = {n: {"use_sim_time": True} for n in NODES}
+        # One stepping for the graph: the bridge steps so, the inner loop pairs so.
         over["sim_bridge"]["stepping"] = self.stepping
+        over["inner_loop"]["stepping"] = self.stepping
         if self.compensator is not None:
             over["inner_loop"]["compensator"] = self.compensator
         if self.payload is not None:
@@ -239,7 +242,8 @@ def bringup_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", action="store_true", help="record to bags/")
     p.add_argument("--bag-dir", type=Path)
     p.add_argument("--name", help="bag name prefix")
-    p.add_argument("--executor", choices=("single", "multi", "events"))
+    p.add_argument("--executor", choices=EXECUTORS,
+                   help=f"spin path of every node (default {EXECUTORS[0]})")
     p.add_argument("--composed", action="store_true",
                    help="all nodes in one process, on one executor")
     p.add_argument("--log-dir", type=Path, help="each node's output to LOG_DIR/<node>.log")

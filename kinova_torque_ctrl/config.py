@@ -282,10 +282,68 @@ class ReferenceConfig:
         )
 
 
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """How a 1 kHz node's process is scheduled (`rt_priority`, `cpu_affinity`, `defer_gc`:
+    parameters of every node, README "Real-time priority on a robot PC").
+
+    rt_priority: SCHED_FIFO priority 1..99 of the node's threads, 0 for the normal
+    scheduler; cpu_affinity: the CPUs they may run on, a Linux CPU list ("2", "2,3", "1-3"),
+    "" for any; defer_gc: the garbage collector frozen after start-up and run only between
+    ticks, never inside one.
+    """
+
+    rt_priority: int = 0
+    cpu_affinity: str = ""
+    defer_gc: bool = True
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> RealtimeConfig:
+        f = Fields(d, source)
+        dflt = cls()
+        prio = f.integer("rt_priority", dflt.rt_priority)
+        if prio > 99:
+            f.fail("rt_priority", f"SCHED_FIFO priorities are 1..99 (0: off), got {prio}")
+        cpus = d.get("cpu_affinity", dflt.cpu_affinity)
+        if not isinstance(cpus, str):
+            f.fail("cpu_affinity", f"expected a CPU list such as \"1\" or \"2-3\", got {cpus!r}")
+        try:
+            parse_cpu_list(cpus)
+        except ValueError as exc:
+            f.fail("cpu_affinity", str(exc))
+        return cls(rt_priority=prio, cpu_affinity=cpus.strip(),
+                   defer_gc=f.boolean("defer_gc", dflt.defer_gc))
+
+    @property
+    def cpus(self) -> set[int]:
+        return parse_cpu_list(self.cpu_affinity)
+
+
+def parse_cpu_list(text: str) -> set[int]:
+    """A Linux CPU list ("0", "1,3", "2-3", "0-1,4") as a set; "" is the empty set."""
+    out: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        if not (lo.isdigit() and (not sep or hi.isdigit())):
+            raise ValueError(f"not a CPU list: {text!r} (expected e.g. \"1\", \"0,2\", \"2-3\")")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"not a CPU list: {text!r} ({part}: the range runs backwards)")
+        out.update(range(a, b + 1))
+    return out
+
+
+REALTIME_KEYS = tuple(f.name for f in dataclasses.fields(RealtimeConfig))
 # What the inner loop's section may hold: its own fields, the wildcard's, and ROS's own.
-COMMON_KEYS = ("use_sim_time", "rate_hz", "model")
+COMMON_KEYS = ("use_sim_time", "rate_hz", "model", "stepping", *REALTIME_KEYS)
 INNER_LOOP_KEYS = (*COMMON_KEYS, "compensator", "pf", "et", "switch_blend_time",
-                   "max_state_age", "fallback_damping", "publish_float64_array")
+                   "max_state_age", "max_acceleration_age", "fallback_damping",
+                   "publish_float64_array")
+#: lockstep: the bridge waits for the command answering each state (deterministic); realtime:
+#: a 1 kHz wall clock, and the inner loop answers each state at once with the latest q̈c.
+STEPPINGS = ("lockstep", "realtime")
 TASK_QP_KEYS = (*COMMON_KEYS, "task", "reference")
 
 
@@ -298,7 +356,8 @@ class InnerLoopConfig:
     k_identity: float = 10.0
     et_lambda: np.ndarray = field(default_factory=lambda: np.full(7, 15.0))
     switch_blend_time: float = 0.02
-    max_state_age: float = 0.005
+    max_state_age: float = 0.005  # s: an older joint state is not answered
+    max_acceleration_age: float = 0.005  # s: real time, an older q̈c gives the safe command
     fallback_damping: float = 5.0
 
     @classmethod
@@ -320,7 +379,10 @@ class InnerLoopConfig:
             k_identity=k_identity,
             et_lambda=f.sub("et").vector("lambda", dflt.et_lambda, 7, positive=True),
             switch_blend_time=f.number("switch_blend_time", dflt.switch_blend_time, nonneg=True),
-            max_state_age=f.number("max_state_age", dflt.max_state_age, positive=True),
+            max_state_age=f.number("max_state_age", dflt.max_state_age, positive=True,
+                                   hi=1.0),
+            max_acceleration_age=f.number("max_acceleration_age", dflt.max_acceleration_age,
+                                          nonneg=True, hi=1.0),
             fallback_damping=f.number("fallback_damping", dflt.fallback_damping, nonneg=True),
         )
 

@@ -4,10 +4,10 @@ Each run of config/study.yaml starts the graph (sim bridge, task QP, inner loop,
 as separate processes in lockstep, records it to bags/, and the table is then read back
 from the bags alone (`analysis.analyse_bag`), beside Tables I and II.
 
-The bridge's watchdog runs on wall time; at its 10 ms default one slow tick of a busy machine
-holds the arm for a step and the run is no longer the deterministic one. For this
-reproduction it is set to DEMO_WATCHDOG (a simulation, nothing to protect) and any held step
-is still reported.
+In lockstep the bridge's watchdog counts the steps the graph failed to answer (sim time), so
+a slow tick on a busy machine changes nothing and every run is the deterministic one; a step
+that was not answered (a node died: `dead_graph_timeout` of wall time without an answer)
+would be reported.
 """
 
 from __future__ import annotations
@@ -25,8 +25,6 @@ from .bag import bag_info
 from .bringup import Graph, GraphOptions
 from .config import load_setup
 from .study import format_table, load_study
-
-DEMO_WATCHDOG = 0.5  # s of wall time without an answer before the bridge holds the arm
 
 
 def demo_main(argv: list[str] | None = None) -> int:
@@ -57,8 +55,7 @@ def demo_main(argv: list[str] | None = None) -> int:
                 config=a.config, compensator=run.compensator, payload=run.payload_kg,
                 duration=duration, stepping="lockstep", record=True, bag_dir=a.bag_dir,
                 bag_name=run.name,
-                params={"inner_loop": inner, "task_qp": qp,
-                        "sim_bridge": {"watchdog_timeout": DEMO_WATCHDOG}},
+                params={"inner_loop": inner, "task_qp": qp},
                 log_dir=Path(logs)), log=said.append)
             print(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
                   "lockstep ...", flush=True)
@@ -66,12 +63,13 @@ def demo_main(argv: list[str] | None = None) -> int:
             code = graph.run()
             wall = time.monotonic() - t0
             summary = graph.log_path("sim_bridge").read_text(errors="replace")
-            held = re.search(r"(\d+) ticks \(\d+ commanded, (\d+) held\)", summary)
-            if held and int(held.group(2)) > 0:
-                # A held step is a watchdog trip: the run is no longer the deterministic one.
-                print(f"  warning: {held.group(2)} of {held.group(1)} steps were held by the "
-                      "bridge's watchdog (the machine was too busy for its timeout): this "
-                      "row is not the deterministic lockstep run")
+            held = re.search(r"(\d+) ticks \(\d+ commanded, (\d+) held, (\d+) unanswered\)",
+                             summary)
+            if held and int(held.group(2)) + int(held.group(3)) > 0:
+                # The graph stopped answering: the run is no longer the deterministic one.
+                print(f"  warning: {held.group(2)} held and {held.group(3)} unanswered of "
+                      f"{held.group(1)} steps (a node stopped answering): this row is not "
+                      "the deterministic lockstep run")
             finished = (graph.procs["sim_bridge"].returncode == 0 and "reached" in summary
                         and graph.bag is not None and graph.bag.exists()
                         and bag_info(graph.bag).complete)

@@ -45,8 +45,9 @@ FRAME = "base_link"
 COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
 DIAGNOSTICS_LAYOUT = (
     "compensator(0=ID,1=PF,2=ET),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
-    "s[7],u_fb[7],u_r[7],qp_ok"
+    "s[7],u_fb[7],u_r[7],qp_ok,qdd_c_age[s]"
 )
+DIAGNOSTICS_SIZE = 30
 
 
 def f64(values) -> array.array:
@@ -138,13 +139,18 @@ def float_array(values) -> Float64MultiArray:
     return msg
 
 
-def diagnostics(out, qp_ok: bool = True) -> Float64MultiArray:
-    """The inner loop's power logging (an InnerLoopOutput) as a labelled Float64MultiArray."""
-    data = np.concatenate([
+def diagnostics_data(out, qp_ok: bool = True) -> np.ndarray:
+    """The inner loop's power logging (an InnerLoopOutput) in DIAGNOSTICS_LAYOUT order."""
+    return np.concatenate([
         [COMPENSATOR_CODES[out.compensator], out.V, out.s_K_s, out.s_u_fb, float(out.fallback),
          out.blend, float(out.saturated)],
-        out.s, out.u_fb, out.u_r, [float(qp_ok)],
+        out.s, out.u_fb, out.u_r, [float(qp_ok), out.qdd_c_age],
     ])
+
+
+def diagnostics(out, qp_ok: bool = True) -> Float64MultiArray:
+    """The inner loop's power logging as a labelled Float64MultiArray."""
+    data = diagnostics_data(out, qp_ok)
     msg = float_array(data)
     msg.layout.dim = [MultiArrayDimension(label=DIAGNOSTICS_LAYOUT, size=len(data),
                                           stride=len(data))]
@@ -166,15 +172,16 @@ class Diagnostics:
     u_fb: np.ndarray
     u_r: np.ndarray
     qp_ok: bool
+    qdd_c_age: float  # s
 
 
 def read_diagnostics(msg: Float64MultiArray) -> Diagnostics:
     d = np.asarray(msg.data, dtype=float)
-    if d.shape != (29,):
-        raise ValueError(f"diagnostics: expected 29 values, got {d.shape}")
+    if d.shape != (DIAGNOSTICS_SIZE,):
+        raise ValueError(f"diagnostics: expected {DIAGNOSTICS_SIZE} values, got {d.shape}")
     names = {v: k for k, v in COMPENSATOR_CODES.items()}
     return Diagnostics(
         compensator=names[float(d[0])], V=float(d[1]), s_K_s=float(d[2]), s_u_fb=float(d[3]),
         fallback=bool(d[4]), blend=float(d[5]), saturated=bool(d[6]), s=d[7:14],
-        u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]),
+        u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]), qdd_c_age=float(d[29]),
     )

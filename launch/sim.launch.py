@@ -46,7 +46,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("record", default_value="false",
                               description="record the graph to bags/"),
         node("recorder", condition=IfCondition(record)),
-        node("inner_loop", {"compensator": compensator}),
+        node("inner_loop", {"compensator": compensator, "stepping": stepping}),
         node("task_qp"),
         node("sim_bridge", {
             "stepping": stepping,

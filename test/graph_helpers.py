@@ -41,9 +41,9 @@ def ros_env(domain: int, tmp: Path) -> dict[str, str]:
     return env
 
 
-def fast_config(tmp: Path, watchdog_timeout: float | None = 0.5) -> Path:
-    """The package's params file with the short protocol. A long watchdog timeout keeps a
-    lockstep run deterministic on a loaded 2-core CI machine (a trip would hold the arm)."""
+def fast_config(tmp: Path, watchdog_timeout: float | None = None) -> Path:
+    """The package's params file with the short protocol (and the default watchdog: in
+    lockstep it counts unanswered steps, so a loaded machine cannot trip it)."""
     doc = yaml.safe_load(default_config_path().read_text())
     doc["task_qp"]["ros__parameters"]["reference"].update(FAST_REFERENCE)
     if watchdog_timeout is not None:

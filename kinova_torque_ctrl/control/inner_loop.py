@@ -37,7 +37,8 @@ class InnerLoopOutput:
     tau (7,) N m: the torque to send (finite, within the effort limits);
     u_c, u_fb, u_r (7,) N m: computed torque, the active feedback, the residual;
     s (7,) rad/s; V = ½ sᵀ M s (J); s_K_s = sᵀ K s (W, PF's dissipation, eq. 20);
-    s_u_fb = sᵀ u_fb (W); fallback: True when tau is the safe command, with the reason.
+    s_u_fb = sᵀ u_fb (W); fallback: True when tau is the safe command, with the reason;
+    qdd_c_age s: how old the q̈c was (0 when it answered this very state).
     """
 
     tau: np.ndarray
@@ -53,6 +54,7 @@ class InnerLoopOutput:
     fallback: bool
     reason: str
     blend: float
+    qdd_c_age: float = 0.0
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -125,8 +127,12 @@ class InnerLoop:
     # -- the tick ------------------------------------------------------------------------------
     def step(self, q: np.ndarray, qd: np.ndarray, qdd_c: np.ndarray,
              tau_applied_prev: np.ndarray, dt: float,
-             dyn: Dynamics | None = None) -> InnerLoopOutput:
-        """The torque for the measured (q, q̇) and the QP's q̈c; `dyn` skips the model pass."""
+             dyn: Dynamics | None = None, qdd_c_age: float = 0.0) -> InnerLoopOutput:
+        """The torque for the measured (q, q̇) and the QP's q̈c; `dyn` skips the model pass.
+
+        `qdd_c_age` (s): in real time the inner loop holds the latest q̈c (zero-order hold of
+        the outer loop); one older than `max_acceleration_age` gives the safe command.
+        """
         if not _finite(q, qd):
             return self._safe(None, qd, "non-finite joint state")
         if dyn is None:
@@ -138,15 +144,22 @@ class InnerLoop:
             # No report of the applied torque (a state without `effort`): the residual
             # takes our own last command rather than zero, which it would read as −g.
             tau_prev = self.tau
-        return self.compute(x, tau_prev)
+        out = self.compute(x, tau_prev, qdd_c_age)
+        out.qdd_c_age = qdd_c_age
+        return out
 
-    def compute(self, x: LoopInput, tau_applied_prev: np.ndarray) -> InnerLoopOutput:
+    def compute(self, x: LoopInput, tau_applied_prev: np.ndarray,
+                qdd_c_age: float = 0.0) -> InnerLoopOutput:
         """The tick on given dynamics terms (the headless run and the tests drive this)."""
         self.ticks += 1
         self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
         if not _finite(x.qdd_c):
             return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
                               x.M)
+        if not qdd_c_age <= self.config.max_acceleration_age:  # NaN too
+            return self._safe(x.g, x.qd, f"commanded acceleration {qdd_c_age * 1e3:.1f} ms "
+                              f"old (max_acceleration_age "
+                              f"{self.config.max_acceleration_age * 1e3:.1f} ms)", x.M)
         if self._pending is not None:
             self.active, self._pending = self._pending, None
             self.loops[self.active].start(x, self.u_fb)

@@ -31,8 +31,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from .. import messages as m
 from ..bag.qos import QosProfile as BagQos
 from ..config import (
+    REALTIME_KEYS,
     InnerLoopConfig,
     ModelConfig,
+    RealtimeConfig,
     ReferenceConfig,
     TaskConfig,
     flatten,
@@ -40,6 +42,9 @@ from ..config import (
 )
 from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams
+from . import EXECUTORS
+from .lean_executor import LeanExecutor
+from .realtime import DeferredGC, apply_scheduling
 
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -101,11 +106,13 @@ def _plain(x: Any) -> Any:
 
 
 def common_defaults() -> dict[str, Any]:
-    """The `/**` section: rate and the controller model."""
+    """The `/**` section: rate, the controller model, real-time scheduling."""
     mc = ModelConfig()
     return {
         "rate_hz": 1.0 / PlantConfig().timestep,
         "model": {"rotor_inertia": mc.rotor_inertia, "armature": _plain(mc.armature)},
+        "stepping": BridgeParams.stepping,
+        **asdict(RealtimeConfig()),
     }
 
 
@@ -118,6 +125,7 @@ def inner_loop_defaults() -> dict[str, Any]:
         "et": {"lambda": _plain(c.et_lambda)},
         "switch_blend_time": c.switch_blend_time,
         "max_state_age": c.max_state_age,
+        "max_acceleration_age": c.max_acceleration_age,
         "fallback_damping": c.fallback_damping,
         "publish_float64_array": True,
     }
@@ -154,7 +162,6 @@ def declare_params(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # -- executors and spinning -------------------------------------------------------------------
-EXECUTORS = ("single", "multi", "events")
 
 
 def quiet_logger(node: Node):
@@ -163,9 +170,11 @@ def quiet_logger(node: Node):
 
 
 def make_executor(name: str | None = None):
-    """SingleThreadedExecutor (default), MultiThreadedExecutor or the experimental
-    EventsExecutor: `--executor NAME` or KTC_EXECUTOR=NAME."""
-    name = name or os.environ.get("KTC_EXECUTOR", "single")
+    """The `LeanExecutor` (default), or rclpy's SingleThreadedExecutor, MultiThreadedExecutor
+    or experimental EventsExecutor for comparison: `--executor NAME` or KTC_EXECUTOR=NAME."""
+    name = name or os.environ.get("KTC_EXECUTOR", "lean")
+    if name == "lean":
+        return LeanExecutor()
     if name == "single":
         return rclpy.executors.SingleThreadedExecutor()
     if name == "multi":
@@ -186,28 +195,43 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, list[
     return ours, argv
 
 
+def realtime_config(node: Node) -> RealtimeConfig:
+    """The node's `rt_priority`, `cpu_affinity` and `defer_gc` parameters, validated."""
+    values = {k: node.get_parameter(k).value for k in REALTIME_KEYS if node.has_parameter(k)}
+    return RealtimeConfig.from_dict(values, f"{node.get_name()} parameters")
+
+
 def spin(make_node, argv: list[str] | None = None) -> int:
     """rclpy.init, build the node(s), spin until shutdown; a normal stop prints no traceback.
 
     `make_node()` returns a node or a list of nodes (one executor for all: the composed
     mode). Each node may have `on_shutdown()`, called after spinning, and `exit_code`.
+    After start-up the process gets the real-time settings of its first node (`rt_priority`,
+    `cpu_affinity`) and, with `defer_gc`, the garbage collector runs only between spins.
     """
     ours, argv = parse_args(argv)
     rclpy.init(args=argv)
     nodes: list[Node] = []
     code = 0
+    deferred = DeferredGC()
     try:
         made = make_node()
         nodes = list(made) if isinstance(made, list | tuple) else [made]
         executor = make_executor(ours.executor)
         for n in nodes:
             executor.add_node(n)
+        rt = realtime_config(nodes[0])
+        log = nodes[0].get_logger()
+        apply_scheduling(rt, warn=log.warning, info=log.info)
+        if rt.defer_gc:
+            deferred.start()
         try:
             # spin() would block in its wait forever if the shutdown's wake-up is missed
             # (seen when another thread shuts the context down during the wait): a bounded
             # wait re-checks rclpy.ok() every 0.1 s at no cost to the hot path.
             while rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
+                deferred.collect()  # nothing is being handled now: between ticks
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except Exception:  # a signal shut the context down under the executor's feet
@@ -221,11 +245,15 @@ def spin(make_node, argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         code = 2
     finally:
+        deferred.stop()
         for n in nodes:
             hook = getattr(n, "on_shutdown", None)
             if hook is not None:
                 hook()
             code = code or int(getattr(n, "exit_code", 0))
+        if nodes and deferred.stats.total > 0:
+            quiet_logger(nodes[0]).info(deferred.summary())
+        for n in nodes:
             n.destroy_node()
         if rclpy.ok():
             rclpy.try_shutdown()

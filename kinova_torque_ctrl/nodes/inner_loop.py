@@ -1,18 +1,27 @@
 """inner_loop: the switchable ID / PF / ET torque loop (a `control.InnerLoop`) on the graph.
 
-Keeps the latest /joint_states; when the /commanded_acceleration of the same stamp is there
-too, publishes /effort_command (stamp = the state's), its /effort_controller/commands mirror
-(`publish_float64_array`), /inner_loop/external_joint_torques (u_r) and
-/inner_loop/diagnostics. The previous applied torque is the joint state's effort field. A
-joint state older than `max_state_age` (s of this node's clock) is not answered.
+Takes /joint_states and /commanded_acceleration; publishes /effort_command (stamp = the
+state's), its /effort_controller/commands mirror (`publish_float64_array`),
+/inner_loop/external_joint_torques (u_r) and /inner_loop/diagnostics. The previous applied
+torque is the joint state's effort field. A joint state older than `max_state_age` (s of
+this node's clock) is not answered.
 
-`compensator`, `pf.k_mass`, `pf.k_identity`, `et.lambda` and `max_state_age` can be set
-while running (`ros2 param set /inner_loop compensator ET`, or `ktc switch ET`); a bad value
-is refused with a reason and changes nothing.
+How a state is paired with a q̈c depends on `stepping`:
+- lockstep: the command answers a state once the q̈c stamped with that very state is there
+  (deterministic: the graph's run equals the headless one);
+- realtime: every state is answered at once with the latest q̈c (a zero-order hold of the
+  outer loop), so the critical path is one hop each way; a q̈c older than
+  `max_acceleration_age` gives the safe command. Its age is in the diagnostics.
+
+`compensator`, `pf.k_mass`, `pf.k_identity`, `et.lambda`, `max_state_age` and
+`max_acceleration_age` can be set while running (`ros2 param set /inner_loop compensator
+ET`, or `ktc switch ET`); a bad value is refused with a reason and changes nothing.
+Messages are taken and published as CDR bytes (`wire`): no Python message objects per tick.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -22,15 +31,17 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from .. import messages as m
-from ..config import ConfigError, InnerLoopConfig, ModelConfig
+from .. import wire
+from ..config import STEPPINGS, ConfigError, Fields, InnerLoopConfig, ModelConfig
 from ..control import InnerLoop
 from ..model import RobotModel
 from .common import STREAM_QOS, GraphNode, declare_params, inner_loop_defaults, quiet_logger, spin
 
 SOURCE = "inner_loop parameters"
 GAINS = {"pf.k_mass": "k_mass", "pf.k_identity": "k_identity", "et.lambda": "et_lambda"}
+AGES = ("max_state_age", "max_acceleration_age")
 FIXED = ("rate_hz", "switch_blend_time", "fallback_damping", "publish_float64_array",
-         "model.rotor_inertia", "model.armature")
+         "model.rotor_inertia", "model.armature", "stepping")
 
 
 class InnerLoopNode(GraphNode):
@@ -39,28 +50,34 @@ class InnerLoopNode(GraphNode):
         p = declare_params(self, inner_loop_defaults())
         config = InnerLoopConfig.from_dict(p, SOURCE)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        self.realtime = Fields(p, SOURCE).choice("stepping", "lockstep", STEPPINGS) == "realtime"
         self.loop = InnerLoop(config, model.limits.effort, model)
         self.dt = 1.0 / float(p["rate_hz"])
         self.max_age_ns = round(config.max_state_age * 1e9)
-        self.state: JointState | None = None
-        self.state_ns = -1
+        self.state: wire.JointStateData | None = None
         self.acc: np.ndarray | None = None
         self.acc_ns = -1
         self.answered_ns = -1
         self.prev_answered_ns = -1
-        self.last_cmd: JointState | None = None
+        self.last_cmd: bytes | None = None
         self.too_old = 0
+        self.invalid = 0
+        self.effort_enc = wire.JointStateEncoder(("effort",))
+        self.array_enc = wire.Float64ArrayEncoder(7)
+        self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
         self.array_pub = (self.create_publisher(Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
                                                 STREAM_QOS)
                           if p["publish_float64_array"] else None)
         self.ext_pub = self.create_publisher(JointState, m.EXTERNAL_TORQUES, STREAM_QOS)
         self.diag_pub = self.create_publisher(Float64MultiArray, m.DIAGNOSTICS, STREAM_QOS)
-        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS)
+        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
+                                 raw=True)
         self.create_subscription(JointTrajectory, m.COMMANDED_ACCELERATION, self.on_acc,
-                                 STREAM_QOS)
+                                 STREAM_QOS, raw=True)
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        self.get_logger().info(f"compensator {self.loop.active}")
+        self.get_logger().info(f"compensator {self.loop.active}, "
+                               f"{'real time' if self.realtime else 'lockstep'} pairing")
 
     # -- parameters ----------------------------------------------------------------------------
     def on_set_parameters(self, params) -> SetParametersResult:
@@ -72,10 +89,10 @@ class InnerLoopNode(GraphNode):
                     raise ConfigError(f"{name}: cannot be changed while running")
             comp = (InnerLoop.check_compensator(values["compensator"])
                     if "compensator" in values else None)
-            age = values.get("max_state_age")
-            if age is not None and (isinstance(age, bool) or not isinstance(age, int | float)
-                                    or not age > 0):
-                raise ConfigError(f"max_state_age: must be a number > 0 s, got {age!r}")
+            ages = {k: values[k] for k in AGES if k in values}
+            for k, v in ages.items():
+                if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1.0:
+                    raise ConfigError(f"{k}: must be a number of seconds in (0, 1], got {v!r}")
             gains: dict[str, Any] = {}
             for name, key in GAINS.items():
                 if name in values:
@@ -92,34 +109,53 @@ class InnerLoopNode(GraphNode):
             return SetParametersResult(successful=False, reason=str(exc))
         if comp is not None and comp != self.loop.active:
             self.loop.switch(comp)
+            t = self.state.stamp_ns * 1e-9 if self.state is not None else 0.0
             self.get_logger().info(f"switching {self.loop.active} -> {comp} at the next tick "
-                                   f"(t = {self.state_ns * 1e-9:.3f} s)")
-        if age is not None:
-            self.max_age_ns = round(float(age) * 1e9)
+                                   f"(t = {t:.3f} s)")
+        if "max_state_age" in ages:
+            self.max_age_ns = round(float(ages["max_state_age"]) * 1e9)
+        if "max_acceleration_age" in ages:
+            self.loop.config = dataclasses.replace(
+                self.loop.config, max_acceleration_age=float(ages["max_acceleration_age"]))
         return SetParametersResult(successful=True)
 
     # -- the tick ------------------------------------------------------------------------------
-    def on_state(self, msg: JointState) -> None:
-        t_ns = m.time_to_ns(msg.header.stamp)
+    def on_state(self, data: bytes) -> None:
+        try:
+            st = wire.decode_joint_state(data)
+        except wire.WireError as exc:
+            return self._refuse(f"/joint_states: {exc}")
+        t_ns = st.stamp_ns
         if t_ns <= self.answered_ns:  # re-sent: our answer was lost, send it again
             if t_ns == self.answered_ns and self.last_cmd is not None:
                 self.effort_pub.publish(self.last_cmd)
             return
-        self.state, self.state_ns = msg, t_ns
-        self.try_answer()
+        self.state = st
+        if self.realtime:
+            self.answer(st)
+        elif self.acc_ns == t_ns:
+            self.answer(st)
 
-    def on_acc(self, msg: JointTrajectory) -> None:
-        if not msg.points:
+    def on_acc(self, data: bytes) -> None:
+        try:
+            a = wire.decode_joint_trajectory(data)
+        except wire.WireError as exc:
+            return self._refuse(f"/commanded_acceleration: {exc}")
+        if a.accelerations.size == 0:
             return
-        self.acc = np.asarray(msg.points[0].accelerations)
-        self.acc_ns = m.time_to_ns(msg.header.stamp)
-        self.try_answer()
+        self.acc, self.acc_ns = a.accelerations, a.stamp_ns
+        st = self.state
+        if not self.realtime and st is not None and st.stamp_ns == a.stamp_ns \
+                and a.stamp_ns > self.answered_ns:
+            self.answer(st)
 
-    def try_answer(self) -> None:
-        if (self.state is None or self.acc is None or self.acc_ns != self.state_ns
-                or self.state_ns <= self.answered_ns):
-            return
-        t_ns, st = self.state_ns, self.state
+    def _refuse(self, what: str) -> None:
+        self.invalid += 1
+        self.get_logger().error(f"not a valid message: {what} ({self.invalid} so far)",
+                                throttle_duration_sec=1.0)
+
+    def answer(self, st: wire.JointStateData) -> None:
+        t_ns = st.stamp_ns
         self.answered_ns = t_ns
         age = self.get_clock().now().nanoseconds - t_ns
         if age > self.max_age_ns:
@@ -130,7 +166,7 @@ class InnerLoopNode(GraphNode):
                                       f"({self.too_old} so far){hint}",
                                       throttle_duration_sec=1.0)
             return
-        q, qd, tau_prev = m.joint_arrays(st)
+        q, qd, tau_prev = st.arrays()
         if q.shape != (7,) or qd.shape != (7,):
             self.get_logger().error("joint state without 7 positions and velocities: ignored",
                                     throttle_duration_sec=1.0)
@@ -138,16 +174,22 @@ class InnerLoopNode(GraphNode):
         if tau_prev.shape != (7,):
             self.get_logger().warning("joint state without the applied torque (effort): the "
                                       "residual uses our last command", throttle_duration_sec=5.0)
-        acc = self.acc if self.acc.shape == (7,) else np.full(7, np.nan)  # -> safe command
-        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns))
+        acc = self.acc
+        if acc is None or acc.shape != (7,):
+            acc, acc_age = np.full(7, np.nan), 0.0  # -> safe command
+        else:
+            acc_age = max(t_ns - self.acc_ns, 0) * 1e-9
+        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns), qdd_c_age=acc_age)
         if out.fallback:
             self.get_logger().warning(f"safe command: {out.reason}", throttle_duration_sec=1.0)
-        self.last_cmd = m.joint_state(t_ns, effort=out.tau)
+        # The command first: it is the bridge's critical path; the rest is for observers.
+        self.last_cmd = self.effort_enc.encode(t_ns, out.tau)
         self.effort_pub.publish(self.last_cmd)
         if self.array_pub is not None:
-            self.array_pub.publish(m.float_array(out.tau))
-        self.ext_pub.publish(m.joint_state(t_ns, effort=out.u_r))
-        self.diag_pub.publish(m.diagnostics(out, bool(np.all(np.isfinite(acc)))))
+            self.array_pub.publish(self.array_enc.encode(out.tau))
+        self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
+        self.diag_pub.publish(self.diag_enc.encode(
+            m.diagnostics_data(out, bool(np.all(np.isfinite(acc))))))
 
     def tick_dt(self, t_ns: int) -> float:
         """The time since the last answered state (s): q̇c and the residual integrate over
@@ -160,7 +202,8 @@ class InnerLoopNode(GraphNode):
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "
-                               f"{self.too_old} joint states too old")
+                                f"{self.too_old} joint states too old, {self.invalid} invalid "
+                                "messages")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,7 @@
 
 Publishes /joint_states (stamp = sim time; effort = the torque applied over the last step)
 and /clock; takes /effort_command. Parameters: the `sim_bridge` section of the params file
-(`stepping`, `watchdog_timeout`, `hold_damping`, `duration`, `plant.*`;
+(`stepping`, `watchdog_timeout`, `dead_graph_timeout`, `hold_damping`, `duration`, `plant.*`;
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
 subscribers, then that many seconds, so that a recorder sees the run from t = 0).
 
@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from .. import messages as m
+from .. import wire
 from ..config import ModelConfig
 from ..control.safety import SafeHold
 from ..model import RobotModel
@@ -46,15 +46,19 @@ class SimBridge(GraphNode):
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         bp = BridgeParams.from_dict(p, SOURCE)
         self.stepper = Stepper(plant, SafeHold(model, bp.hold_damping), bp.watchdog_timeout,
-                               bp.stepping, bp.duration, log=self.get_logger().warning)
+                               bp.stepping, bp.duration, log=self.get_logger().warning,
+                               dead_graph_timeout=bp.dead_graph_timeout)
         self.lockstep = self.stepper.mode == "lockstep"
         self.wait_for_subscribers = bp.wait_for_subscribers
         self.start_delay = bp.start_delay
         self.ready_at: float | None = None
         self.exit_code = 0
+        self.state_enc = wire.JointStateEncoder()
+        self.clock_enc = wire.ClockEncoder()
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
-        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS)
+        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
+                                 raw=True)
         # Wall-clock timer whatever use_sim_time says: this node makes the sim time.
         self.timer = self.create_timer(self.stepper.dt, self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -70,8 +74,8 @@ class SimBridge(GraphNode):
         st = self.stepper.state
         t_ns = self.stepper.stamp
         # The state first: it starts the next tick's chain; /clock is off its critical path.
-        self.state_pub.publish(m.joint_state(t_ns, st.q, st.qd, st.tau_applied))
-        self.clock_pub.publish(m.clock(t_ns))
+        self.state_pub.publish(self.state_enc.encode(t_ns, st.q, st.qd, st.tau_applied))
+        self.clock_pub.publish(self.clock_enc.encode(t_ns))
         self.stepper.published(time.monotonic())
         if self.lockstep:
             self.timer.reset()  # the timer fires only when the answer is late
@@ -88,9 +92,16 @@ class SimBridge(GraphNode):
             self.ready_at = time.monotonic() + self.start_delay
         return time.monotonic() >= self.ready_at
 
-    def on_command(self, msg: JointState) -> None:
-        stamp = m.time_to_ns(msg.header.stamp)
-        if self.stepper.on_command(stamp, np.asarray(msg.effort), time.monotonic()):
+    def on_command(self, data: bytes) -> None:
+        try:
+            msg = wire.decode_joint_state(data)
+        except wire.WireError as exc:
+            self.stepper.stats.invalid_commands += 1
+            self.get_logger().error(f"not a valid message: /effort_command: {exc}",
+                                    throttle_duration_sec=1.0)
+            return
+        _, _, effort = msg.arrays()  # by joint name (an invalid or partial one is refused)
+        if self.stepper.on_command(msg.stamp_ns, effort, time.monotonic()):
             self.publish()
 
     def on_timer(self) -> None:

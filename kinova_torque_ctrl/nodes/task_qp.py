@@ -4,6 +4,7 @@ Takes /joint_states; publishes /commanded_acceleration (stamp = the joint state'
 /task/reference, /task/state and /task/phase (on change, latched). The reference starts from
 the first joint state received. A failed QP gives NaN q̈c, published as is: the inner loop
 then holds safe. Parameters: `task.*`, `reference.*` and the `/**` section's `model.*`.
+The 1 kHz messages are taken and published as CDR bytes (`wire`).
 
     task_qp --ros-args --params-file config/gen3_sim.yaml -p use_sim_time:=true
 """
@@ -16,6 +17,7 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 
 from .. import messages as m
+from .. import wire
 from ..config import ModelConfig, ReferenceConfig, TaskConfig
 from ..control import TaskController
 from ..model import RobotModel
@@ -33,22 +35,33 @@ class TaskQP(GraphNode):
                                    ReferenceConfig.from_dict(p["reference"], SOURCE), model,
                                    source=SOURCE)
         self.last_stamp = -1
-        self.last_msg: JointTrajectory | None = None
+        self.last_msg: bytes | None = None
+        self.invalid = 0
         self.phase = ""
+        self.acc_enc = wire.JointTrajectoryEncoder()
+        self.pose_enc = wire.PoseStampedEncoder(m.FRAME)
         self.acc_pub = self.create_publisher(JointTrajectory, m.COMMANDED_ACCELERATION,
                                              STREAM_QOS)
         self.ref_pub = self.create_publisher(PoseStamped, m.TASK_REFERENCE, STREAM_QOS)
         self.state_pub = self.create_publisher(PoseStamped, m.TASK_STATE, STREAM_QOS)
         self.phase_pub = self.create_publisher(Header, m.TASK_PHASE, LATCHED_QOS)
-        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS)
+        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
+                                 raw=True)
 
-    def on_state(self, msg: JointState) -> None:
-        t_ns = m.time_to_ns(msg.header.stamp)
+    def on_state(self, data: bytes) -> None:
+        try:
+            msg = wire.decode_joint_state(data)
+        except wire.WireError as exc:
+            self.invalid += 1
+            self.get_logger().error(f"not a valid message: /joint_states: {exc} "
+                                    f"({self.invalid} so far)", throttle_duration_sec=1.0)
+            return
+        t_ns = msg.stamp_ns
         if t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
             if t_ns == self.last_stamp and self.last_msg is not None:
                 self.acc_pub.publish(self.last_msg)
             return
-        q, qd, _ = m.joint_arrays(msg)
+        q, qd, _ = msg.arrays()
         if q.shape != (7,) or qd.shape != (7,):
             self.get_logger().error(f"joint state with {q.shape} positions and {qd.shape} "
                                     "velocities: ignored", throttle_duration_sec=1.0)
@@ -59,10 +72,10 @@ class TaskQP(GraphNode):
                                       f"({self.task.failures} so far): q̈c = NaN",
                                       throttle_duration_sec=1.0)
         self.last_stamp = t_ns
-        self.last_msg = m.commanded_acceleration(t_ns, out.qdd_c)
+        self.last_msg = self.acc_enc.encode(t_ns, out.qdd_c)
         self.acc_pub.publish(self.last_msg)
-        self.ref_pub.publish(m.pose_stamped(t_ns, out.reference.position))
-        self.state_pub.publish(m.pose_stamped(t_ns, out.position))
+        self.ref_pub.publish(self.pose_enc.encode(t_ns, out.reference.position))
+        self.state_pub.publish(self.pose_enc.encode(t_ns, out.position))
         if out.reference.phase != self.phase:
             self.phase = out.reference.phase
             self.phase_pub.publish(m.phase(t_ns, self.phase))

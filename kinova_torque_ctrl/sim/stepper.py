@@ -4,13 +4,15 @@ The caller (the `sim_bridge` node) passes wall-clock times in seconds (a monoton
 and publishes `state` after every step; everything else is here.
 
 Lockstep: the plant waits at `state` for the command answering its stamp (`on_command`),
-then steps. `poll(now)` runs on a wall timer: before the first command nothing steps (the
-rest of the graph is starting; sim time stands still) and the state is re-sent now and then;
-afterwards the state is re-sent once if the answer is late (a best-effort sample may be
-lost), and when no answer came within `timeout` the watchdog trips and the plant steps on
-the safe hold, one step per timeout/2 of wall time, until an answering command arrives again.
-The watchdog arms after the first ARM_TICKS commanded steps (the nodes' first ticks are
-slow: lazy set-up).
+then steps. Its watchdog runs on sim time, so that however slow a tick is on a busy machine,
+the run stays the deterministic one: `poll(now)` runs on a wall timer; before the first
+command nothing steps (the rest of the graph is starting; sim time stands still) and the
+state is re-sent now and then; afterwards a late answer makes it re-send the state (a
+best-effort sample may be lost) at growing intervals, and only a graph silent for
+`dead_graph_timeout` of wall time counts as gone. From then on the plant steps unanswered,
+one step per HOLD_PERIOD of wall time: with the last command (as a drive keeps its last
+set-point) until `timeout` of sim time has gone by without an answer, when the watchdog
+trips, then on the safe hold, until a command answering the current stamp arrives again.
 
 Real time: `tick(now)` on a 1 kHz wall timer steps with the latest command (the safe hold
 once it is older than `timeout`) and counts missed deadlines: periods that went by with no
@@ -26,12 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Fields, InnerLoopConfig
+from ..config import STEPPINGS, Fields, InnerLoopConfig
 from ..control.safety import SafeHold
 from ..hardware.watchdog import CommandWatchdog, WatchdogEvent
 from .plant import MujocoPlant, PlantState
-
-STEPPINGS = ("lockstep", "realtime")
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,8 @@ class BridgeParams:
 
     stepping: str = "lockstep"
     watchdog_timeout: float = 0.010  # s without an answering command -> safe hold
+    dead_graph_timeout: float = 0.5  # s (wall), lockstep: no answer that long -> the graph
+    #   is gone, and the plant steps on unanswered (the watchdog counts those steps)
     hold_damping: float = InnerLoopConfig.fallback_damping  # N m s/rad, the safe command's
     duration: float = 0.0  # s of sim time, 0: until stopped
     wait_for_subscribers: int = 0  # /joint_states subscribers before the first state
@@ -50,7 +52,10 @@ class BridgeParams:
         f = Fields(d, source)
         return cls(
             stepping=f.choice("stepping", "lockstep", STEPPINGS),
-            watchdog_timeout=f.number("watchdog_timeout", 0.010, positive=True),
+            watchdog_timeout=f.number("watchdog_timeout", cls.watchdog_timeout, positive=True,
+                                      hi=10.0),
+            dead_graph_timeout=f.number("dead_graph_timeout", cls.dead_graph_timeout,
+                                        positive=True, hi=60.0),
             hold_damping=f.number("hold_damping", cls.hold_damping, nonneg=True),
             duration=f.number("duration", 0.0, nonneg=True),
             wait_for_subscribers=f.integer("wait_for_subscribers", 0),
@@ -66,7 +71,8 @@ def stamp_ns(t: float) -> int:
 @dataclass
 class StepperStats:
     ticks: int = 0  # plant steps
-    commanded: int = 0  # steps on a controller command
+    commanded: int = 0  # steps on a controller command answering their state
+    unanswered: int = 0  # lockstep, graph gone: steps on the last command before the trip
     held: int = 0  # steps on the safe hold
     trips: int = 0
     missed_deadlines: int = 0
@@ -85,7 +91,8 @@ class StepperStats:
         return self.sim_time / wall if self.wall_start is not None and wall > 0 else 0.0
 
     def summary(self) -> str:
-        s = (f"{self.ticks} ticks ({self.commanded} commanded, {self.held} held), "
+        s = (f"{self.ticks} ticks ({self.commanded} commanded, {self.held} held, "
+             f"{self.unanswered} unanswered), "
              f"{self.trips} watchdog trips, {self.missed_deadlines} missed deadlines, "
              f"{self.stale_commands} stale and {self.invalid_commands} invalid commands, "
              f"{self.published} states published, "
@@ -101,19 +108,20 @@ class Stepper:
     """Plant + watchdog + safe hold; `lockstep` or real time (see the module docstring)."""
 
     RESEND_FIRST = 0.05  # s between re-sends of the first state, until the first command
-    HOLD_PERIOD = 0.5  # of the timeout, wall time per held step: room for the graph to answer
-    RESEND_AFTER = 0.4  # of the timeout: re-send the state once (best-effort may lose one)
-    ARM_TICKS = 20  # commanded steps before the lockstep watchdog arms (start-up warm-up)
+    RESEND_AFTER = 0.004  # s (wall) of silence before the first re-send; doubles after each
+    HOLD_PERIOD = 0.005  # s (wall) per unanswered step: room for a restarted graph to answer
 
     def __init__(self, plant: MujocoPlant, hold: SafeHold, timeout: float,
                  mode: str = "lockstep", duration: float = 0.0,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print,
+                 dead_graph_timeout: float = BridgeParams.dead_graph_timeout) -> None:
         if mode not in STEPPINGS:
             raise ValueError(f"stepping: must be one of {list(STEPPINGS)}, got {mode!r}")
         if not (math.isfinite(duration) and duration >= 0):
             raise ValueError(f"duration: must be >= 0 s, got {duration}")
         self.plant, self.hold, self.mode, self.log = plant, hold, mode, log
-        self.watchdog = CommandWatchdog(timeout)
+        self.watchdog = CommandWatchdog(timeout)  # wall time in real time, sim time in lockstep
+        self.dead_graph_timeout = dead_graph_timeout
         self.dt = plant.dt
         self.duration = duration
         self.stats = StepperStats()
@@ -121,8 +129,9 @@ class Stepper:
         self.stamp = stamp_ns(self.state.t)
         self.sent_at: float | None = None  # wall time the current state was published
         self._started = False
-        self._resent = False
-        self._tau = np.zeros(7)  # the latest valid command (real time)
+        self._resend_at = self.RESEND_AFTER  # s after sent_at: the next re-send (lockstep)
+        self._dead = False  # lockstep: the graph has not answered for dead_graph_timeout
+        self._tau = np.zeros(7)  # the latest valid command
         self._next: float | None = None  # real time: when the next tick is due
         self._sent: dict[int, float] = {}  # real time: stamp -> wall time published
 
@@ -162,12 +171,16 @@ class Stepper:
         if stamp != self.stamp:
             self.stats.stale_commands += 1
             return False
+        if self._dead:
+            self._dead = False
+            self.log(f"the graph answers again at t = {self.state.t:.3f} s")
         self._feed(now)
+        self._tau = tau
         self._step(tau, held=False, now=now)
         return True
 
     def _feed(self, now: float) -> None:
-        ev = self.watchdog.feed(now)
+        ev = self.watchdog.feed(now if self.mode == "realtime" else self.state.t)
         if ev is not None and self._started:
             self._report(ev)
         if not self._started:
@@ -195,18 +208,30 @@ class Stepper:
                 self.stats.resent += 1
                 return True
             return False
-        if not self.watchdog.tripped:
-            if not self._resent and waited >= self.RESEND_AFTER * self.watchdog.timeout:
-                self._resent = True  # a lost sample: ask again once before tripping
+        if not self._dead:
+            if waited >= self.dead_graph_timeout:
+                self._dead = True
+                self.log(f"no answer for {waited * 1e3:.0f} ms of wall time at t = "
+                         f"{self.state.t:.3f} s: the graph counts as gone; stepping on "
+                         f"unanswered (watchdog {self.watchdog.timeout * 1e3:.1f} ms of sim "
+                         "time)")
+            elif waited >= self._resend_at:
+                self._resend_at *= 2  # a lost sample: ask again, less often each time
                 self.stats.resent += 1
                 return True
-            ev = self.watchdog.check(now) if self.stats.commanded >= self.ARM_TICKS else None
-            if ev is None:
+            else:
                 return False
-            self._report(ev)
-        elif waited < max(self.HOLD_PERIOD * self.watchdog.timeout, self.dt):
+        if waited < self.HOLD_PERIOD:
             return False
-        self._step(self.hold.torque(self.state.q, self.state.qd), held=True, now=now)
+        # Unanswered: the last command until the watchdog (on sim time) trips, then the hold.
+        ev = self.watchdog.check(self.state.t)  # the age of the command this step would apply
+        if ev is not None:
+            self._report(ev)
+        if self.watchdog.tripped:
+            self._step(self.hold.torque(self.state.q, self.state.qd), held=True, now=now)
+        else:
+            self.stats.unanswered += 1
+            self._step(self._tau, held=False, now=now, commanded=False)
         return True
 
     # -- real time -----------------------------------------------------------------------------
@@ -228,15 +253,15 @@ class Stepper:
                 self._step(self._tau, held=False, now=now)
 
     # -- stepping ------------------------------------------------------------------------------
-    def _step(self, tau: np.ndarray, held: bool, now: float) -> None:
+    def _step(self, tau: np.ndarray, held: bool, now: float, commanded: bool = True) -> None:
         self.plant.step(tau)
         self.stats.sim_time += self.dt
         self.stats.wall_end = now
         self.state = self.plant.state()
         self.stamp = stamp_ns(self.state.t)
         self.stats.ticks += 1
-        self._resent = False
+        self._resend_at = self.RESEND_AFTER
         if held:
             self.stats.held += 1
-        else:
+        elif commanded:
             self.stats.commanded += 1

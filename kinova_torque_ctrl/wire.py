@@ -1,0 +1,361 @@
+"""The graph's 1 kHz messages as CDR bytes, encoded from and decoded into numpy directly.
+
+rclpy turns every message it publishes from a Python object into a C struct and then into
+CDR, and every message it takes back into a Python object: for a `sensor_msgs/JointState`
+that is about 20 µs to build, 20 µs to convert and 45 µs to take (measured here,
+`benchmarks/bench_wire.py`), several times the control maths a tick does. The nodes instead
+publish bytes (`Publisher.publish(bytes)`) and take bytes (`raw=True`), through the
+encoders and decoders here:
+
+- an encoder lays out a message of a fixed shape once (the joint names, the frame, which
+  arrays are present and their lengths) and per tick writes only the stamp and the numbers
+  into its buffer;
+- a decoder reads any valid message of its type (another driver's joint order, missing
+  arrays, other names), little-endian XCDR1 as rmw_fastrtps sends it, and raises `WireError`
+  on anything else.
+
+The bytes are those of `rclpy.serialization.serialize_message` without its padding
+(`bag.cdr.serialize`), checked by `test/test_wire.py`. Pure Python and numpy: no rclpy.
+
+CDR (XCDR1, OMG DDS-XTypes 7.4.3.5): a 4-byte encapsulation header (0x00 0x01 = CDR little
+endian), then the fields in order, each primitive aligned to its size counted from the end
+of the header; a string is a uint32 length including the NUL, the bytes and the NUL; a
+sequence is a uint32 count and its elements.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import JOINT_NAMES
+
+CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian, no options
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec
+_F64 = np.dtype("<f8")
+NS = 1_000_000_000
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])  # quaternion (x, y, z, w)
+IDENTITY.flags.writeable = False
+
+
+class WireError(ValueError):
+    """Bytes that are not a valid CDR message of the expected type."""
+
+
+def _pad(off: int, n: int) -> int:
+    """`off` moved up to the next multiple of `n` counted from the payload's start."""
+    return off + (-(off - 4)) % n
+
+
+# -- writing ----------------------------------------------------------------------------------
+class _Writer:
+    """Lays out a message once; returns the offsets of the parts that change per tick."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(CDR_LE)
+
+    def _align(self, n: int) -> None:
+        self.buf.extend(b"\x00" * (_pad(len(self.buf), n) - len(self.buf)))
+
+    def u32(self, v: int) -> int:
+        self._align(4)
+        off = len(self.buf)
+        self.buf.extend(_U32.pack(v))
+        return off
+
+    def time(self) -> int:
+        self._align(4)
+        off = len(self.buf)
+        self.buf.extend(_TIME.pack(0, 0))
+        return off
+
+    def string(self, s: str) -> None:
+        data = s.encode()
+        self.u32(len(data) + 1)
+        self.buf.extend(data + b"\x00")
+
+    def strings(self, items: Sequence[str]) -> None:
+        self.u32(len(items))
+        for s in items:
+            self.string(s)
+
+    def f64(self, n: int) -> int:
+        """`n` doubles (not a sequence: a fixed field or fixed array)."""
+        if n:
+            self._align(8)
+        off = len(self.buf)
+        self.buf.extend(b"\x00" * (8 * n))
+        return off
+
+    def f64_seq(self, n: int) -> int:
+        self.u32(n)
+        return self.f64(n)
+
+
+class _Encoder:
+    """A laid-out message: a buffer, the stamp's offset, one writable float64 view per
+    array."""
+
+    def __init__(self, w: _Writer, stamp_at: int | None, arrays: list[tuple[int, int]]) -> None:
+        self._buf = w.buf
+        self._stamp_at = stamp_at
+        self._views = [np.frombuffer(self._buf, _F64, n, off) for off, n in arrays]
+
+    def _encode(self, t_ns: int | None, arrays: Sequence[np.ndarray]) -> bytes:
+        if self._stamp_at is not None and t_ns is not None:
+            _TIME.pack_into(self._buf, self._stamp_at, t_ns // NS, t_ns % NS)
+        for view, a in zip(self._views, arrays, strict=True):
+            view[:] = a  # a wrong length raises (numpy refuses to broadcast (6,) into (7,))
+        return bytes(self._buf)
+
+
+def _header(w: _Writer, frame_id: str) -> int:
+    at = w.time()
+    w.string(frame_id)
+    return at
+
+
+class JointStateEncoder(_Encoder):
+    """sensor_msgs/JointState with the joints' names and 7 values in each of `fields` (a
+    subset of position, velocity, effort, in that order; the others empty)."""
+
+    FIELDS = ("position", "velocity", "effort")
+
+    def __init__(self, fields: Sequence[str] = FIELDS, names: Sequence[str] = JOINT_NAMES,
+                 frame_id: str = "") -> None:
+        unknown = set(fields) - set(self.FIELDS)
+        if unknown:
+            raise ValueError(f"JointState has no field {sorted(unknown)}")
+        w = _Writer()
+        at = _header(w, frame_id)
+        w.strings(names)
+        arrays = []
+        for f in self.FIELDS:
+            n = len(names) if f in fields else 0
+            off = w.f64_seq(n)
+            if n:
+                arrays.append((off, n))
+        super().__init__(w, at, arrays)
+
+    def encode(self, t_ns: int, *arrays: np.ndarray) -> bytes:
+        """The message at stamp `t_ns` with the arrays of the encoder's fields, in order."""
+        return self._encode(t_ns, arrays)
+
+
+class JointTrajectoryEncoder(_Encoder):
+    """trajectory_msgs/JointTrajectory with one point whose accelerations are q̈c (the
+    /commanded_acceleration layout); time_from_start 0."""
+
+    def __init__(self, names: Sequence[str] = JOINT_NAMES, frame_id: str = "") -> None:
+        w = _Writer()
+        at = _header(w, frame_id)
+        w.strings(names)
+        w.u32(1)  # one point
+        w.f64_seq(0)  # positions
+        w.f64_seq(0)  # velocities
+        acc = w.f64_seq(len(names))
+        w.f64_seq(0)  # effort
+        w.time()  # time_from_start (a Duration: the same two fields)
+        super().__init__(w, at, [(acc, len(names))])
+
+    def encode(self, t_ns: int, accelerations: np.ndarray) -> bytes:
+        return self._encode(t_ns, (accelerations,))
+
+
+class PoseStampedEncoder(_Encoder):
+    """geometry_msgs/PoseStamped: a position (3,) m and an orientation (x, y, z, w)."""
+
+    def __init__(self, frame_id: str) -> None:
+        w = _Writer()
+        at = _header(w, frame_id)
+        pos = w.f64(3)
+        ori = w.f64(4)
+        super().__init__(w, at, [(pos, 3), (ori, 4)])
+
+    def encode(self, t_ns: int, position: np.ndarray,
+               orientation: np.ndarray = IDENTITY) -> bytes:
+        return self._encode(t_ns, (position, orientation))
+
+
+class Float64ArrayEncoder(_Encoder):
+    """std_msgs/Float64MultiArray of `n` values; with `label`, one dimension so labelled
+    (size = stride = n), else an empty layout (what ros2_control's controllers take)."""
+
+    def __init__(self, n: int, label: str | None = None) -> None:
+        w = _Writer()
+        w.u32(0 if label is None else 1)
+        if label is not None:
+            w.string(label)
+            w.u32(n)
+            w.u32(n)
+        w.u32(0)  # data_offset
+        data = w.f64_seq(n)
+        super().__init__(w, None, [(data, n)])
+
+    def encode(self, data: np.ndarray) -> bytes:
+        return self._encode(None, (data,))
+
+
+class ClockEncoder(_Encoder):
+    """rosgraph_msgs/Clock."""
+
+    def __init__(self) -> None:
+        w = _Writer()
+        at = w.time()
+        super().__init__(w, at, [])
+
+    def encode(self, t_ns: int) -> bytes:
+        return self._encode(t_ns, ())
+
+
+# -- reading ----------------------------------------------------------------------------------
+class _Reader:
+    __slots__ = ("buf", "off")
+
+    def __init__(self, buf: bytes) -> None:
+        if len(buf) < 4 or buf[:2] != CDR_LE[:2]:
+            raise WireError(f"not little-endian CDR (encapsulation {bytes(buf[:4])!r})")
+        self.buf = buf
+        self.off = 4
+
+    def u32(self) -> int:
+        off = _pad(self.off, 4)
+        try:
+            (v,) = _U32.unpack_from(self.buf, off)
+        except struct.error:
+            raise WireError(f"message ends at byte {len(self.buf)}, inside a field") from None
+        self.off = off + 4
+        return int(v)
+
+    def time_ns(self) -> int:
+        off = _pad(self.off, 4)
+        try:
+            sec, nsec = _TIME.unpack_from(self.buf, off)
+        except struct.error:
+            raise WireError(f"message ends at byte {len(self.buf)}, inside a stamp") from None
+        self.off = off + 8
+        return int(sec) * NS + int(nsec)
+
+    def string_bytes(self) -> bytes:
+        """The string's bytes with its length prefix (a cheap key to compare)."""
+        start = _pad(self.off, 4)
+        n = self.u32()
+        end = self.off + n
+        if n == 0 or end > len(self.buf) or self.buf[end - 1] != 0:
+            raise WireError(f"bad string at byte {start}")
+        self.off = end
+        return self.buf[start:end]
+
+    def string(self) -> str:
+        raw = self.string_bytes()
+        try:
+            return raw[4:-1].decode()
+        except UnicodeDecodeError:
+            raise WireError("a string that is not UTF-8") from None
+
+    def strings(self) -> list[str]:
+        n = self.u32()
+        if n > len(self.buf):
+            raise WireError(f"sequence of {n} strings in {len(self.buf)} bytes")
+        return [self.string() for _ in range(n)]
+
+    def f64_seq(self) -> np.ndarray:
+        off = _pad(self.off, 4)
+        try:
+            (n,) = _U32.unpack_from(self.buf, off)
+        except struct.error:
+            raise WireError(f"message ends at byte {len(self.buf)}, inside a field") from None
+        off += 4
+        if n:
+            off += (-(off - 4)) % 8
+        end = off + 8 * n
+        if end > len(self.buf):
+            raise WireError(f"sequence of {n} doubles runs past the message's "
+                            f"{len(self.buf)} bytes")
+        self.off = end
+        return np.frombuffer(self.buf, _F64, n, off).copy()
+
+
+@dataclass(slots=True)
+class JointStateData:
+    """A decoded sensor_msgs/JointState: stamp ns; position rad, velocity rad/s, effort N m,
+    each (len(names),) or empty; `names` None when they were exactly `JOINT_NAMES`."""
+
+    stamp_ns: int
+    names: list[str] | None
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q̇, effort) in joint_1..joint_7 order, whatever order the names came in. A
+        missing joint or field gives an array of another shape, which callers refuse (the
+        rule of `messages.joint_arrays`)."""
+        if self.names is None or not self.names:
+            return self.position, self.velocity, self.effort
+        try:
+            idx = [self.names.index(n) for n in JOINT_NAMES]
+        except ValueError:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        n = len(self.names)
+        q, qd, e = (a[idx] if a.shape == (n,) else a
+                    for a in (self.position, self.velocity, self.effort))
+        return q, qd, e
+
+
+def _canonical_names() -> bytes:
+    """JOINT_NAMES as a CDR sequence<string> (4-aligned, so the same bytes at any 4-aligned
+    offset: a message with our names is recognised by one comparison)."""
+    w = _Writer()
+    w.strings(JOINT_NAMES)
+    return bytes(w.buf[4:])
+
+
+_CANONICAL_NAMES = _canonical_names()
+
+
+def decode_joint_state(buf: bytes) -> JointStateData:
+    """Any sensor_msgs/JointState in CDR (WireError if it is not one)."""
+    r = _Reader(buf)
+    stamp = r.time_ns()
+    r.string_bytes()  # frame_id
+    names = _names(r)
+    return JointStateData(stamp, names, r.f64_seq(), r.f64_seq(), r.f64_seq())
+
+
+@dataclass(slots=True)
+class CommandedAcceleration:
+    """A decoded /commanded_acceleration (trajectory_msgs/JointTrajectory): the stamp and the
+    first point's accelerations (rad/s², empty when there is no point); `names` None when
+    they were exactly `JOINT_NAMES`."""
+
+    stamp_ns: int
+    accelerations: np.ndarray
+    names: list[str] | None
+
+
+def _names(r: _Reader) -> list[str] | None:
+    """A sequence<string> of joint names; None when it is exactly JOINT_NAMES."""
+    start = _pad(r.off, 4)
+    if r.buf[start:start + len(_CANONICAL_NAMES)] == _CANONICAL_NAMES:  # ours: no parsing
+        r.off = start + len(_CANONICAL_NAMES)
+        return None
+    names = r.strings()
+    return None if names == list(JOINT_NAMES) else names
+
+
+def decode_joint_trajectory(buf: bytes) -> CommandedAcceleration:
+    """Any trajectory_msgs/JointTrajectory in CDR; only its first point is read."""
+    r = _Reader(buf)
+    stamp = r.time_ns()
+    r.string_bytes()
+    names = _names(r)
+    if r.u32() == 0:
+        return CommandedAcceleration(stamp, np.zeros(0), names)
+    r.f64_seq()
+    r.f64_seq()
+    return CommandedAcceleration(stamp, r.f64_seq(), names)
