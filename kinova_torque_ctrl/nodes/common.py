@@ -40,11 +40,11 @@ from ..config import (
     flatten,
     unflatten,
 )
+from ..realtime import DeferredGC, apply_scheduling
 from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams
 from . import EXECUTORS
 from .lean_executor import LeanExecutor
-from .realtime import DeferredGC, apply_scheduling
 
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from ..config import RealtimeConfig
+from .config import RealtimeConfig
 
 
 @dataclass
