@@ -358,4 +358,7 @@ def decode_joint_trajectory(buf: bytes) -> CommandedAcceleration:
         return CommandedAcceleration(stamp, np.zeros(0), names)
     r.f64_seq()
     r.f64_seq()
-    return CommandedAcceleration(stamp, r.f64_seq(), names)
+    acc = r.f64_seq()
+    r.f64_seq()  # effort
+    r.time_ns()  # time_from_start: read so that a truncated point is refused
+    return CommandedAcceleration(stamp, acc, names)

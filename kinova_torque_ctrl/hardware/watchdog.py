@@ -41,7 +41,7 @@ class CommandWatchdog:
         if self.tripped or self.last_command is None:
             return None
         silence = t - self.last_command
-        if silence > self.timeout:
+        if silence > self.timeout + 1e-9:  # 1 ns of slack: times are float seconds
             self.tripped = True
             self.trips += 1
             return WatchdogEvent(tripped=True, t=t, silence=silence)

@@ -127,9 +127,11 @@ class Stepper:
         self.stats = StepperStats()
         self.state: PlantState = plant.state()
         self.stamp = stamp_ns(self.state.t)
-        self.sent_at: float | None = None  # wall time the current state was published
+        self.sent_at: float | None = None  # wall time the current state was last published
+        self._first_sent_at = 0.0  # ... first published (re-sends do not count)
+        self._sent_stamp = -1
         self._started = False
-        self._resend_at = self.RESEND_AFTER  # s after sent_at: the next re-send (lockstep)
+        self._resend_at = self.RESEND_AFTER  # s after the first send: the next re-send
         self._dead = False  # lockstep: the graph has not answered for dead_graph_timeout
         self._tau = np.zeros(7)  # the latest valid command
         self._next: float | None = None  # real time: when the next tick is due
@@ -146,6 +148,8 @@ class Stepper:
     def published(self, now: float) -> None:
         """The node has just published `state`."""
         self.sent_at = now
+        if self.stamp != self._sent_stamp:
+            self._sent_stamp, self._first_sent_at = self.stamp, now
         self.stats.published += 1
         if self.mode == "realtime":
             self._sent[self.stamp] = now
@@ -202,9 +206,9 @@ class Stepper:
         re-send)."""
         if self.sent_at is None:
             return True
-        waited = now - self.sent_at
+        waited = now - self._first_sent_at  # since this state was first sent
         if not self._started:
-            if waited >= self.RESEND_FIRST:
+            if now - self.sent_at >= self.RESEND_FIRST:
                 self.stats.resent += 1
                 return True
             return False
@@ -216,7 +220,7 @@ class Stepper:
                          f"unanswered (watchdog {self.watchdog.timeout * 1e3:.1f} ms of sim "
                          "time)")
             elif waited >= self._resend_at:
-                self._resend_at *= 2  # a lost sample: ask again, less often each time
+                self._resend_at *= 2  # a lost sample: ask again at 4, 8, 16, ... ms
                 self.stats.resent += 1
                 return True
             else:

@@ -1,0 +1,112 @@
+"""Real-time hygiene: the deferred garbage collector, SCHED_FIFO and CPU affinity on every
+thread (checked in short child processes that only sleep: no FIFO busy loop), a refusal
+that is said in one line and changes nothing else, and refused settings."""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import weakref
+
+import pytest
+
+from kinova_torque_ctrl.config import ConfigError, RealtimeConfig, parse_cpu_list
+from kinova_torque_ctrl.realtime import DeferredGC
+
+
+class Node:
+    def __init__(self) -> None:
+        self.other: Node | None = None
+
+
+def test_cpu_lists():
+    assert parse_cpu_list("") == set()
+    assert parse_cpu_list("0") == {0}
+    assert parse_cpu_list("0-2,5") == {0, 1, 2, 5}
+    for bad in ("a", "1-", "-1", "3-1", "1,,x", "1.5"):
+        with pytest.raises(ValueError):
+            parse_cpu_list(bad)
+
+
+@pytest.mark.parametrize("field,value", [("rt_priority", 100), ("rt_priority", -1),
+                                         ("rt_priority", 1.5), ("cpu_affinity", [0, 1]),
+                                         ("cpu_affinity", "0-x"), ("defer_gc", "yes")])
+def test_bad_settings_are_refused_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        RealtimeConfig.from_dict({field: value}, "test")
+
+
+def test_deferred_gc_collects_only_when_asked():
+    d = DeferredGC()
+    freed = []
+    d.start()
+    try:
+        assert not gc.isenabled()
+        a, b = Node(), Node()
+        a.other, b.other = b, a  # a cycle: only the cyclic collector frees it
+        weakref.finalize(a, lambda: freed.append(1))
+        del a, b
+        live = [[] for _ in range(5 * gc.get_threshold()[0])]  # far past gen 0's threshold
+        assert freed == []  # nothing ran by itself
+        d.collect()
+        assert freed == [1]
+        assert sum(d.stats.collections) == 1 and d.stats.max_pause > 0
+        d.collect()  # below the threshold now: nothing to do
+        del live
+        assert sum(d.stats.collections) == 1
+    finally:
+        d.stop()
+    assert gc.isenabled()
+
+
+CHILD = textwrap.dedent("""
+    import json, os, sys, threading, time
+    from kinova_torque_ctrl.config import RealtimeConfig
+    from kinova_torque_ctrl.realtime import apply_scheduling
+    if len(sys.argv) > 2:
+        os.setgid(65534); os.setuid(65534)  # nobody: no CAP_SYS_NICE, RLIMIT_RTPRIO 0
+    t = threading.Thread(target=time.sleep, args=(1.0,), daemon=True)
+    t.start()
+    warnings = []
+    applied = apply_scheduling(RealtimeConfig(rt_priority=7, cpu_affinity=sys.argv[1]),
+                               warn=warnings.append)
+    late = []
+    t2 = threading.Thread(target=lambda: late.append(
+        (os.sched_getscheduler(0), sorted(os.sched_getaffinity(0)))))
+    t2.start(); t2.join()
+    tids = [int(x) for x in os.listdir("/proc/self/task")]
+    print(json.dumps({"applied": applied, "warnings": warnings, "late": late,
+                      "threads": [(os.sched_getscheduler(x), sorted(os.sched_getaffinity(x)))
+                                  for x in tids]}))
+""")
+
+
+def run_child(*args: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True,
+                         timeout=30, cwd="/")
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs CAP_SYS_NICE (root) to grant SCHED_FIFO")
+def test_fifo_and_affinity_on_every_thread_and_inherited():
+    r = run_child("0")
+    assert r["warnings"] == []
+    assert r["applied"] == ["CPUs 0", "SCHED_FIFO 7"]
+    assert len(r["threads"]) >= 2
+    assert all(pol == os.SCHED_FIFO and cpus == [0] for pol, cpus in r["threads"])
+    assert r["late"] == [[os.SCHED_FIFO, [0]]]  # a thread made afterwards inherits both
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to become another user")
+def test_refused_settings_say_so_once_and_run_on():
+    r = run_child("999", "nobody")
+    assert r["applied"] == []
+    assert len(r["warnings"]) == 2  # one line for the affinity, one for the priority
+    assert "cpu_affinity '999' refused" in r["warnings"][0]
+    assert "rt_priority 7 refused" in r["warnings"][1] and "ulimit -r" in r["warnings"][1]
+    assert all(pol == os.SCHED_OTHER for pol, _ in r["threads"])
