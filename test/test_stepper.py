@@ -113,7 +113,7 @@ def test_lockstep_resends_at_growing_intervals(model):
 def test_realtime_watchdog_on_wall_time_and_missed_deadlines(model):
     s = make(model, mode="realtime", timeout=0.010)
     now = 0.0
-    for k in range(20):  # commands answer each state within the tick
+    for _ in range(20):  # commands answer each state within the tick
         s.tick(now)
         s.published(now)
         s.on_command(s.stamp, controller(model, s.state), now + 0.0004)
