@@ -29,6 +29,10 @@ kortex_bridge:
     measured_torque_sign: 1.0         # -1 if the arm's torque feedback is reversed (check it!)
     effort_source: commanded          # /joint_states effort: commanded | measured
     duration: 0.0                     # s of torque control, then a clean stop (0: until Ctrl-C)
+    # The 1 kHz exchange runs in a ROS-free child process (SCHED_FIFO rt_priority + 1):
+    orphan_timeout: 1.0               # s it holds the arm after this node died, then stops
+    start_timeout: 30.0               # s for it to connect and start torque control
+    stop_timeout: 5.0                 # s this node waits for its clean stop
     plant:                            # the emulated arm only (same fields as gen3_sim.yaml)
       timestep: 0.001
       integrator: implicitfast

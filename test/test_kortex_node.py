@@ -1,6 +1,10 @@
-"""The kortex_bridge node end to end, as a subprocess: the emulated arm on the ROS graph."""
+"""The kortex_bridge node end to end, as a subprocess: the emulated arm on the ROS graph.
+
+The node spawns its cyclic process (hardware/cyclic_process.py): Ctrl-C is SIGINT to the
+process group (both get it), SIGTERM goes to the node alone (it stops the child)."""
 
 import importlib.util
+import json
 import os
 import signal
 import subprocess
@@ -10,25 +14,48 @@ import time
 import numpy as np
 import pytest
 
-DOMAIN = 106
+DOMAIN = 110
 
 
-def node_env():
+def node_env(**extra):
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(DOMAIN)
     env["PYTHONUNBUFFERED"] = "1"
     env["PYTHONFAULTHANDLER"] = "1"  # a hung process dumps its threads on SIGABRT
+    env.update(extra)
     return env
 
 
 def start_node(*args):
+    # A session of its own: killpg() is then the Ctrl-C of a terminal (node and child).
     return subprocess.Popen(
         [sys.executable, "-m", "kinova_torque_ctrl.nodes.kortex_bridge", *args],
-        env=node_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        env=node_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def child_pid(log):
+    marker = "in the cyclic process (pid "
+    at = log.index(marker) + len(marker)
+    return int(log[at:].split(",")[0].split(")")[0])
+
+
+def summary(log):
+    marker = "cyclic process summary (json): "
+    line = next(ln for ln in log.splitlines() if marker in ln)
+    return json.loads(line.split(marker, 1)[1])
+
+
+def gone(pid):
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "State:\tZ" in f.read()  # a zombie has exited
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.parametrize("sig", ["ctrl-c", "sigterm"])
 def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -64,7 +91,10 @@ def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
-        proc.send_signal(sig)
+        if sig == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
         try:
             out, err = proc.communicate(timeout=15)
         except subprocess.TimeoutExpired:
@@ -76,6 +106,15 @@ def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
     assert "Traceback" not in log, log
     assert "all actuators back in POSITION mode, single-level servoing" in log, log
     assert "commands again" in log, log  # our /effort_command reached the bridge
+    s = summary(log)
+    assert s["exit_code"] == 0
+    # a Ctrl-C reaches the child itself; a SIGTERM to the node reaches it as a stop record
+    assert s["stop_reason"] == ("signal SIGINT" if sig == "ctrl-c"
+                                else "stop requested by the node"), s["stop_reason"]
+    assert s["cycles"] >= 1500 and s["commanded"] > 0.5 * s["cycles"]
+    assert s["arm"].startswith("emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators "
+                               "POSITION (")  # the emulated arm's own modes
+    assert gone(child_pid(log))  # no cyclic process left behind
     q = np.array([s[0] for s in states])
     effort = np.array([s[1] for s in states])
     assert np.max(np.abs(q - q[0])) < 1e-2  # held still
@@ -94,3 +133,11 @@ def test_real_arm_without_kortex_api_exits_nonzero_with_the_install_message():
     assert "kortex_api-2.6.0.post3" in err and "pip install" in err, err
     assert "--emulated" in err
     assert "Traceback" not in out + err
+
+
+def test_refused_parameter_exits_2_before_any_cyclic_process():
+    proc = start_node("--ros-args", "-p", "emulated:=true", "-p", "orphan_timeout:=-1.0")
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2, out + err
+    assert "orphan_timeout: must be >= 0" in err, err
+    assert "cyclic process" not in out + err

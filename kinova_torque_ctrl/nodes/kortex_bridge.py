@@ -1,46 +1,74 @@
 """kortex_bridge: the real Gen3 (Kortex low-level torque servoing) on the graph.
 
-A thin wrapper around `hardware.kortex_bridge.KortexBridge`: same topics as `sim_bridge`
-(publishes /joint_states every cycle: rad, rad/s, effort = the torque sent, N m; takes
-/effort_command; best-effort depth-1). The blocking cyclic exchange (Refresh takes 1–2 ms
-from Python, says Kinova) runs in a thread of its own at `rate_hz`; the executor only
-receives commands. Ctrl-C / SIGTERM -> the bridge's `shutdown()` (POSITION mode, single-level
-servoing) and no traceback; a fault, a lost link or an exception ends torque control the
-same way and the process exits 1.
+Same topics as `sim_bridge` (publishes /joint_states every cycle: rad, rad/s, effort = the
+torque sent or the measured one, N m, stamped when the feedback came in; takes
+/effort_command; best-effort depth-1). The 1 kHz exchange with the arm does not run here: a
+ROS-free child process (`hardware.cyclic_process`) owns the arm client and the
+`KortexBridge` (safe start, cycle, watchdog, limits, safe hold, shutdown back to position
+mode), so that nothing this process does, a stalled DDS write (rclpy's publish keeps the GIL),
+a parameter service, a garbage collection, can delay the arm's exchange. This node only moves
+records between the child's pipes and DDS:
+
+- the child's state records are read by a thread of `CyclicProcess`, which wakes the executor
+  through a guard condition; its callback publishes the newest as /joint_states (CDR bytes,
+  `wire.JointStateEncoder`; records that came while this side was busy are superseded, not
+  replayed);
+- /effort_command (raw CDR, `wire.decode_joint_state`, by joint name) goes into the commands
+  pipe without blocking.
+
+Ctrl-C (SIGINT to the process group reaches both processes) and SIGTERM to this node: the
+child runs the bridge's `shutdown()` (POSITION mode, single-level servoing) and exits; this
+node waits for it (`stop_timeout`) and logs its summary (cycles, holds, missed replies,
+overruns, dropped records, cycle period and step time figures). The child ending by itself
+(a fault, a lost link, an exception, a crash) is logged and the node exits 1; the end of
+`duration` is a normal stop (0). This node SIGKILLed: the child sees its commands pipe close,
+holds the arm (the watchdog) and after `orphan_timeout` s ends torque control by itself.
 
     kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p ip:=192.168.1.10
     kortex_bridge --emulated        # or -p emulated:=true: the MuJoCo-emulated arm, no robot
 
 Without Kinova's kortex_api wheel (and not emulated) it says how to install it and exits 1.
+
+Test hook (not a parameter): KTC_KORTEX_TEST_STALL="AFTER,SECONDS" makes the publish path,
+once, AFTER s after the first state, hold the GIL for SECONDS (a C sleep that keeps the GIL,
+as a stalled `rcl_publish` does) and log the window, to show the arm's cycle is unaffected.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import json
+import os
 import sys
-import threading
 import time
 
 import numpy as np
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
 from .. import messages as m
-from ..config import InnerLoopConfig, ModelConfig
-from ..control.safety import SafeHold
-from ..hardware.kortex_bridge import (
-    BridgeConfig,
-    JointFeedback,
-    KortexBridge,
+from .. import wire
+from ..config import Fields, InnerLoopConfig
+from ..hardware.cyclic_process import (
+    EXIT_OK,
+    CyclicConfig,
+    CyclicProcess,
+    CyclicProcessError,
+    describe_exit,
+    summary_text,
 )
-from ..hardware.kortex_client import ConnectionConfig, KortexArm, KortexError
-from ..model import JOINT_NAMES, RobotModel
+from ..hardware.kortex_bridge import BridgeConfig
+from ..hardware.kortex_client import NV, ConnectionConfig, KortexError
 from ..sim.plant_config import PlantConfig
 from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin
 
 NODE = "kortex_bridge"
 SOURCE = "kortex_bridge parameters"
 EFFORT_SOURCES = ("commanded", "measured")
+STALL_ENV = "KTC_KORTEX_TEST_STALL"
+_REFUSED = np.full(NV, np.nan)  # an unreadable command: the bridge refuses and counts it
 
 
 def kortex_bridge_defaults() -> dict:
@@ -66,8 +94,24 @@ def kortex_bridge_defaults() -> dict:
         "measured_torque_sign": b.measured_torque_sign,
         "effort_source": "commanded",
         "duration": 0.0,
+        "orphan_timeout": 1.0,  # s the cyclic process holds the arm after this node died
+        "start_timeout": 30.0,  # s for the cyclic process to connect and start torque control
+        "stop_timeout": 5.0,  # s this node waits for the cyclic process's clean stop
         "plant": PlantConfig().to_dict(),
     }
+
+
+def _stall_spec() -> tuple[float, float] | None:
+    spec = os.environ.get(STALL_ENV, "")
+    if not spec:
+        return None
+    after, _, seconds = spec.partition(",")
+    return float(after), float(seconds)
+
+
+def _sleep_holding_the_gil(seconds: float) -> None:
+    """libc usleep through ctypes.PyDLL, which does not release the GIL."""
+    ctypes.PyDLL(None).usleep(ctypes.c_uint(int(seconds * 1e6)))
 
 
 class KortexBridgeNode(GraphNode):
@@ -76,57 +120,56 @@ class KortexBridgeNode(GraphNode):
         p = declare_params(self, kortex_bridge_defaults())
         # After the context is shut down, /rosout is gone: log through a logger not bound to it.
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
-        self.emulated = emulated or bool(p["emulated"])
-        config = BridgeConfig.from_dict(p, SOURCE)
+        if emulated:
+            p["emulated"] = True
+        config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
         self.effort_source = str(p["effort_source"])
         if self.effort_source not in EFFORT_SOURCES:
             raise ValueError(f"{SOURCE}: effort_source: must be one of {list(EFFORT_SOURCES)}, "
                              f"got {self.effort_source!r}")
-        self.duration = float(p["duration"])
-        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
-        hold = SafeHold(model, p["hold_damping"])
-        arm: KortexArm
-        if self.emulated:
-            from ..hardware.emulated_arm import EmulatedKortexArm
-            from ..sim.plant import MujocoPlant
-
-            arm = EmulatedKortexArm(MujocoPlant(PlantConfig.from_dict(p["plant"],
-                                                                     source=SOURCE)))
-            where = "the emulated arm (MuJoCo)"
-        else:
-            from ..hardware.kortex_client import KortexApiArm
-
-            conn = ConnectionConfig(
-                ip=str(p["ip"]), username=str(p["username"]), password=str(p["password"]),
-                tcp_port=int(p["tcp_port"]), udp_port=int(p["udp_port"]),
-                session_inactivity_timeout_ms=int(p["session_inactivity_timeout_ms"]),
-                connection_inactivity_timeout_ms=int(p["connection_inactivity_timeout_ms"]))
-            arm = KortexApiArm(conn)  # KortexUnavailableError without Kinova's wheel
-            where = f"the Gen3 at {conn.ip}"
-        self.bridge = KortexBridge(arm, hold, config, log=self._bridge_log)
+        f = Fields(p, SOURCE)
+        self.start_timeout = f.number("start_timeout", 30.0, positive=True)
+        self.stop_timeout = f.number("stop_timeout", 5.0, positive=True)
         self.exit_code = 0
-        self._pending: np.ndarray | None = None
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self.overruns = 0
+        self.states_published = 0
+        self.states_superseded = 0
+        self.invalid_messages = 0
+        self._newest: np.void | None = None
+        self._published: np.void | None = None
+        self._stall = _stall_spec()
+        self._stall_t0: float | None = None
+        self._stall_window: tuple[float, float, int, float] | None = None
+        self._stall_reported = False
+        self._child_ended = False
+        self.state_enc = wire.JointStateEncoder()
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
-        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS)
+        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
+                                 raw=True)
+        self.state_ready = self.create_guard_condition(self.on_state_ready)
+        self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,
+                                  on_exit=self._on_child_exit)
         try:
-            self._publish(self.bridge.start(time.monotonic()))
-        except Exception:
-            self.bridge.close()
+            self.link.spawn()
+            info = self.link.wait_started(self.start_timeout, keep_waiting=rclpy.ok)
+        except InterruptedError:  # Ctrl-C while starting: the child got it too
+            self._stop_child()
+            raise ExternalShutdownException() from None
+        except BaseException:
+            self._stop_child()
             raise
-        self.log.info(f"torque control of {where} at {config.rate_hz:.0f} Hz, watchdog "
-                      f"{config.watchdog_timeout * 1e3:.1f} ms"
-                      + (f", for {self.duration} s" if self.duration else ""))
-        self.thread = threading.Thread(target=self._run, name="kortex_cyclic", daemon=True)
-        self.thread.start()
+        rt = info.get("realtime") or []
+        self.log.info(
+            f"torque control of {info['where']} at {config.bridge.rate_hz:.0f} Hz, watchdog "
+            f"{config.bridge.watchdog_timeout * 1e3:.1f} ms, in the cyclic process (pid "
+            f"{self.link.pid}{', ' + ', '.join(rt) if rt else ''}), which ends torque "
+            f"control {config.orphan_timeout:g} s after this node is gone"
+            + (f", for {config.duration} s" if config.duration else ""))
 
     @property
     def log(self):
         return self.get_logger() if rclpy.ok() else self.exit_log
 
-    def _bridge_log(self, level: str, msg: str) -> None:
+    def _child_log(self, level: str, msg: str) -> None:
         # One call site per severity: rclpy refuses a call site whose severity changes.
         log = self.log
         if level == "error":
@@ -136,71 +179,106 @@ class KortexBridgeNode(GraphNode):
         else:
             log.info(msg)
 
-    # -- ROS side --------------------------------------------------------------------------
-    def on_command(self, msg: JointState) -> None:
-        effort = np.asarray(msg.effort, dtype=float)
-        names = list(msg.name)
-        if names and names != list(JOINT_NAMES) and sorted(names) == sorted(JOINT_NAMES) \
-                and len(effort) == len(names):
-            effort = effort[[names.index(n) for n in JOINT_NAMES]]
-        with self._lock:
-            self._pending = effort  # a wrong length is refused (and counted) by the bridge
-
-    def _publish(self, fb: JointFeedback) -> None:
-        effort = fb.tau_command if self.effort_source == "commanded" else fb.tau_measured
-        t_ns = self.get_clock().now().nanoseconds
-        self.state_pub.publish(m.joint_state(t_ns, fb.q, fb.qd, effort))
-
-    # -- the cyclic thread -----------------------------------------------------------------
-    def _run(self) -> None:
-        period = self.bridge.config.period
-        start = next_t = time.monotonic()
+    # -- the reader thread (CyclicProcess) -------------------------------------------------
+    def _on_states(self, records: np.ndarray) -> None:
+        self.states_superseded += len(records) - 1
+        self._newest = records[-1]
         try:
-            while not self._stop.is_set() and self.bridge.active:
-                with self._lock:
-                    tau, self._pending = self._pending, None
-                now = time.monotonic()
-                fb = self.bridge.step(tau, now)
-                if not rclpy.ok():  # Ctrl-C / SIGTERM: leave position mode now, not later
-                    self.bridge.shutdown("ROS shutdown (Ctrl-C / SIGTERM)")
-                    break
-                self._publish(fb)
-                if self.duration and now - start >= self.duration:
-                    self.log.info(f"duration {self.duration} s reached")
-                    break
-                # Absolute deadlines: a late wake-up shortens the next sleep, so the mean
-                # rate stays at rate_hz; a long stall (> 5 periods) skips ahead instead of
-                # bursting.
-                next_t += period
-                delay = next_t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                else:
-                    self.overruns += 1
-                    if delay < -5 * period:
-                        next_t = time.monotonic()
-        except Exception as exc:
-            # step() shuts the bridge down on its own errors, not on a failed publish:
-            # shutdown() is idempotent, so leave torque mode here on every path.
-            self.bridge.shutdown(f"cyclic thread: {exc!r}")
-            if rclpy.ok():  # (a publish racing a Ctrl-C is no error)
-                self.log.error(f"cyclic thread: {exc!r}")
-                self.exit_code = 1
-        finally:
-            if not self._stop.is_set() and rclpy.ok():  # ended by itself: fault, link, duration
-                if self.bridge.fault and not self.bridge.active:
-                    self.exit_code = self.exit_code or 1
-                self.bridge.shutdown(self.bridge.fault or "cyclic loop ended")
-                rclpy.try_shutdown()
+            self.state_ready.trigger()
+        except Exception:  # destroyed at exit
+            pass
+
+    def _on_child_exit(self, code: int, summary: dict | None) -> None:
+        """The child ended without our asking."""
+        self._child_ended = True
+        reason = (summary or {}).get("stop_reason") or "no summary: it crashed"
+        if code == EXIT_OK and str(reason).startswith("signal"):
+            # A Ctrl-C of the process group reaches us too, a moment later: then it is ours.
+            deadline = time.monotonic() + 0.5
+            while rclpy.ok() and time.monotonic() < deadline:
+                time.sleep(0.01)
+        clean = code == EXIT_OK and (str(reason).startswith("duration") or not rclpy.ok())
+        if clean:
+            self.log.info(f"the cyclic process stopped: {reason}")
+        else:
+            self.exit_code = 1
+            self.log.error(f"the cyclic process (pid {self.link.pid}) ended by itself "
+                           f"({describe_exit(code)}): {reason}")
+        rclpy.try_shutdown()
+
+    # -- the ROS side ----------------------------------------------------------------------
+    def on_state_ready(self) -> None:
+        rec = self._newest
+        if rec is None or rec is self._published:
+            return
+        self._published = rec
+        if self._stall is not None:
+            self._test_stall(rec)
+        effort = rec["tau_command"] if self.effort_source == "commanded" else rec["tau_measured"]
+        self.state_pub.publish(self.state_enc.encode(int(rec["stamp_ns"]), rec["q"], rec["qd"],
+                                                     effort))
+        self.states_published += 1
+
+    def on_command(self, data: bytes) -> None:
+        try:
+            msg = wire.decode_joint_state(data)
+        except wire.WireError as exc:
+            self.invalid_messages += 1
+            self.get_logger().error(f"not a valid message: /effort_command: {exc}",
+                                    throttle_duration_sec=1.0)
+            return
+        _, _, effort = msg.arrays()  # by joint name
+        self.link.send_command(effort if effort.shape == (NV,) else _REFUSED, msg.stamp_ns)
+
+    def _test_stall(self, rec: np.void) -> None:
+        assert self._stall is not None
+        after, seconds = self._stall
+        now = time.monotonic()
+        if self._stall_t0 is None:
+            self._stall_t0 = now
+        elif self._stall_window is None and now - self._stall_t0 >= after:
+            _sleep_holding_the_gil(seconds)
+            end = time.monotonic()
+            self._stall_window = (now, end, int(rec["seq"]), float(rec["t"]))
+            self.log.warning(f"test stall: the ROS thread held the GIL for "
+                             f"{(end - now) * 1e3:.1f} ms (monotonic {now:.6f} to {end:.6f})")
+        elif self._stall_window is not None and not self._stall_reported \
+                and float(rec["t"]) >= self._stall_window[1]:
+            self._stall_reported = True
+            _, _, seq0, t0 = self._stall_window
+            self.log.warning(f"test stall: the cyclic process ran {int(rec['seq']) - seq0} "
+                             f"cycles in the {float(rec['t']) - t0:.6f} s from the stall's "
+                             "start to its first state after it")
+
+    # -- exit ------------------------------------------------------------------------------
+    def _stop_child(self) -> int | None:
+        code = self.link.stop(self.stop_timeout)
+        if code is None and self.link.proc is not None:
+            self.exit_code = 1
+            self.log.error(f"the cyclic process (pid {self.link.pid}) did not exit within "
+                           f"{self.stop_timeout:g} s; it ends torque control by itself once "
+                           "this node is gone")
+        return code
 
     def on_shutdown(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=1.0)
-        self.bridge.close()
-        self.log.info(f"{self.bridge.stats.summary()}, {self.overruns} overruns; "
-                      f"stop: {self.bridge.stop_reason}")
-        if self.bridge.fault:
-            self.log.warning(f"fault: {self.bridge.fault}")
+        code = self._stop_child()
+        if code is not None and code != EXIT_OK:
+            self.exit_code = 1
+        s = self.link.summary
+        log = self.log
+        if s is not None:
+            log.info(f"cyclic process (pid {self.link.pid}, {describe_exit(code)}): "
+                     f"{summary_text(s)}")
+            log.info("cyclic process summary (json): " + json.dumps(s))
+            if s.get("fault"):
+                log.warning(f"fault: {s['fault']}")
+        elif code is not None:
+            log.error(f"the cyclic process ({describe_exit(code)}) sent no summary")
+        log.info(f"ROS side: {self.link.states_read} state records read, "
+                 f"{self.states_published} published ({self.states_superseded} superseded "
+                 f"while this side was busy), {self.link.commands_sent} commands forwarded, "
+                 f"{self.link.commands_dropped} dropped (commands pipe full), "
+                 f"{self.invalid_messages} unreadable /effort_command messages")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -210,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     ours, _ = parser.parse_known_args(rclpy.utilities.remove_ros_args(argv)[1:])
     try:
         return spin(lambda: KortexBridgeNode(emulated=ours.emulated), argv)
-    except KortexError as exc:  # kortex_api missing, no connection, start refused
+    except (KortexError, CyclicProcessError) as exc:  # no kortex_api, no connection, refused
         print(f"{NODE}: error: {exc}", file=sys.stderr)
         return 1
 

@@ -1,0 +1,896 @@
+"""The Kortex 1 kHz cyclic exchange in a process of its own, without ROS.
+
+Why a process: rclpy's `Publisher.publish` keeps the GIL through `rcl_publish` (rclpy 7.1.6,
+src/rclpy/publisher.cpp), so in one process a stalled DDS write, a parameter service callback,
+a garbage collection or a message conversion in the ROS thread delays the arm's exchange. Here
+the exchange runs in a child process that imports no rclpy and shares no GIL with the node:
+
+- the child (`python -m kinova_torque_ctrl.hardware.cyclic_process`, `child_main`) owns the
+  arm client (`KortexApiArm`, or `EmulatedKortexArm` on the MuJoCo plant) and the
+  `KortexBridge`: the safe start sequence, the cycle with its watchdog and limits, the safe
+  hold, and `shutdown()` (POSITION mode, single-level servoing) on every exit path. Each cycle
+  (`CyclicLoop`) reads every command record waiting and keeps the newest, runs `bridge.step`,
+  writes one state record, then, in the slack before the next deadline, lets the deferred
+  garbage collector run. It never blocks on the node: every pipe end it holds is
+  non-blocking, a state record that does not fit (the node is not reading) is dropped and
+  counted;
+- the parent's handle, `CyclicProcess` (ROS-free as well, so the node stays a thin wrapper):
+  spawns the child with `subprocess` (fork + exec: nothing of the parent's rclpy survives
+  into the child), sends commands (non-blocking: a stalled child never stalls the ROS
+  thread), and reads states and events in a thread of its own, which hands them to callbacks.
+
+The pipes (one direction each; the parent creates them and hands the child its ends):
+
+- config: the child's stdin, the node's parameters as one JSON document, then EOF;
+- commands, parent -> child: `COMMAND` records (kind, seq, the command's stamp, torque (7,)
+  N m); kind `CMD_STOP` asks for a clean stop;
+- states, child -> parent: `STATE` records (cycle number, stamps, status, q, q̇, measured and
+  commanded torque, the cycle's period and step time, drops so far);
+- events, child -> parent: framed text (`EVENT_HEADER` kind and length, then UTF-8): log
+  lines, "started", a start error, and at the end the summary (JSON).
+
+Every record is at most PIPE_BUF (4096 bytes on Linux), so each write is atomic: records never
+interleave or tear, and a non-blocking write into a full pipe writes nothing (EAGAIN).
+
+Lifecycle (child exit codes `EXIT_*`): SIGINT/SIGTERM/SIGHUP or a stop record -> shutdown,
+summary, exit 0 (also at the end of `duration`); a fault, a lost link or an exception ->
+torque control ends the same way, exit 1; a refused config -> exit 2 before touching the arm.
+The parent gone (EOF on the commands pipe, or the parent pid changed): the watchdog holds the
+arm (no commands come), and after `orphan_timeout` s the child ends torque control, reports on
+stderr (the events pipe is gone) and exits 3.
+
+Real time: the child applies `realtime.apply_scheduling` with the node's `cpu_affinity` and
+SCHED_FIFO one level above the node's `rt_priority` (the cycle must preempt the ROS side, not
+queue behind it at equal priority), and with `defer_gc` freezes its start-up objects and
+collects only after a cycle's exchange, when at least half a period is left.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import heapq
+import json
+import math
+import os
+import select
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..config import ModelConfig, RealtimeConfig
+from .kortex_client import NV, ConnectionConfig, KortexError
+
+# -- the records ------------------------------------------------------------------------------
+CMD_TORQUE = 1
+CMD_STOP = 2
+COMMAND = np.dtype([
+    ("kind", "<u4"),
+    ("seq", "<u4"),
+    ("stamp_ns", "<i8"),  # the command's stamp (the joint state it answers)
+    ("tau", "<f8", (NV,)),  # N m; NaN = a command the node could not read (refused, counted)
+])
+STATUS_CODES = {"command": 0, "hold": 1, "stopped": 2}
+STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
+STATE = np.dtype([
+    ("seq", "<u4"),  # cycle number; 0 is the start sequence's feedback
+    ("status", "u1"),  # STATUS_CODES
+    ("fresh", "u1"),  # 0: this cycle's reply was lost (the state is the previous one)
+    ("fault", "u1"),  # 1: a fault is latched (its text came as a log event)
+    ("_pad", "u1"),
+    ("dropped", "<u4"),  # state records dropped so far (the pipe was full)
+    ("_pad2", "<u4"),
+    ("stamp_ns", "<i8"),  # CLOCK_REALTIME (the ROS clock) when the feedback came in
+    ("t", "<f8"),  # s, CLOCK_MONOTONIC at the cycle's start (the bridge's clock)
+    ("cmd_stamp_ns", "<i8"),  # stamp of the newest command received (0: none yet)
+    ("period", "<f8"),  # s since the previous cycle's start
+    ("step_time", "<f8"),  # s that bridge.step took (the Refresh included)
+    ("q", "<f8", (NV,)),  # rad
+    ("qd", "<f8", (NV,)),  # rad/s
+    ("tau_measured", "<f8", (NV,)),  # N m
+    ("tau_command", "<f8", (NV,)),  # N m, what was sent this cycle
+])
+EVENT_HEADER = struct.Struct("<HH")  # kind, payload length
+EV_LOG = 1  # "level\tmessage"
+EV_STARTED = 2  # JSON: pid, where, rate, watchdog, real-time settings
+EV_ERROR = 3  # the child could not start (the text says why)
+EV_SUMMARY = 4  # JSON, the last event
+PIPE_BUF = select.PIPE_BUF
+MAX_EVENT_PAYLOAD = PIPE_BUF - EVENT_HEADER.size
+assert COMMAND.itemsize <= PIPE_BUF and STATE.itemsize <= PIPE_BUF
+
+EXIT_OK = 0  # stopped on request (signal, stop record) or at the end of `duration`
+EXIT_FAULT = 1  # a fault, a lost link, an exception, a refused start
+EXIT_CONFIG = 2  # refused parameters (the arm was not touched)
+EXIT_ORPHANED = 3  # the parent went away; torque control ended after `orphan_timeout`
+
+SOURCE = "kortex_bridge parameters"
+STATE_PIPE_SIZE = 1 << 20  # bytes: ~3.7 s of states before a stalled reader costs a drop
+LATE_FACTOR = 1.5  # a cycle period beyond 1.5 periods is listed in the summary
+LATE_KEEP = 32  # ... the longest LATE_KEEP of them
+
+
+# -- the child's configuration ----------------------------------------------------------------
+@dataclass(frozen=True)
+class CyclicConfig:
+    """What the child needs, validated from the node's parameters (`from_params`)."""
+
+    bridge: Any  # BridgeConfig (imported lazily: keep this module light for the parent)
+    connection: ConnectionConfig
+    emulated: bool
+    plant: Mapping[str, Any]  # the emulated arm's PlantConfig, as a dict (validated)
+    model: ModelConfig
+    hold_damping: float
+    realtime: RealtimeConfig
+    duration: float  # s of torque control, then a clean stop (0: until stopped)
+    orphan_timeout: float  # s the child holds the arm after its parent went away
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any], source: str = SOURCE) -> CyclicConfig:
+        """ConfigError (a ValueError) on anything refused."""
+        from ..config import REALTIME_KEYS, ConfigError, Fields
+        from ..sim.plant_config import PlantConfig
+        from .kortex_bridge import BridgeConfig
+
+        f = Fields(p, source)
+        plant = p.get("plant", {})
+        PlantConfig.from_dict(plant, source=source)  # validated here, built in the child
+        hold_damping = f.number("hold_damping", 5.0, nonneg=True)
+        try:
+            conn = ConnectionConfig(
+                ip=str(p.get("ip", ConnectionConfig.ip)),
+                username=str(p.get("username", ConnectionConfig.username)),
+                password=str(p.get("password", ConnectionConfig.password)),
+                tcp_port=f.integer("tcp_port", ConnectionConfig.tcp_port),
+                udp_port=f.integer("udp_port", ConnectionConfig.udp_port),
+                session_inactivity_timeout_ms=f.integer(
+                    "session_inactivity_timeout_ms",
+                    ConnectionConfig.session_inactivity_timeout_ms),
+                connection_inactivity_timeout_ms=f.integer(
+                    "connection_inactivity_timeout_ms",
+                    ConnectionConfig.connection_inactivity_timeout_ms))
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError(f"{source}: {exc}") from exc
+        return cls(
+            bridge=BridgeConfig.from_dict(p, source),
+            connection=conn,
+            emulated=f.boolean("emulated", False),
+            plant=plant,
+            model=ModelConfig.from_dict(p.get("model", {}), source),
+            hold_damping=hold_damping,
+            realtime=RealtimeConfig.from_dict({k: p[k] for k in REALTIME_KEYS if k in p},
+                                              source),
+            duration=f.number("duration", 0.0, nonneg=True),
+            orphan_timeout=f.number("orphan_timeout", 1.0, nonneg=True, hi=60.0),
+        )
+
+    def child_realtime(self) -> RealtimeConfig:
+        """The node's settings, SCHED_FIFO one level above the node's own."""
+        rt = self.realtime
+        return replace(rt, rt_priority=min(99, rt.rt_priority + 1) if rt.rt_priority else 0)
+
+
+# -- statistics -------------------------------------------------------------------------------
+class CycleStats:
+    """Periods and step times of the cycle: the last `ring` of each for percentiles, the
+    maxima over the whole run, and the longest late periods with the time they ended."""
+
+    def __init__(self, period: float, ring: int = 1 << 16) -> None:
+        self.nominal = period
+        self.periods = np.zeros(ring)
+        self.steps = np.zeros(ring)
+        self.ages = np.zeros(ring)  # s from a command's stamp to its arrival here
+        self.n = 0
+        self.n_ages = 0
+        self.max_period = 0.0
+        self.max_step = 0.0
+        self.late_threshold = LATE_FACTOR * period
+        self.late_count = 0
+        self.late: list[tuple[float, float]] = []  # heap of (period, t_end)
+        self.commands = 0  # command records received
+        self.superseded = 0  # ... replaced by a newer one within the same cycle
+        self.stop_records = 0
+
+    def add(self, period: float, step: float, t_end: float) -> None:
+        i = self.n % len(self.periods)
+        self.periods[i] = period
+        self.steps[i] = step
+        self.n += 1
+        if step > self.max_step:
+            self.max_step = step
+        if period > self.max_period:
+            self.max_period = period
+        if period > self.late_threshold:
+            self.late_count += 1
+            item = (period, t_end)
+            if len(self.late) < LATE_KEEP:
+                heapq.heappush(self.late, item)
+            elif item > self.late[0]:
+                heapq.heapreplace(self.late, item)
+
+    def add_age(self, age: float) -> None:
+        self.ages[self.n_ages % len(self.ages)] = age
+        self.n_ages += 1
+
+    @staticmethod
+    def _figures(x: np.ndarray, largest: float | None = None) -> dict[str, float]:
+        if len(x) == 0:
+            return {}
+        return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+                "max": float(x.max() if largest is None else largest),
+                "mean": float(x.mean())}
+
+    def to_dict(self) -> dict[str, Any]:
+        n = min(self.n, len(self.periods))
+        na = min(self.n_ages, len(self.ages))
+        return {
+            "period": self._figures(self.periods[:n], self.max_period if n else None),
+            "step": self._figures(self.steps[:n], self.max_step if n else None),
+            "command_age": self._figures(self.ages[:na]),
+            "late_cycles": self.late_count,
+            "late": sorted(([t - p, t] for p, t in self.late), key=lambda x: x[0]),
+            "commands": self.commands,
+            "superseded_commands": self.superseded,
+        }
+
+
+def summary_text(s: Mapping[str, Any]) -> str:
+    """The child's summary (a dict from the EV_SUMMARY event) in one line."""
+    def ms(d: Mapping[str, float], key: str) -> str:
+        return f"{d[key] * 1e3:.3f}" if key in d else "-"
+
+    def us(d: Mapping[str, float], key: str) -> str:
+        return f"{d[key] * 1e6:.0f}" if key in d else "-"
+
+    p, st, age = s.get("period", {}), s.get("step", {}), s.get("command_age", {})
+    return (f"{s.get('bridge', '?')}; {s.get('overruns', 0)} overruns, "
+            f"{s.get('late_cycles', 0)} late cycles (> {LATE_FACTOR:g} periods), "
+            f"{s.get('dropped_states', 0)} state records dropped, "
+            f"{s.get('commands', 0)} commands received; cycle period median {ms(p, 'median')} "
+            f"ms, p99 {ms(p, 'p99')} ms, max {ms(p, 'max')} ms; step median {us(st, 'median')}"
+            f" µs, p99 {us(st, 'p99')} µs, max {us(st, 'max')} µs; command age median "
+            f"{us(age, 'median')} µs, p99 {us(age, 'p99')} µs; {s.get('gc', 'gc not deferred')}"
+            f"; stop: {s.get('stop_reason')}")
+
+
+# -- the child --------------------------------------------------------------------------------
+class StopFlag:
+    """Set by a signal handler or a stop record; the loop checks it every cycle."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        if self.reason is None:
+            self.reason = reason
+
+    def install(self) -> None:
+        def handler(signum: int, frame: Any) -> None:
+            self.set(f"signal {signal.Signals(signum).name}")
+
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, handler)
+
+
+class EventWriter:
+    """Framed events to the parent, never blocking inside the loop; the log falls back to
+    stderr once the parent is gone (or an event cannot be delivered)."""
+
+    def __init__(self, fd: int | None) -> None:
+        self.fd = fd
+        self.dropped = 0
+        self.broken = fd is None
+
+    def send(self, kind: int, text: str, wait: float = 0.0) -> bool:
+        """Write one event; with `wait` > 0, wait that long for room (outside the loop)."""
+        if self.broken or self.fd is None:
+            return False
+        data = text.encode()[:MAX_EVENT_PAYLOAD]
+        frame = EVENT_HEADER.pack(kind, len(data)) + data
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                os.write(self.fd, frame)
+                return True
+            except BlockingIOError:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.dropped += 1
+                    return False
+                select.select([], [self.fd], [], left)
+            except OSError:  # EPIPE: the parent is gone
+                self.broken = True
+                return False
+
+    def log(self, level: str, msg: str) -> None:
+        if not self.send(EV_LOG, f"{level}\t{msg}"):
+            stderr(f"{level}: {msg}")
+
+
+def stderr(msg: str) -> None:
+    try:
+        print(f"[kortex_cyclic {os.getpid()}] {msg}", file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+def make_arm(cfg: CyclicConfig) -> tuple[Any, str]:
+    """The arm client the parameters ask for, and where it is (for the log)."""
+    if cfg.emulated:
+        from ..sim.plant import MujocoPlant
+        from ..sim.plant_config import PlantConfig
+        from .emulated_arm import EmulatedKortexArm
+
+        plant = MujocoPlant(PlantConfig.from_dict(cfg.plant, source=SOURCE))
+        return EmulatedKortexArm(plant), "the emulated arm (MuJoCo)"
+    from .kortex_client import KortexApiArm
+
+    return KortexApiArm(cfg.connection), f"the Gen3 at {cfg.connection.ip}"
+
+
+def arm_report(arm: Any) -> str | None:
+    """The emulated arm's own account of its modes (what the tests check); None for the
+    real arm (the bridge's events say what it was told)."""
+    modes = getattr(arm, "modes", None)
+    servoing = getattr(arm, "servoing", None)
+    if modes is None or servoing is None:
+        return None
+    names = sorted({m.name for m in modes})
+    return (f"emulated arm after exit: {servoing.name}, actuators "
+            f"{'/'.join(names)} ({','.join(m.name for m in modes)}), "
+            f"{getattr(arm, 'violations', 0)} order violations, "
+            f"{getattr(arm, 'frame_errors', 0)} frame errors")
+
+
+class CyclicLoop:
+    """The child's cycle over a started-or-not `KortexBridge` (module docstring)."""
+
+    def __init__(self, bridge: Any, cfg: CyclicConfig, cmd_fd: int, state_fd: int | None,
+                 events: EventWriter, stop: StopFlag, parent_pid: int | None) -> None:
+        self.bridge = bridge
+        self.cfg = cfg
+        self.cmd_fd = cmd_fd
+        self.state_fd = state_fd
+        self.events = events
+        self.stop = stop
+        self.parent_pid = parent_pid
+        period = cfg.bridge.period
+        self.stats = CycleStats(period)
+        self.overruns = 0
+        self.dropped_states = 0
+        self.state_pipe_broken = state_fd is None
+        self.orphaned_at: float | None = None
+        self.cmd_eof = False
+        self.stop_reason: str | None = None
+        self.last_cmd_stamp = 0
+        self._cmd_tail = b""
+        self._rec = np.zeros(1, STATE)
+        self._rec_bytes = self._rec.view(np.uint8).data
+        self.gc: Any = None
+        self.gc_deferred = False
+        self.t_first = self.t_last = math.nan  # s, monotonic: the first and last cycle
+
+    # -- the pipes -------------------------------------------------------------------------
+    def _orphan(self, now: float, why: str) -> None:
+        if self.orphaned_at is None:
+            self.orphaned_at = now
+            self.events.log("error", f"the node is gone ({why}): no more commands; the "
+                            f"watchdog holds the arm, torque control ends in "
+                            f"{self.cfg.orphan_timeout:g} s")
+
+    def read_commands(self, now: float) -> np.ndarray | None:
+        """Every command record waiting; the newest torque, or None if none came."""
+        if self.parent_pid is not None and self.orphaned_at is None \
+                and os.getppid() != self.parent_pid:
+            self._orphan(now, f"parent pid {self.parent_pid} replaced by {os.getppid()}")
+        if self.cmd_eof:
+            return None
+        chunks = []
+        while True:
+            try:
+                data = os.read(self.cmd_fd, 1 << 16)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                self.cmd_eof = True
+                self._orphan(now, f"commands pipe: {exc}")
+                break
+            if not data:
+                self.cmd_eof = True
+                self._orphan(now, "commands pipe closed")
+                break
+            chunks.append(data)
+            if len(data) < 1 << 16:
+                break
+        if not chunks:
+            return None
+        buf = self._cmd_tail + b"".join(chunks)
+        size = COMMAND.itemsize
+        n = len(buf) // size
+        self._cmd_tail = buf[n * size:]
+        if n == 0:
+            return None
+        recs = np.frombuffer(buf, COMMAND, n)
+        kinds = recs["kind"]
+        if np.any(kinds == CMD_STOP):
+            self.stats.stop_records += 1
+            self.stop.set("stop requested by the node")
+        idx = np.flatnonzero(kinds == CMD_TORQUE)
+        if idx.size == 0:
+            return None
+        st = self.stats
+        st.commands += int(idx.size)
+        st.superseded += int(idx.size) - 1
+        last = recs[idx[-1]]
+        stamp = int(last["stamp_ns"])
+        if stamp != self.last_cmd_stamp:
+            age = (time.time_ns() - stamp) * 1e-9
+            if 0.0 <= age < 1.0:  # a stamp on our clock (not sim time, not zero)
+                st.add_age(age)
+        self.last_cmd_stamp = stamp
+        return np.array(last["tau"], dtype=float)
+
+    def write_state(self, fb: Any, seq: int, stamp_ns: int, period: float,
+                    step_time: float) -> None:
+        if self.state_pipe_broken or self.state_fd is None:
+            return
+        r = self._rec[0]
+        r["seq"] = seq
+        r["status"] = STATUS_CODES.get(fb.status, 2)
+        r["fresh"] = fb.fresh
+        r["fault"] = fb.fault is not None
+        r["dropped"] = self.dropped_states
+        r["stamp_ns"] = stamp_ns
+        r["t"] = fb.t
+        r["cmd_stamp_ns"] = self.last_cmd_stamp
+        r["period"] = period
+        r["step_time"] = step_time
+        r["q"] = fb.q
+        r["qd"] = fb.qd
+        r["tau_measured"] = fb.tau_measured
+        r["tau_command"] = fb.tau_command
+        try:
+            os.write(self.state_fd, self._rec_bytes)
+        except BlockingIOError:  # the node is not reading: drop, never wait
+            self.dropped_states += 1
+        except OSError:
+            self.state_pipe_broken = True
+
+    # -- the run ---------------------------------------------------------------------------
+    def run(self, where: str) -> int:
+        """Start torque control, cycle until a stop, a fault or the orphan timeout, shut
+        down; returns the exit code. The bridge is shut down and the arm closed on every
+        path."""
+        from ..realtime import DeferredGC
+
+        b, log = self.bridge, self.events.log
+        self.gc = DeferredGC()
+        code = EXIT_FAULT
+        try:
+            code = self._start_and_cycle(where)
+        except Exception as exc:
+            b.shutdown(f"cyclic process: {exc!r}")  # idempotent: step() may have done it
+            self.stop_reason = f"exception: {exc!r}"
+            log("error", f"cyclic process: {exc!r}")
+            stderr(traceback.format_exc())
+            code = EXIT_FAULT
+        finally:
+            self.gc.stop()
+            try:
+                b.close()  # shutdown (if not done yet) and the arm's sessions closed
+            except Exception as exc:
+                log("error", f"closing the arm: {exc!r}")
+                code = code or EXIT_FAULT
+            report = arm_report(b.arm)
+            if report is not None:
+                log("info", report)
+        return code
+
+    def _start_and_cycle(self, where: str) -> int:
+        from ..realtime import apply_scheduling
+
+        b, cfg, log = self.bridge, self.cfg, self.events.log
+        applied = apply_scheduling(cfg.child_realtime(), warn=lambda m: log("warning", m))
+        if self.stop.reason is not None:  # stopped before it started: leave the arm be
+            self.stop_reason = self.stop.reason
+            return EXIT_OK
+        if cfg.realtime.defer_gc:  # before torque control: the first collection takes ms
+            self.gc.start()
+            self.gc_deferred = True
+        try:
+            fb = b.start(time.monotonic())
+        except KortexError as exc:  # the bridge put the arm back in position mode
+            self.stop_reason = f"start failed: {exc}"
+            self.events.send(EV_ERROR, str(exc), wait=1.0)
+            return EXIT_FAULT
+        self.events.send(EV_STARTED, json.dumps({
+            "pid": os.getpid(), "where": where, "rate_hz": cfg.bridge.rate_hz,
+            "watchdog_timeout": cfg.bridge.watchdog_timeout, "realtime": applied,
+            "orphan_timeout": cfg.orphan_timeout, "duration": cfg.duration}), wait=1.0)
+        self.write_state(fb, 0, time.time_ns(), 0.0, 0.0)
+        return self._cycle()
+
+    def _cycle(self) -> int:
+        b, cfg = self.bridge, self.cfg
+        period = cfg.bridge.period
+        gc = self.gc
+        t0 = next_t = prev = self.t_first = self.t_last = time.monotonic()
+        seq = 0
+        while True:
+            now = time.monotonic()
+            tau = self.read_commands(now)
+            if self.stop.reason is not None:
+                self.stop_reason = self.stop.reason
+                b.shutdown(self.stop.reason)
+                return EXIT_OK
+            if self.orphaned_at is not None and now - self.orphaned_at >= cfg.orphan_timeout:
+                self.stop_reason = (f"the node is gone: torque control ended after "
+                                    f"{now - self.orphaned_at:.3f} s of safe hold")
+                b.shutdown(self.stop_reason)
+                return EXIT_ORPHANED
+            fb = b.step(tau, now)
+            stamp_ns = time.time_ns()
+            step_time = time.monotonic() - now
+            seq += 1
+            if seq > 1:  # the first cycle has no period
+                self.stats.add(now - prev, step_time, now)
+            self.write_state(fb, seq, stamp_ns, now - prev, step_time)
+            prev = self.t_last = now
+            if not b.active:  # a fault bank, a lost link: the bridge already shut down
+                self.stop_reason = b.fault or b.stop_reason or "torque control ended"
+                return EXIT_FAULT
+            if cfg.duration and now - t0 >= cfg.duration:
+                self.stop_reason = f"duration {cfg.duration:g} s reached"
+                log = self.events.log
+                log("info", self.stop_reason)
+                b.shutdown(self.stop_reason)
+                return EXIT_OK
+            # Absolute deadlines: a late wake-up shortens the next sleep, so the mean rate
+            # stays at rate_hz; a long stall (> 5 periods) skips ahead instead of bursting.
+            next_t += period
+            if next_t - time.monotonic() > 0.5 * period:
+                gc.collect()  # the slack after the exchange, never before it
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                self.overruns += 1
+                if delay < -5 * period:
+                    next_t = time.monotonic()
+
+    def summary(self, code: int) -> dict[str, Any]:
+        b = self.bridge
+        st = b.stats
+        d: dict[str, Any] = {
+            "pid": os.getpid(), "exit_code": code, "stop_reason": self.stop_reason,
+            "fault": b.fault, "bridge": st.summary(), "cycles": st.cycles,
+            "commanded": st.commanded, "held": st.held,
+            "invalid_commands": st.invalid_commands, "clipped": st.clipped,
+            "watchdog_trips": st.watchdog_trips, "missed_replies": st.missed_replies,
+            "max_missed_in_row": st.max_missed_in_row, "overruns": self.overruns,
+            "dropped_states": self.dropped_states, "dropped_events": self.events.dropped,
+            "orphaned": self.orphaned_at is not None,
+            "t_first": self.t_first, "t_last": self.t_last,
+            "run_time": self.t_last - self.t_first,
+            **self.stats.to_dict(),
+        }
+        if self.gc_deferred:
+            d["gc"] = self.gc.summary()
+            d["gc_max_pause"] = self.gc.stats.max_pause
+        report = arm_report(b.arm)
+        if report is not None:
+            d["arm"] = report
+        return d
+
+
+def child_main(argv: list[str] | None = None) -> int:
+    """The child process: `python -m kinova_torque_ctrl.hardware.cyclic_process --commands
+    FD --states FD --events FD --parent PID`, the parameters as JSON on stdin."""
+    stop = StopFlag()
+    stop.install()  # first: a Ctrl-C during the imports below is a clean stop, no traceback
+    ap = argparse.ArgumentParser(prog="kortex_cyclic")
+    ap.add_argument("--commands", type=int, required=True)
+    ap.add_argument("--states", type=int, required=True)
+    ap.add_argument("--events", type=int, required=True)
+    ap.add_argument("--parent", type=int, default=None)
+    args = ap.parse_args(argv)
+    for fd in (args.commands, args.states, args.events):
+        os.set_blocking(fd, False)
+    events = EventWriter(args.events)
+    try:
+        params = json.loads(sys.stdin.read())
+        sys.stdin.close()
+        cfg = CyclicConfig.from_params(params)
+    except ValueError as exc:  # ConfigError, PlantConfigError, bad JSON
+        if not events.send(EV_ERROR, f"error: {exc}", wait=1.0):
+            stderr(f"error: {exc}")
+        return EXIT_CONFIG
+    from ..control.safety import SafeHold
+    from ..model import RobotModel
+    from .kortex_bridge import KortexBridge
+
+    try:
+        hold = SafeHold(RobotModel(armature=cfg.model.model_armature), cfg.hold_damping)
+        arm, where = make_arm(cfg)  # KortexUnavailableError without Kinova's wheel
+    except KortexError as exc:
+        if not events.send(EV_ERROR, str(exc), wait=1.0):
+            stderr(str(exc))
+        return EXIT_FAULT
+    bridge = KortexBridge(arm, hold, cfg.bridge, log=events.log)
+    loop = CyclicLoop(bridge, cfg, args.commands, args.states, events, stop, args.parent)
+    code = loop.run(where)
+    summary = loop.summary(code)
+    if not events.send(EV_SUMMARY, json.dumps(summary), wait=1.0):
+        stderr(f"exit {code}: {summary_text(summary)}")  # the parent is gone: say it here
+    return code
+
+
+# -- the parent's handle ----------------------------------------------------------------------
+class CyclicProcessError(KortexError):
+    """The cyclic process could not start (its message says why)."""
+
+
+StatesFn = Callable[[np.ndarray], None]  # a batch of STATE records, oldest first
+LogFn = Callable[[str, str], None]  # (level, message)
+ExitFn = Callable[[int, dict[str, Any] | None], None]  # (return code, summary or None)
+
+
+class CyclicProcess:
+    """Spawn the cyclic child, send it commands, read its states and events (module
+    docstring). Callbacks run in the reader thread: `on_states(records)`, `on_log(level,
+    msg)`, `on_exit(returncode, summary)` once, after the child's pipes closed and it was
+    reaped (not called for a stop that `stop()` asked for)."""
+
+    def __init__(self, params: Mapping[str, Any], on_states: StatesFn, on_log: LogFn,
+                 on_exit: ExitFn | None = None, state_pipe_size: int = STATE_PIPE_SIZE,
+                 python: str = sys.executable) -> None:
+        self.params = dict(params)
+        self.on_states = on_states
+        self.on_log = on_log
+        self.on_exit = on_exit
+        self.state_pipe_size = state_pipe_size
+        self.python = python
+        self.proc: subprocess.Popen | None = None
+        self.started: dict[str, Any] | None = None
+        self.error: str | None = None
+        self.summary: dict[str, Any] | None = None
+        self.returncode: int | None = None
+        self.commands_sent = 0
+        self.commands_dropped = 0  # the commands pipe was full (the child is not reading)
+        self.states_read = 0
+        self._seq = 0
+        self._cmd = np.zeros(1, COMMAND)
+        self._cmd_bytes = self._cmd.view(np.uint8).data
+        self._cmd_fd: int | None = None
+        self._fds: list[int] = []
+        self._stopping = False
+        self._started = threading.Event()
+        self._exited = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._cmd_lock = threading.Lock()
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    # -- start -----------------------------------------------------------------------------
+    def spawn(self) -> None:
+        """Create the pipes, start the child, hand it the parameters, start the reader."""
+        cmd_r, cmd_w = os.pipe()
+        st_r, st_w = os.pipe()
+        ev_r, ev_w = os.pipe()
+        if self.state_pipe_size and hasattr(fcntl, "F_SETPIPE_SZ"):
+            try:
+                fcntl.fcntl(st_w, fcntl.F_SETPIPE_SZ, self.state_pipe_size)
+            except OSError:
+                pass  # above /proc/sys/fs/pipe-max-size: keep the default 64 KiB
+        os.set_blocking(cmd_w, False)  # never block the ROS thread on a stalled child
+        env = dict(os.environ)
+        # The child imports this package from where the parent did, installed or not.
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (root, env.get("PYTHONPATH", "")) if p)
+        try:
+            self.proc = subprocess.Popen(
+                [self.python, "-m", "kinova_torque_ctrl.hardware.cyclic_process",
+                 "--commands", str(cmd_r), "--states", str(st_w), "--events", str(ev_w),
+                 "--parent", str(os.getpid())],
+                stdin=subprocess.PIPE, pass_fds=(cmd_r, st_w, ev_w), env=env)
+        finally:
+            for fd in (cmd_r, st_w, ev_w):  # the child's ends: ours closed, EOF works
+                os.close(fd)
+        self._cmd_fd = cmd_w
+        self._fds = [st_r, ev_r]
+        self._reader = threading.Thread(target=self._read, name="kortex_cyclic_reader",
+                                        daemon=True)
+        self._reader.start()
+        assert self.proc.stdin is not None
+        try:
+            self.proc.stdin.write(json.dumps(self.params).encode())
+            self.proc.stdin.close()
+        except OSError:
+            pass  # the child is already gone: the reader reports how
+
+    def wait_started(self, timeout: float,
+                     keep_waiting: Callable[[], bool] = lambda: True) -> dict[str, Any]:
+        """Until the child says it is in torque control; CyclicProcessError if it could not
+        start, exited, or `timeout` s passed; InterruptedError if `keep_waiting()` turned
+        False (a Ctrl-C of the node)."""
+        deadline = time.monotonic() + timeout
+        while not self._started.wait(0.05):
+            if self._exited.is_set():
+                break
+            if not keep_waiting():
+                raise InterruptedError("stopped while the cyclic process was starting")
+            if time.monotonic() > deadline:
+                raise CyclicProcessError(
+                    f"the cyclic process did not start torque control within {timeout:g} s")
+        if self.started is None:
+            self._exited.wait(2.0)
+            code = self.returncode
+            why = self.error or f"the cyclic process exited ({describe_exit(code)})"
+            raise CyclicProcessError(why)
+        return self.started
+
+    # -- commands --------------------------------------------------------------------------
+    def send_command(self, tau: np.ndarray, stamp_ns: int) -> bool:
+        """One command record, non-blocking (False: the pipe was full or is closed)."""
+        with self._cmd_lock:
+            fd = self._cmd_fd
+            if fd is None:
+                return False
+            c = self._cmd[0]
+            self._seq = (self._seq + 1) & 0xFFFFFFFF
+            c["kind"] = CMD_TORQUE
+            c["seq"] = self._seq
+            c["stamp_ns"] = stamp_ns
+            c["tau"] = tau
+            try:
+                os.write(fd, self._cmd_bytes)
+            except OSError:  # EAGAIN: the child is not reading; EPIPE: it is gone
+                self.commands_dropped += 1
+                return False
+            self.commands_sent += 1
+            return True
+
+    def _send_stop(self) -> bool:
+        with self._cmd_lock:
+            fd = self._cmd_fd
+            if fd is None:
+                return False
+            rec = np.zeros(1, COMMAND)
+            rec["kind"] = CMD_STOP
+            rec["tau"] = np.nan
+            try:
+                os.write(fd, rec.view(np.uint8).data)
+                return True
+            except OSError:
+                return False
+
+    def _close_commands(self) -> None:
+        with self._cmd_lock:
+            if self._cmd_fd is not None:
+                os.close(self._cmd_fd)
+                self._cmd_fd = None
+
+    # -- stop ------------------------------------------------------------------------------
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """Ask the child for a clean stop (a stop record; SIGTERM if that cannot be sent or
+        after half the timeout) and wait up to `timeout` s for it to exit. Returns its exit
+        code, or None if it is still running (it ends torque control by itself once our
+        pipes are gone: never killed from here)."""
+        self._stopping = True
+        if self.proc is None:
+            return None
+        deadline = time.monotonic() + timeout
+        if self.proc.poll() is None and not self._send_stop():
+            self._terminate()
+        if not self._exited.wait(max(0.0, timeout / 2)):
+            self._terminate()
+            self._exited.wait(max(0.0, deadline - time.monotonic()))
+        self._close_commands()
+        if self._reader is not None:
+            self._reader.join(timeout=max(0.1, deadline - time.monotonic()))
+        return self.returncode
+
+    def _terminate(self) -> None:
+        try:
+            if self.proc is not None and self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGTERM)
+        except OSError:
+            pass
+
+    # -- the reader thread -----------------------------------------------------------------
+    def _read(self) -> None:
+        st_fd, ev_fd = self._fds
+        poller = select.poll()
+        for fd in (st_fd, ev_fd):
+            poller.register(fd, select.POLLIN)
+        open_fds = {st_fd, ev_fd}
+        st_tail = b""
+        ev_buf = b""
+        size = STATE.itemsize
+        try:
+            while open_fds:
+                for fd, _ in poller.poll():
+                    try:
+                        data = os.read(fd, 1 << 20)
+                    except OSError:
+                        data = b""
+                    if not data:
+                        poller.unregister(fd)
+                        open_fds.discard(fd)
+                        continue
+                    if fd == st_fd:
+                        buf = st_tail + data if st_tail else data
+                        n = len(buf) // size
+                        st_tail = buf[n * size:]
+                        if n:
+                            self.states_read += n
+                            self._safe(self.on_states, np.frombuffer(buf, STATE, n))
+                    else:
+                        ev_buf = self._events(ev_buf + data)
+        finally:
+            for fd in (st_fd, ev_fd):
+                os.close(fd)
+            code = self.proc.wait() if self.proc is not None else None
+            self.returncode = code
+            self._exited.set()
+            if not self._stopping and self.on_exit is not None and code is not None:
+                self._safe(self.on_exit, code, self.summary)
+
+    def _events(self, buf: bytes) -> bytes:
+        h = EVENT_HEADER.size
+        while len(buf) >= h:
+            kind, n = EVENT_HEADER.unpack_from(buf)
+            if len(buf) < h + n:
+                break
+            text = buf[h:h + n].decode(errors="replace")
+            buf = buf[h + n:]
+            if kind == EV_LOG:
+                level, _, msg = text.partition("\t")
+                self._safe(self.on_log, level, msg)
+            elif kind == EV_STARTED:
+                self.started = json.loads(text)
+                self._started.set()
+            elif kind == EV_ERROR:
+                self.error = text
+            elif kind == EV_SUMMARY:
+                self.summary = json.loads(text)
+        return buf
+
+    def _safe(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # a callback's bug must not kill the reader
+            try:
+                self.on_log("error", f"cyclic reader callback {fn!r}: {exc!r}")
+            except Exception:
+                pass
+
+
+def describe_exit(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+if __name__ == "__main__":
+    raise SystemExit(child_main())
+
