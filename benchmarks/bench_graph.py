@@ -1,12 +1,14 @@
-"""The ROS graph's figures (prints them; not a test). Each case starts the real processes.
+"""The ROS graph's figures, each spin path beside rclpy's stock SingleThreadedExecutor
+measured in the same run (prints them; not a test). Every case starts the real processes.
 
-- lockstep: real-time factor of the graph at 1 kHz (3 processes, and composed in 1);
-- real time: state-to-command latency (median, p99) and missed deadlines per 10,000 ticks;
-- the recorder: joint states published by the bridge against those recorded;
-- each with the SingleThreadedExecutor, the MultiThreadedExecutor and the EventsExecutor,
-  and the lockstep graph with reliable instead of best-effort streams.
+- lockstep: real-time factor of the graph at 1 kHz (3 processes, with the recorder, and
+  composed in 1 process);
+- real time: state-to-command latency (median, p99), missed deadlines per 10,000 ticks,
+  held steps and watchdog trips, with the normal scheduler and with SCHED_FIFO;
+- the recorder: joint states the bridge published against those recorded;
+- tracking: the real-time run's RMSE beside the lockstep run's of the same protocol.
 
-    python benchmarks/bench_graph.py [--quick]
+    python benchmarks/bench_graph.py [--quick]      # make bench-graph
 """
 
 from __future__ import annotations
@@ -16,85 +18,151 @@ import os
 import re
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from kinova_torque_ctrl.analysis import analyse_bag
 from kinova_torque_ctrl.bringup import Graph, GraphOptions
 
 SUMMARY = re.compile(
-    r"(?P<ticks>\d+) ticks .*?(?P<trips>\d+) watchdog trips, (?P<missed>\d+) missed deadlines"
-    r".*?(?P<pub>\d+) states published, real-time factor (?P<rtf>[\d.]+)")
+    r"(?P<ticks>\d+) ticks \((?P<commanded>\d+) commanded, (?P<held>\d+) held, "
+    r"(?P<unanswered>\d+) unanswered\), (?P<trips>\d+) watchdog trips, "
+    r"(?P<missed>\d+) missed deadlines.*?(?P<pub>\d+) states published, "
+    r"real-time factor (?P<rtf>[\d.]+)")
 LATENCY = re.compile(r"latency median (?P<med>[\d.]+) ms, p99 (?P<p99>[\d.]+) ms")
 RECORDED = re.compile(r"/joint_states (\d+)")
+FAST_REFERENCE = {"settle_time": 0.1, "approach_time": 0.6, "ramp_time": 0.5}
+NODES = ("sim_bridge", "task_qp", "inner_loop", "recorder")
 
 
-def run(label: str, seconds: float, *, stepping="lockstep", executor="single",
-        composed=False, record=False, env_extra=None, timeout=None) -> dict | None:
+@dataclass
+class Result:
+    rtf: float
+    ticks: int
+    held: int
+    trips: int
+    missed: int
+    published: int
+    median_ms: float | None = None
+    p99_ms: float | None = None
+    dropped: int | None = None
+    rmse_mm: float | None = None
+
+    @property
+    def missed_per_10k(self) -> float:
+        return self.missed / max(self.ticks, 1) * 10000
+
+
+def run(seconds: float, *, stepping="lockstep", executor="lean", composed=False,
+        record=False, fifo=0, domain=97) -> Result | str:
     tmp = Path(tempfile.mkdtemp(prefix="ktc_bench_"))
     env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", "97")
+    env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_LOG_DIR"] = str(tmp / "ros_log")
-    env.update(env_extra or {})
+    params: dict[str, dict] = {"task_qp": {"reference": dict(FAST_REFERENCE)}}
+    if fifo:
+        for n in NODES:
+            params.setdefault(n, {})["rt_priority"] = fifo
     opts = GraphOptions(duration=seconds, stepping=stepping, executor=executor,
                         composed=composed, record=record, bag_dir=tmp, log_dir=tmp / "logs",
-                        params={"sim_bridge": {"watchdog_timeout": 0.010}})
+                        params=params)
     graph = Graph(opts, env=env, log=lambda *_: None)
     graph.start()
     try:
-        done = graph.wait(timeout if timeout is not None else 20 + 10 * seconds)
+        done = graph.wait(30 + 6 * seconds)
     finally:
         graph.stop(timeout=3)
     bridge = "composed" if composed else "sim_bridge"
     text = graph.log_path(bridge).read_text(errors="replace")
     m = SUMMARY.search(text)
     if done is None or m is None:
-        print(f"{label:44s} no result: {'no progress (timeout)' if done is None else done}")
-        return None
-    r = {k: float(v) for k, v in m.groupdict().items()}
+        return "no progress (timeout)" if done is None else f"no result ({done})"
+    g = {k: float(v) for k, v in m.groupdict().items()}
+    r = Result(rtf=g["rtf"], ticks=int(g["ticks"]), held=int(g["held"] + g["unanswered"]),
+               trips=int(g["trips"]), missed=int(g["missed"]), published=int(g["pub"]))
     lat = LATENCY.search(text)
-    r.update({k: float(v) for k, v in lat.groupdict().items()} if lat else {"med": None})
-    line = f"{label:44s} RTF {r['rtf']:.3f}  trips {r['trips']:.0f}"
-    if stepping == "realtime":
-        per10k = r["missed"] / max(r["ticks"], 1) * 10000
-        line += f"  missed/10k {per10k:.0f}"
-        if r["med"] is not None:
-            line += f"  latency median {r['med']:.3f} ms  p99 {r['p99']:.3f} ms"
+    if lat:
+        r.median_ms, r.p99_ms = float(lat["med"]), float(lat["p99"])
     if record:
         rec = graph.log_path("composed" if composed else "recorder").read_text(errors="replace")
         got = RECORDED.findall(rec)
         if got:
-            rec_n = int(got[-1])
-            line += (f"  joint states published {r['pub']:.0f} recorded {rec_n} "
-                     f"(dropped {r['pub'] - rec_n:.0f})")
-    print(line, flush=True)
+            r.dropped = r.published - int(got[-1])
+        if graph.bag is not None and graph.bag.exists():
+            try:
+                a = analyse_bag(graph.bag)
+                r.rmse_mm = float(np.linalg.norm(list(a.rmse_mm.values())))
+            except Exception as exc:  # a bag that ended before tracking: say so, go on
+                print(f"  (no RMSE: {exc})")
     return r
 
 
+def fmt(r: Result | str, what: str) -> str:
+    if isinstance(r, str):
+        return r
+    if what == "rtf":
+        return f"{r.rtf:.2f}x"
+    if what == "latency":
+        return "n/a" if r.median_ms is None else f"{r.median_ms:.2f} / {r.p99_ms:.2f} ms"
+    if what == "missed":
+        return f"{r.missed_per_10k:.0f}"
+    if what == "held":
+        return f"{r.held} held, {r.trips} trips"
+    if what == "dropped":
+        return "n/a" if r.dropped is None else f"{r.dropped} of {r.published}"
+    if what == "rmse":
+        return "n/a" if r.rmse_mm is None else f"{r.rmse_mm:.2f} mm"
+    raise ValueError(what)
+
+
+def ratio(a: Result | str, b: Result | str) -> str:
+    if isinstance(a, str) or isinstance(b, str) or b.rtf == 0:
+        return ""
+    return f"{a.rtf / b.rtf:.2f}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    a = argparse.ArgumentParser()
-    a.add_argument("--quick", action="store_true", help="shorter runs")
-    args = a.parse_args(argv)
-    s = 3.0 if args.quick else 5.0
-    rt = 3.0 if args.quick else 10.0  # 10,000 ticks
-    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores")
-    print("-- lockstep, 3 processes")
-    for ex in ("single", "multi", "events"):
-        run(f"lockstep 3 proc, {ex}", s if ex != "multi" else 1.0, executor=ex, timeout=40)
-    run("lockstep 3 proc, single, reliable streams", s,
-        env_extra={"KTC_STREAM_QOS": "reliable"})
-    print("-- lockstep, composed (1 process, 1 executor)")
-    for ex in ("single", "events"):
-        run(f"lockstep composed, {ex}", s, executor=ex, composed=True, timeout=40)
-    print("-- real time (1 kHz wall clock), 3 processes")
-    for ex in ("single", "multi", "events"):
-        run(f"realtime 3 proc, {ex}", rt, stepping="realtime", executor=ex, timeout=40)
-    run("realtime composed, events", rt, stepping="realtime", executor="events",
-        composed=True, timeout=40)
-    print("-- recorder")
-    run("lockstep 3 proc + recorder, single", s, record=True)
-    run("realtime 3 proc + recorder, single", rt, stepping="realtime", record=True)
-    run("lockstep composed + recorder, events", s, executor="events", composed=True,
-        record=True, timeout=40)
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="shorter runs (CI)")
+    ap.add_argument("--paths", default="lean,single", help="spin paths, the first is ours")
+    args = ap.parse_args(argv)
+    lock_s = 3.0 if args.quick else 6.0
+    rt_s = 3.0 if args.quick else 60.0
+    paths = args.paths.split(",")
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, lockstep runs {lock_s} s, "
+          f"real-time runs {rt_s} s of sim time", flush=True)
+    rows: list[tuple[str, str, dict[str, Result | str]]] = []
+
+    def case(label: str, what: str, **kw) -> None:
+        res = {}
+        for p in paths:
+            res[p] = run(executor=p, **kw)
+            print(f"  {label:44s} {p:7s} {fmt(res[p], what)}", flush=True)
+        rows.append((label, what, res))
+
+    case("lockstep, 3 processes: real-time factor", "rtf", seconds=lock_s)
+    case("lockstep, 3 processes + recorder: factor", "rtf", seconds=lock_s, record=True)
+    rows.append(("  ... joint states not recorded", "dropped", rows[-1][2]))
+    case("lockstep, composed (1 process): factor", "rtf", seconds=lock_s, composed=True)
+    for fifo, tag in ((0, "normal scheduler"), (50, "SCHED_FIFO 50")):
+        case(f"real time, 3 proc, {tag}: latency med/p99", "latency", seconds=rt_s,
+             stepping="realtime", record=True, fifo=fifo)
+        res = rows[-1][2]
+        rows.append(("  ... missed deadlines per 10,000 ticks", "missed", res))
+        rows.append(("  ... held steps, watchdog trips", "held", res))
+        rows.append(("  ... joint states not recorded", "dropped", res))
+        rows.append(("  ... tracking RMSE (norm of x, y, z)", "rmse", res))
+    case("lockstep + recorder, as long: tracking RMSE", "rmse", seconds=rt_s, record=True)
+
+    print("\n| case | " + " | ".join(paths) + " | ratio |")
+    print("|---|" + "---|" * (len(paths) + 1))
+    for label, what, res in rows:
+        cells = [fmt(res[p], what) for p in paths]
+        extra = ratio(res[paths[0]], res[paths[-1]]) if what == "rtf" else ""
+        print(f"| {label.strip()} | " + " | ".join(cells) + f" | {extra} |")
     return 0
 
 

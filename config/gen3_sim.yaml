@@ -5,14 +5,22 @@
   ros__parameters:
     use_sim_time: false
     rate_hz: 1000.0                   # control and plant rate
+    stepping: lockstep                # lockstep: the bridge waits for each state's answer
+                                      #   (deterministic); realtime: a 1 kHz wall clock, and
+                                      #   the inner loop answers each state with the latest q̈c
+    rt_priority: 0                    # SCHED_FIFO 1..99 for each node's threads; 0: off (a
+                                      #   simulation on a shared machine)
+    cpu_affinity: ""                  # CPUs the nodes may use ("2", "2-3"); "": any
+    defer_gc: true                    # garbage collector only between ticks
     model:
       rotor_inertia: true             # the controller's model knows the reflected rotor inertia
       armature: [0.40, 0.40, 0.40, 0.40, 0.22, 0.22, 0.22]  # kg m², same figures as the plant
 
 sim_bridge:
   ros__parameters:
-    stepping: lockstep                # lockstep | realtime
-    watchdog_timeout: 0.010           # s of its clock without a command -> safe hold
+    watchdog_timeout: 0.010           # s without a command -> safe hold (lockstep: sim time)
+    dead_graph_timeout: 0.5           # s (wall), lockstep: no answer that long -> the graph
+                                      #   is gone; the plant steps on, the watchdog counts
     hold_damping: 5.0                 # N m s/rad, damping of the safe hold (gravity + damping)
     plant:
       timestep: 0.001
@@ -72,5 +80,6 @@ inner_loop:
       lambda: [15.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0]    # 1/s, Λ (eq. 6), scalar or 7
     switch_blend_time: 0.02           # s, cross-fade of the feedback term on a switch
     max_state_age: 0.005              # s: an older joint state is not answered
+    max_acceleration_age: 0.005       # s, realtime: an older q̈c gives the safe command
     fallback_damping: 5.0             # N m s/rad, safe command = g − D q̇
     publish_float64_array: true       # mirror /effort_command on /effort_controller/commands

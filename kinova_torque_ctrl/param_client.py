@@ -8,6 +8,7 @@ machines without the `ros2` command line (`ktc param`, `ktc switch`).
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import rclpy
@@ -15,6 +16,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.parameter import Parameter, parameter_value_to_python
+
+from .dds import choose_transport
 
 
 class ParamError(RuntimeError):
@@ -25,6 +28,7 @@ class ParamClient:
     """A short-lived node of its own (own context) that calls other nodes' services."""
 
     def __init__(self, domain_id: int | None = None, name: str = "ktc_param_client") -> None:
+        choose_transport(os.environ)  # the nodes' transport (before the first participant)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context,

@@ -12,3 +12,8 @@ if _prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
     os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
         p for p in (_prefix, os.environ.get("AMENT_PREFIX_PATH", "")) if p
     )
+
+# In-process contexts (parameter clients, probes) use the nodes' transport: UDP on loopback.
+from kinova_torque_ctrl.dds import choose_transport  # noqa: E402
+
+choose_transport(os.environ)

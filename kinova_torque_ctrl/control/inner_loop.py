@@ -59,7 +59,7 @@ class InnerLoopOutput:
 
 def _finite(*arrays: np.ndarray) -> bool:
     """All entries finite (a sum is NaN/inf if any entry is, or if they are absurdly large)."""
-    return all(math.isfinite(float(np.sum(a))) for a in arrays)
+    return all(math.isfinite(a.sum()) for a in arrays)
 
 
 class InnerLoop:

@@ -16,6 +16,7 @@ import argparse
 import array
 import os
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any
@@ -40,6 +41,7 @@ from ..config import (
     flatten,
     unflatten,
 )
+from ..dds import choose_transport
 from ..realtime import DeferredGC, apply_scheduling
 from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams
@@ -77,6 +79,39 @@ class GraphNode(Node):
         kwargs.setdefault("event_callbacks",
                           SubscriptionEventCallbacks(use_default_callbacks=False))
         return super().create_subscription(*args, **kwargs)
+
+
+class Throttled:
+    """A log line at most once per `period` s (wall time), nearly free when suppressed.
+
+    rclpy's own `throttle_duration_sec` looks up the caller's frame and source file on every
+    call, suppressed or not (about 1 ms here), which a 1 kHz loop cannot afford. The next
+    line that gets through says how many were suppressed.
+    """
+
+    def __init__(self, logger, level: str = "warning", period: float = 1.0) -> None:
+        if level not in ("info", "warning", "error"):
+            raise ValueError(f"level: info, warning or error, got {level!r}")
+        self.logger, self.level, self.period = logger, level, period
+        self._next = 0.0
+        self.suppressed = 0
+
+    def __call__(self, text: str) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            self.suppressed += 1
+            return
+        self._next = now + self.period
+        if self.suppressed:
+            text += f" ({self.suppressed} more like it in the last {self.period:g} s)"
+            self.suppressed = 0
+        # One call site per severity: rclpy refuses a call site whose severity changes.
+        if self.level == "error":
+            self.logger.error(text)
+        elif self.level == "warning":
+            self.logger.warning(text)
+        else:
+            self.logger.info(text)
 
 
 def topic_qos(topic: str) -> QoSProfile:
@@ -210,6 +245,11 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     `cpu_affinity`) and, with `defer_gc`, the garbage collector runs only between spins.
     """
     ours, argv = parse_args(argv)
+    try:
+        transport = choose_transport(os.environ)  # before the first participant exists
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=argv)
     nodes: list[Node] = []
     code = 0
@@ -222,6 +262,7 @@ def spin(make_node, argv: list[str] | None = None) -> int:
             executor.add_node(n)
         rt = realtime_config(nodes[0])
         log = nodes[0].get_logger()
+        log.info(f"DDS: {transport}; executor: {type(executor).__name__}")
         apply_scheduling(rt, warn=log.warning, info=log.info)
         if rt.defer_gc:
             deferred.start()

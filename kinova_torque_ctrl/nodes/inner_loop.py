@@ -34,8 +34,16 @@ from .. import messages as m
 from .. import wire
 from ..config import STEPPINGS, ConfigError, Fields, InnerLoopConfig, ModelConfig
 from ..control import InnerLoop
-from ..model import RobotModel
-from .common import STREAM_QOS, GraphNode, declare_params, inner_loop_defaults, quiet_logger, spin
+from ..model import Dynamics, RobotModel
+from .common import (
+    STREAM_QOS,
+    GraphNode,
+    Throttled,
+    declare_params,
+    inner_loop_defaults,
+    quiet_logger,
+    spin,
+)
 
 SOURCE = "inner_loop parameters"
 GAINS = {"pf.k_mass": "k_mass", "pf.k_identity": "k_identity", "et.lambda": "et_lambda"}
@@ -51,6 +59,7 @@ class InnerLoopNode(GraphNode):
         config = InnerLoopConfig.from_dict(p, SOURCE)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         self.realtime = Fields(p, SOURCE).choice("stepping", "lockstep", STEPPINGS) == "realtime"
+        self.model = model
         self.loop = InnerLoop(config, model.limits.effort, model)
         self.dt = 1.0 / float(p["rate_hz"])
         self.max_age_ns = round(config.max_state_age * 1e9)
@@ -62,6 +71,13 @@ class InnerLoopNode(GraphNode):
         self.last_cmd: bytes | None = None
         self.too_old = 0
         self.invalid = 0
+        log = self.get_logger()
+        self.warn_invalid = Throttled(log, "error")
+        self.warn_old = Throttled(log, "warning")
+        self.warn_shape = Throttled(log, "error")
+        self.warn_effort = Throttled(log, "warning", period=5.0)
+        self.warn_fallback = Throttled(log, "warning")
+        self.dyn: tuple[int, Dynamics] | None = None  # (stamp, the state's M, C, g)
         self.effort_enc = wire.JointStateEncoder(("effort",))
         self.array_enc = wire.Float64ArrayEncoder(7)
         self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
@@ -131,10 +147,17 @@ class InnerLoopNode(GraphNode):
                 self.effort_pub.publish(self.last_cmd)
             return
         self.state = st
-        if self.realtime:
+        if self.realtime or self.acc_ns == t_ns:
             self.answer(st)
-        elif self.acc_ns == t_ns:
-            self.answer(st)
+        else:
+            self.prepare(st)
+
+    def prepare(self, st: wire.JointStateData) -> None:
+        """Lockstep: while the QP works on this state (on another core), the model terms that
+        do not depend on q̈c: the answer then only has the loop's arithmetic left."""
+        q, qd, _ = st.arrays()
+        if q.shape == (7,) and qd.shape == (7,) and np.isfinite(q.sum() + qd.sum()):
+            self.dyn = (st.stamp_ns, self.model.dynamics(q, qd))
 
     def on_acc(self, data: bytes) -> None:
         try:
@@ -151,8 +174,7 @@ class InnerLoopNode(GraphNode):
 
     def _refuse(self, what: str) -> None:
         self.invalid += 1
-        self.get_logger().error(f"not a valid message: {what} ({self.invalid} so far)",
-                                throttle_duration_sec=1.0)
+        self.warn_invalid(f"not a valid message: {what} ({self.invalid} so far)")
 
     def answer(self, st: wire.JointStateData) -> None:
         t_ns = st.stamp_ns
@@ -162,26 +184,26 @@ class InnerLoopNode(GraphNode):
             self.too_old += 1
             hint = (" (the stamps look like sim time: run with -p use_sim_time:=true)"
                     if age > 1_000_000 * 1_000_000_000 else "")
-            self.get_logger().warning(f"joint state {age * 1e-6:.1f} ms old: not answered "
-                                      f"({self.too_old} so far){hint}",
-                                      throttle_duration_sec=1.0)
+            self.warn_old(f"joint state {age * 1e-6:.1f} ms old: not answered "
+                          f"({self.too_old} so far){hint}")
             return
         q, qd, tau_prev = st.arrays()
         if q.shape != (7,) or qd.shape != (7,):
-            self.get_logger().error("joint state without 7 positions and velocities: ignored",
-                                    throttle_duration_sec=1.0)
+            self.warn_shape("joint state without 7 positions and velocities: ignored")
             return
         if tau_prev.shape != (7,):
-            self.get_logger().warning("joint state without the applied torque (effort): the "
-                                      "residual uses our last command", throttle_duration_sec=5.0)
+            self.warn_effort("joint state without the applied torque (effort): the residual "
+                             "uses our last command")
         acc = self.acc
         if acc is None or acc.shape != (7,):
             acc, acc_age = np.full(7, np.nan), 0.0  # -> safe command
         else:
             acc_age = max(t_ns - self.acc_ns, 0) * 1e-9
-        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns), qdd_c_age=acc_age)
+        dyn = self.dyn[1] if self.dyn is not None and self.dyn[0] == t_ns else None
+        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns), dyn=dyn,
+                             qdd_c_age=acc_age)
         if out.fallback:
-            self.get_logger().warning(f"safe command: {out.reason}", throttle_duration_sec=1.0)
+            self.warn_fallback(f"safe command: {out.reason}")
         # The command first: it is the bridge's critical path; the rest is for observers.
         self.last_cmd = self.effort_enc.encode(t_ns, out.tau)
         self.effort_pub.publish(self.last_cmd)

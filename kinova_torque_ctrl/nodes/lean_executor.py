@@ -13,11 +13,11 @@ contract for the entities our nodes use, and nothing more:
 - each spin re-adds the same handles (rcl clears a wait set's entries on every wait), waits,
   and calls the handlers of the ready entities directly: a subscription's message is taken
   with `take_message` (raw bytes for raw subscriptions, `(msg, info)` for two-argument
-  callbacks), every message waiting is taken; a service's request is answered through its
-  callback (so `ros2 param set` works as with the stock executors: the parameter services
-  are in the same wait set, and a change applies before the next message is handled); a
-  timer is called as rclpy does (`call_timer`, then the callback); a guard condition's
-  callback runs when it was triggered;
+  callbacks), every message waiting is taken, the time source's /clock after the others;
+  a service's request is answered through its callback (so `ros2 param set` works as with
+  the stock executors: the parameter services are in the same wait set, and a change
+  applies before the next message is handled); a timer is called as rclpy does
+  (`call_timer`, then the callback); a guard condition's callback runs when it was triggered;
 - clients, waitables (QoS event handlers, actions) and coroutine callbacks are not served:
   a node that has them is refused with a clear error naming the stock executors.
 
@@ -139,6 +139,9 @@ class LeanExecutor:
             timers.extend(node.timers)
             services.extend(node.services)
             guards.extend(node.guards)
+        # The time source's /clock last: a tick's messages carry their own stamps, and the
+        # clock's callback would otherwise sit on the critical path before them.
+        subs.sort(key=lambda s: s.topic_name == "/clock")
         for s in subs:
             if inspect.iscoroutinefunction(s.callback):
                 raise LeanExecutorError(f"{s.topic_name}: coroutine callbacks need "

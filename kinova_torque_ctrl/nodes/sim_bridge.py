@@ -15,6 +15,7 @@ import time
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -29,6 +30,7 @@ from ..sim.stepper import BridgeParams, Stepper
 from .common import (
     STREAM_QOS,
     GraphNode,
+    Throttled,
     declare_params,
     quiet_logger,
     sim_bridge_defaults,
@@ -41,6 +43,12 @@ SOURCE = "sim_bridge parameters"
 class SimBridge(GraphNode):
     def __init__(self) -> None:
         super().__init__("sim_bridge")
+        if self.get_parameter("use_sim_time").value:
+            # This node makes the sim time: on its own /clock it would only take back every
+            # message it sends (a take and a callback per tick). Stamps come from the plant.
+            self.set_parameters([Parameter("use_sim_time", value=False)])
+            self.get_logger().info("use_sim_time ignored: the bridge publishes /clock and "
+                                   "runs on wall time")
         p = declare_params(self, sim_bridge_defaults())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
@@ -53,6 +61,7 @@ class SimBridge(GraphNode):
         self.start_delay = bp.start_delay
         self.ready_at: float | None = None
         self.exit_code = 0
+        self.warn_invalid = Throttled(self.get_logger(), "error")
         self.state_enc = wire.JointStateEncoder()
         self.clock_enc = wire.ClockEncoder()
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
@@ -97,8 +106,7 @@ class SimBridge(GraphNode):
             msg = wire.decode_joint_state(data)
         except wire.WireError as exc:
             self.stepper.stats.invalid_commands += 1
-            self.get_logger().error(f"not a valid message: /effort_command: {exc}",
-                                    throttle_duration_sec=1.0)
+            self.warn_invalid(f"not a valid message: /effort_command: {exc}")
             return
         _, _, effort = msg.arrays()  # by joint name (an invalid or partial one is refused)
         if self.stepper.on_command(msg.stamp_ns, effort, time.monotonic()):

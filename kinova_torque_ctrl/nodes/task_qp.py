@@ -21,7 +21,15 @@ from .. import wire
 from ..config import ModelConfig, ReferenceConfig, TaskConfig
 from ..control import TaskController
 from ..model import RobotModel
-from .common import LATCHED_QOS, STREAM_QOS, GraphNode, declare_params, spin, task_qp_defaults
+from .common import (
+    LATCHED_QOS,
+    STREAM_QOS,
+    GraphNode,
+    Throttled,
+    declare_params,
+    spin,
+    task_qp_defaults,
+)
 
 SOURCE = "task_qp parameters"
 
@@ -37,6 +45,10 @@ class TaskQP(GraphNode):
         self.last_stamp = -1
         self.last_msg: bytes | None = None
         self.invalid = 0
+        log = self.get_logger()
+        self.warn_invalid = Throttled(log, "error")
+        self.warn_shape = Throttled(log, "error")
+        self.warn_qp = Throttled(log, "warning")
         self.phase = ""
         self.acc_enc = wire.JointTrajectoryEncoder()
         self.pose_enc = wire.PoseStampedEncoder(m.FRAME)
@@ -53,8 +65,8 @@ class TaskQP(GraphNode):
             msg = wire.decode_joint_state(data)
         except wire.WireError as exc:
             self.invalid += 1
-            self.get_logger().error(f"not a valid message: /joint_states: {exc} "
-                                    f"({self.invalid} so far)", throttle_duration_sec=1.0)
+            self.warn_invalid(f"not a valid message: /joint_states: {exc} "
+                              f"({self.invalid} so far)")
             return
         t_ns = msg.stamp_ns
         if t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
@@ -63,14 +75,13 @@ class TaskQP(GraphNode):
             return
         q, qd, _ = msg.arrays()
         if q.shape != (7,) or qd.shape != (7,):
-            self.get_logger().error(f"joint state with {q.shape} positions and {qd.shape} "
-                                    "velocities: ignored", throttle_duration_sec=1.0)
+            self.warn_shape(f"joint state with {q.shape} positions and {qd.shape} velocities: "
+                            "ignored")
             return
         out = self.task.step(t_ns * 1e-9, q, qd)
         if not out.qp.ok:
-            self.get_logger().warning(f"QP failed at t = {t_ns * 1e-9:.3f} s "
-                                      f"({self.task.failures} so far): q̈c = NaN",
-                                      throttle_duration_sec=1.0)
+            self.warn_qp(f"QP failed at t = {t_ns * 1e-9:.3f} s ({self.task.failures} so far): "
+                         "q̈c = NaN")
         self.last_stamp = t_ns
         self.last_msg = self.acc_enc.encode(t_ns, out.qdd_c)
         self.acc_pub.publish(self.last_msg)

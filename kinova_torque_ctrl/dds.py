@@ -1,0 +1,57 @@
+"""Which DDS transport a process of this package uses, chosen before `rclpy.init`.
+
+rmw_fastrtps (Jazzy) reads its configuration from the environment when the first
+participant is made, so every node (`nodes.common.spin`) and every `ktc` client calls
+`choose_transport(os.environ)` first. The choice, by `KTC_DDS_PROFILE`:
+
+- unset or `udp-loopback` (the default), with `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`:
+  `config/fastdds_loopback_udp.xml`, UDPv4 on 127.0.0.1 only. The range becomes
+  SYSTEM_DEFAULT for this process, because under LOCALHOST rmw_fastrtps adds shared memory
+  and a UDP transport on every interface on top of any profile; the profile confines the
+  process to loopback more strictly than LOCALHOST does (not even a bound socket elsewhere).
+  Shared memory is what a SIGKILLed peer can leave locked (the file says what was measured).
+  With any other range (SUBNET for a graph across hosts) nothing is changed;
+- `rmw`: rmw_fastrtps' own defaults (LOCALHOST: shared memory + UDP);
+- a path: that Fast DDS XML profile (its default participant profile), range SYSTEM_DEFAULT.
+
+A profile the user already named in FASTRTPS_DEFAULT_PROFILES_FILE (or
+FASTDDS_DEFAULT_PROFILES_FILE) is left alone. No rclpy here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import MutableMapping
+from pathlib import Path
+
+from .config import ConfigError
+from .paths import config_file
+
+PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+DEFAULT_PROFILE = "fastdds_loopback_udp.xml"
+CHOICE_VAR = "KTC_DDS_PROFILE"
+
+
+def choose_transport(env: MutableMapping[str, str]) -> str:
+    """Set up `env` (os.environ, or a child's environment) for the chosen transport; say
+    which in a few words. ConfigError for a profile path that is not a file."""
+    choice = env.get(CHOICE_VAR, "udp-loopback").strip() or "udp-loopback"
+    if choice == "rmw":
+        return "rmw_fastrtps defaults (KTC_DDS_PROFILE=rmw)"
+    mine = next((env[k] for k in PROFILE_VARS if env.get(k)), None)
+    if mine:
+        return f"the Fast DDS profile {mine} (from the environment)"
+    if choice == "udp-loopback":
+        if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+            return ("rmw_fastrtps defaults (ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: "
+                    "the loopback profile is not applied)")
+        path = config_file(DEFAULT_PROFILE)
+    else:
+        path = Path(choice).expanduser()
+    if not path.is_file():
+        raise ConfigError(f"{CHOICE_VAR}: {path}: no such Fast DDS profile (expected "
+                          "udp-loopback, rmw or the path of an XML file)")
+    for k in PROFILE_VARS:
+        env[k] = str(path.resolve())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"  # the profile decides
+    return f"UDPv4 on 127.0.0.1 only ({path.name})" if choice == "udp-loopback" \
+        else f"the Fast DDS profile {path}"
