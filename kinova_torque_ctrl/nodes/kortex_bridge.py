@@ -30,8 +30,9 @@ holds the arm (the watchdog) and after `orphan_timeout` s ends torque control by
 Without Kinova's kortex_api wheel (and not emulated) it says how to install it and exits 1.
 
 Test hook (not a parameter): KTC_KORTEX_TEST_STALL="AFTER,SECONDS" makes the publish path,
-once, AFTER s after the first state, hold the GIL for SECONDS (a C sleep that keeps the GIL,
-as a stalled `rcl_publish` does) and log the window, to show the arm's cycle is unaffected.
+once, AFTER s after the first /effort_command came, hold the GIL for SECONDS (a C sleep that
+keeps the GIL, as a stalled `rcl_publish` does) and log the window, to show that the arm's
+cycle is unaffected.
 """
 
 from __future__ import annotations
@@ -228,15 +229,17 @@ class KortexBridgeNode(GraphNode):
                                     throttle_duration_sec=1.0)
             return
         _, _, effort = msg.arrays()  # by joint name
+        if self._stall is not None and self._stall_t0 is None:
+            self._stall_t0 = time.monotonic()
         self.link.send_command(effort if effort.shape == (NV,) else _REFUSED, msg.stamp_ns)
 
     def _test_stall(self, rec: np.void) -> None:
         assert self._stall is not None
         after, seconds = self._stall
         now = time.monotonic()
-        if self._stall_t0 is None:
-            self._stall_t0 = now
-        elif self._stall_window is None and now - self._stall_t0 >= after:
+        if self._stall_t0 is None:  # no command yet: the graph is not up
+            return
+        if self._stall_window is None and now - self._stall_t0 >= after:
             _sleep_holding_the_gil(seconds)
             end = time.monotonic()
             self._stall_window = (now, end, int(rec["seq"]), float(rec["t"]))
