@@ -13,7 +13,7 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export AMENT_PREFIX_PATH := $(abspath $(VENV)):$(AMENT_PREFIX_PATH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: demo test lint typecheck bench venv clean
+.PHONY: demo test lint typecheck bench bench-graph faults venv clean
 
 venv: $(STAMP)
 
@@ -38,6 +38,13 @@ test: lint typecheck
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+bench-graph: $(STAMP)
+	$(PY) benchmarks/bench_graph.py
+
+# The long fault runs (CI runs the short versions inside `make test`).
+faults: $(STAMP)
+	KTC_CRASH_KILLS=20 $(PY) -m pytest -q -s test/test_graph_crash.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -23,10 +23,11 @@ TRACK_START = 1.2
 
 
 def module_domain(block: int) -> int:
-    """A DDS domain for one test module: block k (0..4) owns domains 60+8k .. 67+8k, and the
+    """A DDS domain for one test module: block k (0..15) owns domains 60+8k .. 67+8k, and the
     process id picks one, so that two sessions running the same tests at once (CI and a
-    developer) rarely meet on one domain."""
-    assert 0 <= block <= 4
+    developer) rarely meet on one domain. Blocks: 0 lockstep, 1 switch, 2 watchdog,
+    3 params, 4 recorder, 5 stale, 6 lean executor, 7-8 Kortex, 9 crash, 10 real time."""
+    assert 0 <= block <= 15
     return 60 + 8 * block + os.getpid() % 8
 
 

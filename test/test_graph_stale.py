@@ -4,12 +4,10 @@ limits; a NaN commanded acceleration gives the safe command, never NaN."""
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 import rclpy
-from graph_helpers import make_graph, read_log, wait_for
+from graph_helpers import make_graph, module_domain, read_log, wait_for
 from rclpy.context import Context
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -20,7 +18,7 @@ from kinova_torque_ctrl.config import HOME_Q
 from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
-DOMAIN = 111 + os.getpid() % 8  # beside the other graph modules' 60-99 and Kortex's 100-110
+DOMAIN = module_domain(5)
 
 
 @pytest.fixture(scope="module")

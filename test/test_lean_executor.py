@@ -6,6 +6,7 @@ wait set once per entity change, not once per spin. It relies on rclpy's non-pub
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from importlib.metadata import version
@@ -25,7 +26,7 @@ from kinova_torque_ctrl.nodes.lean_executor import (
     LeanExecutorError,
 )
 
-DOMAIN = 101
+DOMAIN = 60 + 8 * 6 + os.getpid() % 8  # graph_helpers.module_domain(6)
 
 
 @pytest.fixture

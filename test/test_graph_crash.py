@@ -1,0 +1,99 @@
+"""The transport survives a crashed peer: in one real-time graph the inner loop is SIGKILLed
+again and again (KTC_CRASH_KILLS times: 5 here, 20 in `make faults`) and restarted each
+time. Every time the bridge trips its watchdog within its 10 ms (plus the tick that sees
+it), holds the arm, keeps stepping (no stall of its own traffic), and resumes torque
+control after the restart."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+
+from graph_helpers import make_graph, module_domain, read_log, wait_for
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.nodes.common import STREAM_QOS
+from kinova_torque_ctrl.param_client import ParamClient
+
+DOMAIN = module_domain(9)
+KILLS = int(os.environ.get("KTC_CRASH_KILLS", "5"))
+TRIP = re.compile(r"watchdog tripped at t = [\d.]+ s: no command for ([\d.]+) ms")
+
+
+def test_sigkilled_inner_loop_trips_holds_and_recovers_every_time(tmp_path):
+    graph = make_graph(tmp_path, DOMAIN, stepping="realtime", duration=0.0)
+    graph.start()
+    client = ParamClient(domain_id=DOMAIN)
+    clock = {"t": -1, "wall": time.monotonic(), "gap": 0.0}
+
+    def on_clock(msg):
+        now = time.monotonic()
+        clock["gap"] = max(clock["gap"], now - clock["wall"])
+        clock["t"], clock["wall"] = m.time_to_ns(msg.clock), now
+
+    client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
+    commands = [0]
+    client.node.create_subscription(JointState, m.EFFORT_COMMAND,
+                                    lambda _: commands.__setitem__(0, commands[0] + 1),
+                                    STREAM_QOS, raw=True)
+
+    def spin_for(seconds):
+        """Spin the probe; the longest /clock silence within this window."""
+        end = time.monotonic() + seconds
+        clock["wall"], clock["gap"] = time.monotonic(), 0.0
+        while time.monotonic() < end:
+            client.executor.spin_once(timeout_sec=0.01)
+        return max(clock["gap"], time.monotonic() - clock["wall"])
+
+    def log():
+        return read_log(graph, "sim_bridge")
+
+    def all_logs():
+        return "\n".join(f"--- {n}\n{read_log(graph, n)[-3000:]}"
+                         for n in ("sim_bridge", "task_qp", "inner_loop"))
+
+    silences, restart_s, stall = [], [], 0.0
+    try:
+        def commanding():
+            client.executor.spin_once(timeout_sec=0.01)
+            return commands[0] > 200
+
+        assert wait_for(commanding, 90, step=0), all_logs()  # the graph is up, commanding
+        for k in range(1, KILLS + 1):
+            spin_for(0.4)  # commanded for a while
+            trips, recoveries = len(TRIP.findall(log())), log().count("watchdog recovered")
+            graph.signal("inner_loop", signal.SIGKILL)
+            assert wait_for(lambda: graph.procs["inner_loop"].poll() is not None, 10)
+            assert wait_for(lambda n=trips: len(TRIP.findall(log())) > n, 10), all_logs()
+            silences.append(float(TRIP.findall(log())[trips]))  # the trip the kill caused
+            # Still stepping on the hold: sim time advances, the bridge's traffic flows.
+            t0 = clock["t"]
+            stall = max(stall, spin_for(0.3))
+            assert clock["t"] > t0 + 100e6, f"kill {k}: the bridge stalled\n{all_logs()}"
+            assert graph.procs["sim_bridge"].poll() is None, all_logs()
+            t_restart = time.monotonic()
+            graph.start_node("inner_loop")
+            assert wait_for(lambda n=recoveries: log().count("watchdog recovered") > n, 60), \
+                all_logs()
+            restart_s.append(time.monotonic() - t_restart)
+    finally:
+        client.close()
+        codes = graph.stop()
+    text = log()
+    other = len(TRIP.findall(text)) - KILLS
+    print(f"{KILLS} kills ({other} other trips: late commands on a busy machine): trip after "
+          f"{min(silences):.1f}..{max(silences):.1f} ms of silence; "
+          f"commands back {min(restart_s):.1f}..{max(restart_s):.1f} s after each restart; "
+          f"longest /clock gap after a kill {stall * 1e3:.0f} ms")
+    assert codes["sim_bridge"] in (0, -signal.SIGINT), codes
+    assert len(silences) == KILLS, text[-3000:]
+    assert other <= KILLS, text[-3000:]  # not a trip a second: the graph commands between
+    # The watchdog's 10 ms, and the 1 kHz tick that notices it (plus a late tick's jitter).
+    assert all(10.0 <= s <= 13.0 for s in silences), silences  # as logged: 0.1 ms steps
+    assert text.count("watchdog recovered") >= KILLS
+    assert stall < 0.1, stall  # Fast DDS shared memory stalled peers for ~1 s after a kill
+    assert "Traceback" not in text
