@@ -111,7 +111,9 @@ def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
     # a Ctrl-C reaches the child itself; a SIGTERM to the node reaches it as a stop record
     assert s["stop_reason"] == ("signal SIGINT" if sig == "ctrl-c"
                                 else "stop requested by the node"), s["stop_reason"]
-    assert s["cycles"] >= 1500 and s["commanded"] > 0.5 * s["cycles"]
+    assert s["cycles"] >= 1500
+    # (nearly) every answer of ours reached the cycle (best effort may lose a few)
+    assert s["commands"] >= 0.8 * len(states) and s["commanded"] >= 0.8 * len(states), s
     assert s["arm"].startswith("emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators "
                                "POSITION (")  # the emulated arm's own modes
     assert gone(child_pid(log))  # no cyclic process left behind

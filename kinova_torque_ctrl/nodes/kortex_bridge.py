@@ -9,12 +9,14 @@ mode), so that nothing this process does, a stalled DDS write (rclpy's publish k
 a parameter service, a garbage collection, can delay the arm's exchange. This node only moves
 records between the child's pipes and DDS:
 
-- the child's state records are read by a thread of `CyclicProcess`, which wakes the executor
-  through a guard condition; its callback publishes the newest as /joint_states (CDR bytes,
-  `wire.JointStateEncoder`; records that came while this side was busy are superseded, not
-  replayed);
-- /effort_command (raw CDR, `wire.decode_joint_state`, by joint name) goes into the commands
-  pipe without blocking.
+- the child's state records are read by the reader thread of `CyclicProcess`, which
+  publishes the newest of each read as /joint_states (CDR bytes, `wire.JointStateEncoder`;
+  records that came while this side was busy are superseded, not replayed). Publishing there
+  rather than waking the executor through a guard condition saves a thread hop: the state
+  reaches the controller ~60 µs sooner (median 240 vs 300 µs, benchmarks/bench_kortex.py),
+  and a long callback in the executor delays it by one GIL switch interval at most;
+- /effort_command (raw CDR, `wire.decode_joint_state`, by joint name) is taken by the
+  executor and goes into the commands pipe without blocking.
 
 Ctrl-C (SIGINT to the process group reaches both processes) and SIGTERM to this node: the
 child runs the bridge's `shutdown()` (POSITION mode, single-level servoing) and exits; this
@@ -135,8 +137,6 @@ class KortexBridgeNode(GraphNode):
         self.states_published = 0
         self.states_superseded = 0
         self.invalid_messages = 0
-        self._newest: np.void | None = None
-        self._published: np.void | None = None
         self._stall = _stall_spec()
         self._stall_t0: float | None = None
         self._stall_window: tuple[float, float, int, float] | None = None
@@ -146,7 +146,6 @@ class KortexBridgeNode(GraphNode):
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
         self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
                                  raw=True)
-        self.state_ready = self.create_guard_condition(self.on_state_ready)
         self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,
                                   on_exit=self._on_child_exit)
         try:
@@ -182,12 +181,20 @@ class KortexBridgeNode(GraphNode):
 
     # -- the reader thread (CyclicProcess) -------------------------------------------------
     def _on_states(self, records: np.ndarray) -> None:
+        """A batch of state records (oldest first): the newest goes out as /joint_states."""
         self.states_superseded += len(records) - 1
-        self._newest = records[-1]
+        rec = records[-1]
+        if self._stall is not None:
+            self._test_stall(rec)
+        effort = rec["tau_command"] if self.effort_source == "commanded" else rec["tau_measured"]
+        data = self.state_enc.encode(int(rec["stamp_ns"]), rec["q"], rec["qd"], effort)
         try:
-            self.state_ready.trigger()
-        except Exception:  # destroyed at exit
-            pass
+            self.state_pub.publish(data)
+        except Exception:
+            if rclpy.ok():
+                raise
+            return  # Ctrl-C: the context went first
+        self.states_published += 1
 
     def _on_child_exit(self, code: int, summary: dict | None) -> None:
         """The child ended without our asking."""
@@ -208,18 +215,6 @@ class KortexBridgeNode(GraphNode):
         rclpy.try_shutdown()
 
     # -- the ROS side ----------------------------------------------------------------------
-    def on_state_ready(self) -> None:
-        rec = self._newest
-        if rec is None or rec is self._published:
-            return
-        self._published = rec
-        if self._stall is not None:
-            self._test_stall(rec)
-        effort = rec["tau_command"] if self.effort_source == "commanded" else rec["tau_measured"]
-        self.state_pub.publish(self.state_enc.encode(int(rec["stamp_ns"]), rec["q"], rec["qd"],
-                                                     effort))
-        self.states_published += 1
-
     def on_command(self, data: bytes) -> None:
         try:
             msg = wire.decode_joint_state(data)
