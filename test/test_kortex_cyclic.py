@@ -1,5 +1,6 @@
 """The Kortex cyclic process (hardware/cyclic_process.py) without ROS: a real child process
-driving the emulated arm, talked to through `CyclicProcess` and its pipes."""
+driving the emulated arm, talked to through `CyclicProcess` and its pipes (no DDS here:
+the child imports no rclpy, so no ROS domain is needed)."""
 
 import fcntl
 import os
@@ -19,7 +20,6 @@ from kinova_torque_ctrl.hardware.cyclic_process import (
 )
 from kinova_torque_ctrl.model import RobotModel
 
-os.environ["ROS_DOMAIN_ID"] = "111"  # nothing here uses ROS; the child inherits it anyway
 OFFSET = np.array([0, 0, 0, 0, 0, 0, 0.5])  # below joint 7's 1.25 N m friction: no motion
 
 

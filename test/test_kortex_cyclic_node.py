@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-DOMAIN = 112
+DOMAIN = 118 + os.getpid() % 2  # graph_helpers.module_domain registry, block 7 (Kortex)
 OFFSET = np.array([0, 0, 0, 0, 0, 0, 0.5])  # below joint 7's 1.25 N m friction: no motion
 
 

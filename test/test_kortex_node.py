@@ -14,7 +14,8 @@ import time
 import numpy as np
 import pytest
 
-DOMAIN = 110
+# graph_helpers.module_domain registry, block 7 (Kortex): 116..117 here, 118..119 cyclic node
+DOMAIN = 116 + os.getpid() % 2
 
 
 def node_env(**extra):
