@@ -212,3 +212,28 @@ def test_a_config_the_child_refuses_is_a_start_error():
     with pytest.raises(CyclicProcessError, match="rate_hz"):
         link.wait_started(30.0)
     assert link.returncode == 2
+
+
+def test_the_child_runs_one_fifo_level_above_the_node():
+    def rt(prio):
+        return CyclicConfig.from_params(emulated_params(rt_priority=prio)).child_realtime()
+
+    assert rt(0).rt_priority == 0  # the normal scheduler stays normal
+    assert rt(50).rt_priority == 51  # preempts the node's threads instead of queueing
+    assert rt(99).rt_priority == 99
+
+
+def test_the_childs_cpu_affinity_and_deferred_gc_are_applied(model):
+    cpu = str(max(os.sched_getaffinity(0)))
+    c = Collector(model)
+    link = c.start(emulated_params(cpu_affinity=cpu))
+    try:
+        assert link.started["realtime"] == [f"CPUs {cpu}"]
+        with open(f"/proc/{link.pid}/status") as f:
+            allowed = next(ln for ln in f if ln.startswith("Cpus_allowed_list:"))
+        assert allowed.split()[1] == cpu
+        time.sleep(0.2)
+    finally:
+        assert link.stop(10.0) == EXIT_OK
+    assert link.summary["gc"].startswith("gc between ticks: ")  # frozen, collected between
+    assert link.summary["gc_max_pause"] < 0.005

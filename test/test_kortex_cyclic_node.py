@@ -217,13 +217,22 @@ def test_a_sigkilled_node_leaves_the_arm_in_position_mode_within_orphan_timeout(
     assert "Traceback" not in log, log
 
 
-def test_a_dead_cyclic_process_ends_the_node_with_exit_1():
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_cyclic_process_that_ends_by_itself_ends_the_node_with_exit_1(sig):
+    """Killed, or stopped by a signal meant for it alone (it then leaves torque control
+    cleanly): either way the node did not ask for it, says so and exits 1."""
     node = NodeProc()
     pid = node.child_pid()
     time.sleep(0.3)
-    os.kill(pid, signal.SIGKILL)
+    t_sig = time.monotonic()
+    os.kill(pid, sig)
     code = node.finish(timeout=15.0)
     log = node.log
     assert code == 1, log
-    assert f"the cyclic process (pid {pid}) ended by itself (killed by SIGKILL)" in log, log
+    how = "killed by SIGKILL" if sig == signal.SIGKILL else "exit code 0): signal SIGTERM"
+    assert f"the cyclic process (pid {pid}) ended by itself ({how}" in log, log
+    assert time.monotonic() - t_sig < 10.0
+    if sig == signal.SIGTERM:
+        assert node.summary()["arm"].startswith(
+            "emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators POSITION (")
     assert "Traceback" not in log, log
