@@ -237,3 +237,19 @@ def test_the_childs_cpu_affinity_and_deferred_gc_are_applied(model):
         assert link.stop(10.0) == EXIT_OK
     assert link.summary["gc"].startswith("gc between ticks: ")  # frozen, collected between
     assert link.summary["gc_max_pause"] < 0.005
+
+
+def test_the_summary_always_fits_one_atomic_event():
+    from kinova_torque_ctrl.hardware.cyclic_process import MAX_EVENT_PAYLOAD, summary_json
+
+    late = [[1000.0 + i / 7, 1000.0 + i / 7 + 0.002 + i * 1e-4] for i in range(32)]
+    s = {"late": late, "fault": "fault bank set: " + "actuator 3 fault_bank_a=0x4; " * 400,
+         "bridge": "b" * 3000, "cycles": 12345}
+    text = summary_json(s)
+    assert len(text.encode()) <= MAX_EVENT_PAYLOAD
+    import json
+
+    d = json.loads(text)
+    assert d["cycles"] == 12345 and d["fault"].startswith("fault bank set: actuator 3")
+    longest = max(end - start for start, end in late)
+    assert max(end - start for start, end in d["late"]) == longest  # the worst one kept

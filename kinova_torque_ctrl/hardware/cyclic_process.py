@@ -264,6 +264,31 @@ def summary_text(s: Mapping[str, Any]) -> str:
             f"; stop: {s.get('stop_reason')}")
 
 
+def summary_json(s: dict[str, Any]) -> str:
+    """The summary as JSON that fits one event: long texts cut to 1000 characters, then
+    fewer late periods (the longest kept), then texts cut to 200."""
+    s = dict(s)
+    texts = ("fault", "stop_reason", "arm", "bridge", "gc")
+
+    def cut(n: int) -> None:
+        for key in texts:
+            v = s.get(key)
+            if isinstance(v, str) and len(v) > n:
+                s[key] = v[:n] + "…"
+
+    def fits() -> bool:
+        return len(json.dumps(s).encode()) <= MAX_EVENT_PAYLOAD
+
+    if not fits():
+        cut(1000)
+    while not fits() and s.get("late"):
+        late = sorted(s["late"], key=lambda x: x[0] - x[1])  # longest first
+        s["late"] = sorted(late[:len(late) // 2])
+    if not fits():
+        cut(200)
+    return json.dumps(s)
+
+
 # -- the child --------------------------------------------------------------------------------
 class StopFlag:
     """Set by a signal handler or a stop record; the loop checks it every cycle."""
@@ -631,7 +656,7 @@ def child_main(argv: list[str] | None = None) -> int:
     loop = CyclicLoop(bridge, cfg, args.commands, args.states, events, stop, args.parent)
     code = loop.run(where)
     summary = loop.summary(code)
-    if not events.send(EV_SUMMARY, json.dumps(summary), wait=1.0):
+    if not events.send(EV_SUMMARY, summary_json(summary), wait=1.0):
         stderr(f"exit {code}: {summary_text(summary)}")  # the parent is gone: say it here
     return code
 
@@ -862,12 +887,12 @@ class CyclicProcess:
                 level, _, msg = text.partition("\t")
                 self._safe(self.on_log, level, msg)
             elif kind == EV_STARTED:
-                self.started = json.loads(text)
+                self.started = _json(text)
                 self._started.set()
             elif kind == EV_ERROR:
                 self.error = text
             elif kind == EV_SUMMARY:
-                self.summary = json.loads(text)
+                self.summary = _json(text)
         return buf
 
     def _safe(self, fn: Callable[..., None], *args: Any) -> None:
@@ -878,6 +903,14 @@ class CyclicProcess:
                 self.on_log("error", f"cyclic reader callback {fn!r}: {exc!r}")
             except Exception:
                 pass
+
+
+def _json(text: str) -> dict[str, Any]:
+    try:
+        d = json.loads(text)
+    except ValueError as exc:
+        return {"unreadable": f"{exc}: {text[:200]!r}"}
+    return d if isinstance(d, dict) else {"unreadable": repr(d)[:200]}
 
 
 def describe_exit(code: int | None) -> str:
