@@ -13,8 +13,10 @@ period with the node running on the graph (prints only).
    - `process`: the node as it is, the cycle in its ROS-free child process;
    - `thread`: the former design, the cycle in a thread of the ROS node's process that
      publishes itself (rebuilt here, `--old-node`: the same loop, bridge and encoder);
-   each as is and with one 200 ms stall of the node's ROS thread holding the GIL (what a
-   stalled `rcl_publish` does; KTC_KORTEX_TEST_STALL). Also: the step time, the command age
+   each as is and with one 200 ms stall of the node's ROS side holding the GIL (what a
+   stalled `rcl_publish` does; KTC_KORTEX_TEST_STALL: in the node's publish path, in the
+   rebuilt one's command callback; with the GIL held, either stops every thread of that
+   process, and only that process). Also: the step time, the command age
    when the cycle takes it (from the state's stamp: the graph's round trip plus the wait for
    the next cycle), and the state's age when the controller gets it.
 """

@@ -141,7 +141,6 @@ class KortexBridgeNode(GraphNode):
         self._stall_t0: float | None = None
         self._stall_window: tuple[float, float, int, float] | None = None
         self._stall_reported = False
-        self._child_ended = False
         self.state_enc = wire.JointStateEncoder()
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
         self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
@@ -198,7 +197,6 @@ class KortexBridgeNode(GraphNode):
 
     def _on_child_exit(self, code: int, summary: dict | None) -> None:
         """The child ended without our asking."""
-        self._child_ended = True
         reason = (summary or {}).get("stop_reason") or "no summary: it crashed"
         if code == EXIT_OK and str(reason).startswith("signal"):
             # A Ctrl-C of the process group reaches us too, a moment later: then it is ours.
