@@ -172,7 +172,9 @@ def test_et_with_lambda_k_minv_equals_pf_eq_11():
     pf = PassivityFeedback(a, b)
 
     def pf_law(x, prev):
-        return inverse_dynamics(x) + pf.feedback(x)
+        u = inverse_dynamics(x) + pf.feedback(x)
+        pf.advance(x)
+        return u
 
     def et_law_with(lam):
         r = MomentumResidual(lam)

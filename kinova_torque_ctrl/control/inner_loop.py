@@ -13,7 +13,7 @@ the output is then the safe command g − D q̇ (or zero when even that is not f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,7 +26,6 @@ from .inner_loops import (
     MomentumResidual,
     MomentumResidualCompensation,
     PassivityFeedback,
-    inverse_dynamics,
 )
 
 
@@ -55,6 +54,27 @@ class InnerLoopOutput:
     reason: str
     blend: float
     qdd_c_age: float = 0.0
+
+
+@dataclass
+class PreparedTick:
+    """A tick up to its q̈c (`InnerLoop.prepare`): x the loop input (None when the state was
+    not finite: `fault` says why); u_fb (7,) N m the feedback to apply; bias = C q̇ + g (7,)
+    N m; s (7,) rad/s, V J, s_K_s W: the power terms; blend the switch's fade."""
+
+    x: LoopInput | None
+    qd: np.ndarray
+    fault: str
+    u_fb: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    blend: float = 1.0
+    s: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    V: float = 0.0
+    s_K_s: float = 0.0
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(7))
+
+
+_NO_QDD = np.full(7, np.nan)  # LoopInput.qdd_c before this tick's q̈c is known: never read
+_NO_QDD.flags.writeable = False
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -125,6 +145,10 @@ class InnerLoop:
             self.residual.set_gain(np.diag(lam))
 
     # -- the tick ------------------------------------------------------------------------------
+    # A tick is prepare() (everything that does not depend on this tick's q̈c: the residual,
+    # every loop's feedback, the switch, the power terms) then finish() (u_c = M q̈c + C q̇ + g
+    # and the command). The graph's inner loop prepares while the task QP is still solving;
+    # step() does both at once.
     def step(self, q: np.ndarray, qd: np.ndarray, qdd_c: np.ndarray,
              tau_applied_prev: np.ndarray, dt: float,
              dyn: Dynamics | None = None, qdd_c_age: float = 0.0) -> InnerLoopOutput:
@@ -133,33 +157,33 @@ class InnerLoop:
         `qdd_c_age` (s): in real time the inner loop holds the latest q̈c (zero-order hold of
         the outer loop); one older than `max_acceleration_age` gives the safe command.
         """
+        return self.finish(self.prepare(q, qd, tau_applied_prev, dt, dyn), qdd_c, qdd_c_age)
+
+    def prepare(self, q: np.ndarray, qd: np.ndarray, tau_applied_prev: np.ndarray,
+                dt: float, dyn: Dynamics | None = None) -> PreparedTick:
+        """This tick up to q̈c: q (7,) rad, q̇ (7,) rad/s, the torque applied over the last
+        step (7,) N m, dt s. Call finish() with its q̈c next, once."""
         if not _finite(q, qd):
-            return self._safe(None, qd, "non-finite joint state")
+            return PreparedTick(None, qd, "non-finite joint state")
         if dyn is None:
             assert self.model is not None
             dyn = self.model.dynamics(q, qd)
-        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=qdd_c, dt=dt)
+        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
         if tau_prev.shape != (7,) or not _finite(tau_prev):
             # No report of the applied torque (a state without `effort`): the residual
             # takes our own last command rather than zero, which it would read as −g.
             tau_prev = self.tau
-        out = self.compute(x, tau_prev, qdd_c_age)
-        out.qdd_c_age = qdd_c_age
-        return out
+        return self._prepare(x, tau_prev)
 
     def compute(self, x: LoopInput, tau_applied_prev: np.ndarray,
                 qdd_c_age: float = 0.0) -> InnerLoopOutput:
-        """The tick on given dynamics terms (the headless run and the tests drive this)."""
+        """The tick on given dynamics terms (the tests drive this)."""
+        return self.finish(self._prepare(x, tau_applied_prev), x.qdd_c, qdd_c_age)
+
+    def _prepare(self, x: LoopInput, tau_applied_prev: np.ndarray) -> PreparedTick:
         self.ticks += 1
         self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
-        if not _finite(x.qdd_c):
-            return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
-                              x.M)
-        if not qdd_c_age <= self.config.max_acceleration_age:  # NaN too
-            return self._safe(x.g, x.qd, f"commanded acceleration {qdd_c_age * 1e3:.1f} ms "
-                              f"old (max_acceleration_age "
-                              f"{self.config.max_acceleration_age * 1e3:.1f} ms)", x.M)
         if self._pending is not None:
             self.active, self._pending = self._pending, None
             self.loops[self.active].start(x, self.u_fb)
@@ -171,7 +195,7 @@ class InnerLoop:
             if self.active == "PF":
                 self.pf.start(x, self.u_fb)
         # Every loop runs every tick (PF's integral gives s in any mode); the active one's
-        # feedback is applied.
+        # feedback is applied. None of them reads this tick's q̈c.
         fb = {name: loop.feedback(x) for name, loop in self.loops.items()}
         blend = 1.0
         u_fb = fb[self.active]
@@ -179,21 +203,45 @@ class InnerLoop:
             blend = 1.0 - self._blend_left / self.config.switch_blend_time
             u_fb = blend * u_fb + (1 - blend) * self._fade_from
             self._blend_left -= x.dt
-        u_c = inverse_dynamics(x)
-        tau = u_c + u_fb
+        s = self.pf.s
+        return PreparedTick(x, x.qd, "", u_fb=u_fb, blend=blend, s=s.copy(),
+                            V=0.5 * float(s @ (x.M @ s)), s_K_s=float(s @ (self.pf.K @ s)),
+                            bias=x.C @ x.qd + x.g)
+
+    def finish(self, p: PreparedTick, qdd_c: np.ndarray,
+               qdd_c_age: float = 0.0) -> InnerLoopOutput:
+        """The command for a prepared tick and its q̈c (7,) rad/s², `qdd_c_age` s old."""
+        out = self._finish(p, np.asarray(qdd_c, dtype=float), qdd_c_age)
+        out.qdd_c_age = qdd_c_age
+        return out
+
+    def _finish(self, p: PreparedTick, qdd_c: np.ndarray, qdd_c_age: float) -> InnerLoopOutput:
+        x = p.x
+        if x is None:
+            return self._safe(None, p.qd, p.fault)
+        if qdd_c.shape != (7,) or not _finite(qdd_c):
+            return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
+                              x.M)
+        if not qdd_c_age <= self.config.max_acceleration_age:  # NaN too
+            return self._safe(x.g, x.qd, f"commanded acceleration {qdd_c_age * 1e3:.1f} ms "
+                              f"old (max_acceleration_age "
+                              f"{self.config.max_acceleration_age * 1e3:.1f} ms)", x.M)
+        x.qdd_c = qdd_c
+        for loop in self.loops.values():
+            loop.advance(x)
+        u_c = x.M @ qdd_c + p.bias  # eq. 2, its q̈c-free part prepared
+        tau = u_c + p.u_fb
         if not _finite(tau):
             return self._safe(x.g, x.qd, "computed torque not finite", x.M)
         saturated = bool(np.any(np.abs(tau) > self.tau_max))
         tau = np.clip(tau, -self.tau_max, self.tau_max)
-        self.u_fb = u_fb
+        self.u_fb = p.u_fb
         self.tau = tau
-        s = self.pf.s
-        Ks = self.pf.K @ s
         return InnerLoopOutput(
-            tau=tau, compensator=self.active, u_c=u_c, u_fb=u_fb, u_r=self.residual.u_r.copy(),
-            s=s.copy(), V=0.5 * float(s @ (x.M @ s)), s_K_s=float(s @ Ks),
-            s_u_fb=float(s @ u_fb), saturated=saturated, fallback=False, reason="",
-            blend=blend,
+            tau=tau, compensator=self.active, u_c=u_c, u_fb=p.u_fb,
+            u_r=self.residual.u_r.copy(), s=p.s, V=p.V, s_K_s=p.s_K_s,
+            s_u_fb=float(p.s @ p.u_fb), saturated=saturated, fallback=False, reason="",
+            blend=p.blend,
         )
 
     def _safe(self, g: np.ndarray | None, qd: np.ndarray, reason: str,

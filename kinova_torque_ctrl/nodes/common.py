@@ -240,7 +240,9 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     """rclpy.init, build the node(s), spin until shutdown; a normal stop prints no traceback.
 
     `make_node()` returns a node or a list of nodes (one executor for all: the composed
-    mode). Each node may have `on_shutdown()`, called after spinning, and `exit_code`.
+    mode). Each node may have `on_shutdown()`, called after spinning, `exit_code`, and
+    `spin_period` (s): then the process is woken at most once a period (a batch consumer:
+    the recorder).
     After start-up the process gets the real-time settings of its first node (`rt_priority`,
     `cpu_affinity`) and, with `defer_gc`, the garbage collector runs only between spins.
     """
@@ -266,13 +268,17 @@ def spin(make_node, argv: list[str] | None = None) -> int:
         apply_scheduling(rt, warn=log.warning, info=log.info)
         if rt.defer_gc:
             deferred.start()
+        period = min(float(getattr(n, "spin_period", 0.0)) for n in nodes)
         try:
             # spin() would block in its wait forever if the shutdown's wake-up is missed
             # (seen when another thread shuts the context down during the wait): a bounded
             # wait re-checks rclpy.ok() every 0.1 s at no cost to the hot path.
             while rclpy.ok():
+                t0 = time.monotonic()
                 executor.spin_once(timeout_sec=0.1)
                 deferred.collect()  # nothing is being handled now: between ticks
+                if period > 0:
+                    time.sleep(max(0.0, period - (time.monotonic() - t0)))
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except Exception:  # a signal shut the context down under the executor's feet

@@ -34,7 +34,8 @@ from .. import messages as m
 from .. import wire
 from ..config import STEPPINGS, ConfigError, Fields, InnerLoopConfig, ModelConfig
 from ..control import InnerLoop
-from ..model import Dynamics, RobotModel
+from ..control.inner_loop import PreparedTick
+from ..model import RobotModel
 from .common import (
     STREAM_QOS,
     GraphNode,
@@ -46,6 +47,7 @@ from .common import (
 )
 
 SOURCE = "inner_loop parameters"
+_NO_ACC = np.full(7, np.nan)  # no q̈c yet: the loop gives the safe command
 GAINS = {"pf.k_mass": "k_mass", "pf.k_identity": "k_identity", "et.lambda": "et_lambda"}
 AGES = ("max_state_age", "max_acceleration_age")
 FIXED = ("rate_hz", "switch_blend_time", "fallback_damping", "publish_float64_array",
@@ -59,7 +61,6 @@ class InnerLoopNode(GraphNode):
         config = InnerLoopConfig.from_dict(p, SOURCE)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         self.realtime = Fields(p, SOURCE).choice("stepping", "lockstep", STEPPINGS) == "realtime"
-        self.model = model
         self.loop = InnerLoop(config, model.limits.effort, model)
         self.dt = 1.0 / float(p["rate_hz"])
         self.max_age_ns = round(config.max_state_age * 1e9)
@@ -77,7 +78,7 @@ class InnerLoopNode(GraphNode):
         self.warn_shape = Throttled(log, "error")
         self.warn_effort = Throttled(log, "warning", period=5.0)
         self.warn_fallback = Throttled(log, "warning")
-        self.dyn: tuple[int, Dynamics] | None = None  # (stamp, the state's M, C, g)
+        self.prepared: tuple[int, PreparedTick] | None = None  # lockstep: awaits its q̈c
         self.effort_enc = wire.JointStateEncoder(("effort",))
         self.array_enc = wire.Float64ArrayEncoder(7)
         self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
@@ -136,6 +137,9 @@ class InnerLoopNode(GraphNode):
         return SetParametersResult(successful=True)
 
     # -- the tick ------------------------------------------------------------------------------
+    # A state is prepared as it arrives (`InnerLoop.prepare`: model terms, residual, every
+    # loop's feedback) and finished with its q̈c: in lockstep when the q̈c stamped with it
+    # arrives (the QP solves meanwhile, on the other core), in real time at once.
     def on_state(self, data: bytes) -> None:
         try:
             st = wire.decode_joint_state(data)
@@ -146,18 +150,17 @@ class InnerLoopNode(GraphNode):
             if t_ns == self.answered_ns and self.last_cmd is not None:
                 self.effort_pub.publish(self.last_cmd)
             return
+        if self.prepared is not None and self.prepared[0] == t_ns:
+            return  # re-sent before we could answer: prepared already, waiting for its q̈c
         self.state = st
+        prepared = self.prepare(st)
+        if prepared is None:
+            return
         if self.realtime or self.acc_ns == t_ns:
-            self.answer(st)
+            self.prepared = None
+            self.finish(t_ns, prepared)
         else:
-            self.prepare(st)
-
-    def prepare(self, st: wire.JointStateData) -> None:
-        """Lockstep: while the QP works on this state (on another core), the model terms that
-        do not depend on q̈c: the answer then only has the loop's arithmetic left."""
-        q, qd, _ = st.arrays()
-        if q.shape == (7,) and qd.shape == (7,) and np.isfinite(q.sum() + qd.sum()):
-            self.dyn = (st.stamp_ns, self.model.dynamics(q, qd))
+            self.prepared = (t_ns, prepared)
 
     def on_acc(self, data: bytes) -> None:
         try:
@@ -167,46 +170,52 @@ class InnerLoopNode(GraphNode):
         if a.accelerations.size == 0:
             return
         self.acc, self.acc_ns = a.accelerations, a.stamp_ns
-        st = self.state
-        if not self.realtime and st is not None and st.stamp_ns == a.stamp_ns \
-                and a.stamp_ns > self.answered_ns:
-            self.answer(st)
+        if not self.realtime and self.prepared is not None \
+                and self.prepared[0] == a.stamp_ns:
+            t_ns, prepared = self.prepared
+            self.prepared = None
+            self.finish(t_ns, prepared)
 
     def _refuse(self, what: str) -> None:
         self.invalid += 1
         self.warn_invalid(f"not a valid message: {what} ({self.invalid} so far)")
 
-    def answer(self, st: wire.JointStateData) -> None:
+    def prepare(self, st: wire.JointStateData) -> PreparedTick | None:
+        """The state's part of its tick; None when it is not to be answered (too old, not 7
+        joints)."""
         t_ns = st.stamp_ns
-        self.answered_ns = t_ns
         age = self.get_clock().now().nanoseconds - t_ns
         if age > self.max_age_ns:
+            self.answered_ns = t_ns
             self.too_old += 1
             hint = (" (the stamps look like sim time: run with -p use_sim_time:=true)"
                     if age > 1_000_000 * 1_000_000_000 else "")
             self.warn_old(f"joint state {age * 1e-6:.1f} ms old: not answered "
                           f"({self.too_old} so far){hint}")
-            return
+            return None
         q, qd, tau_prev = st.arrays()
         if q.shape != (7,) or qd.shape != (7,):
+            self.answered_ns = t_ns
             self.warn_shape("joint state without 7 positions and velocities: ignored")
-            return
+            return None
         if tau_prev.shape != (7,):
             self.warn_effort("joint state without the applied torque (effort): the residual "
                              "uses our last command")
+        return self.loop.prepare(q, qd, tau_prev, self.tick_dt(t_ns))
+
+    def finish(self, t_ns: int, prepared: PreparedTick) -> None:
+        self.answered_ns = t_ns
         acc = self.acc
         if acc is None or acc.shape != (7,):
-            acc, acc_age = np.full(7, np.nan), 0.0  # -> safe command
+            acc, acc_age = _NO_ACC, 0.0  # -> safe command
         else:
             acc_age = max(t_ns - self.acc_ns, 0) * 1e-9
-        dyn = self.dyn[1] if self.dyn is not None and self.dyn[0] == t_ns else None
-        out = self.loop.step(q, qd, acc, tau_prev, self.tick_dt(t_ns), dyn=dyn,
-                             qdd_c_age=acc_age)
-        if out.fallback:
-            self.warn_fallback(f"safe command: {out.reason}")
+        out = self.loop.finish(prepared, acc, qdd_c_age=acc_age)
         # The command first: it is the bridge's critical path; the rest is for observers.
         self.last_cmd = self.effort_enc.encode(t_ns, out.tau)
         self.effort_pub.publish(self.last_cmd)
+        if out.fallback:
+            self.warn_fallback(f"safe command: {out.reason}")
         if self.array_pub is not None:
             self.array_pub.publish(self.array_enc.encode(out.tau))
         self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))

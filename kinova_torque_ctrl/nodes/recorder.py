@@ -3,7 +3,8 @@
 Writes `<directory>/<name>_<YYYYmmdd_HHMMSS>.mcap` (or `path` if given) through
 `bag.BagWriter`: log time = received, publish time = sent. Subscribes with the QoS each topic
 is published with (best-effort streams, a deep queue so that nothing is overwritten before
-it is written; /task/phase transient-local). SIGINT/SIGTERM finalise the file; after a
+it is written; /task/phase transient-local), and writes in batches (`batch_period`, 10 ms:
+one wake-up a batch, not one a message). SIGINT/SIGTERM finalise the file; after a
 SIGKILL the complete chunks remain readable. Counts per topic are printed at exit.
 
     recorder --ros-args -p name:=run1 -p directory:=bags
@@ -29,6 +30,8 @@ from .common import (
     topic_qos,
 )
 
+BATCH_PERIOD = 0.01  # s: well within the 1000-deep queues (1 s of a 1 kHz topic)
+
 
 def bag_path(directory: str | Path, name: str) -> Path:
     return Path(directory) / f"{name}_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
@@ -39,7 +42,16 @@ class Recorder(GraphNode):
         super().__init__("recorder")
         p = declare_params(self, {"name": "graph", "directory": str(bags_dir()), "path": "",
                                   "topics": list(m.TOPIC_TYPES),
-                                  "chunk_size": DEFAULT_CHUNK_SIZE})
+                                  "chunk_size": DEFAULT_CHUNK_SIZE,
+                                  "batch_period": BATCH_PERIOD})
+        period = p["batch_period"]
+        if isinstance(period, bool) or not isinstance(period, int | float) \
+                or not 0 <= period <= 0.5:
+            raise ValueError(f"recorder: batch_period: must be 0 to 0.5 s, got {period!r}")
+        # Woken at most once a batch_period (spin() sleeps the rest): the messages wait in
+        # the deep queues and are written together. One wake-up per message, at ~9 messages
+        # a tick, cost more CPU than the writing and slowed the whole graph on two cores.
+        self.spin_period = float(period)
         unknown = [t for t in p["topics"] if t not in m.TOPIC_TYPES]
         if unknown:
             raise ValueError(f"recorder: topics: not graph topics: {unknown} "

@@ -159,6 +159,8 @@ class Stepper:
     # -- commands ------------------------------------------------------------------------------
     def on_command(self, stamp: int, tau: np.ndarray, now: float) -> bool:
         """A command arrived; True when the plant stepped on it (lockstep)."""
+        if self.done:
+            return False  # the run is over: a late answer must not step past its duration
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (7,) or not np.all(np.isfinite(tau)):
             self.stats.invalid_commands += 1

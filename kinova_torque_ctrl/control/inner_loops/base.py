@@ -27,7 +27,13 @@ class Compensator(Protocol):
     name: str
 
     def feedback(self, x: LoopInput) -> np.ndarray:
-        """u_fb (7,) N m for this tick (advances the loop's own state)."""
+        """u_fb (7,) N m for this tick. It depends on the state and on q̈c up to the last
+        tick only, so the inner loop can compute it before this tick's q̈c arrives
+        (`x.qdd_c` is not read)."""
+        ...
+
+    def advance(self, x: LoopInput) -> None:
+        """This tick's q̈c is known (`x.qdd_c`): integrate what depends on it."""
         ...
 
     def start(self, x: LoopInput, previous_feedback: np.ndarray) -> None:

@@ -18,5 +18,8 @@ class InverseDynamics:
     def feedback(self, x: LoopInput) -> np.ndarray:
         return np.zeros(7)
 
+    def advance(self, x: LoopInput) -> None:
+        pass
+
     def start(self, x: LoopInput, previous_feedback: np.ndarray) -> None:
         pass

@@ -59,5 +59,8 @@ class MomentumResidualCompensation:
     def feedback(self, x: LoopInput) -> np.ndarray:
         return -self.residual.u_r
 
+    def advance(self, x: LoopInput) -> None:
+        pass
+
     def start(self, x: LoopInput, previous_feedback: np.ndarray) -> None:
         pass

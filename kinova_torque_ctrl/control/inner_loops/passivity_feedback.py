@@ -35,11 +35,14 @@ class PassivityFeedback:
         self.qd_c = x.qd + np.linalg.solve(L, previous_feedback)
 
     def feedback(self, x: LoopInput) -> np.ndarray:
-        """(C + K) s (7,) N m; then q̇c ← q̇c + q̈c dt (eq. 3). Keeps K for diagnostics."""
+        """(C + K) s (7,) N m with s = q̇c − q̇ (eqs. 3, 4). Keeps K for diagnostics."""
         if self.qd_c is None:
             self.qd_c = x.qd.copy()
         self.s = self.qd_c - x.qd
         self.K = K = self.gain(x.M)
-        u_fb = (x.C + K) @ self.s
-        self.qd_c = self.qd_c + x.qdd_c * x.dt
-        return u_fb
+        return (x.C + K) @ self.s
+
+    def advance(self, x: LoopInput) -> None:
+        """q̇c ← q̇c + q̈c dt (eq. 3, explicit Euler: this tick's q̈c acts from the next)."""
+        if self.qd_c is not None:
+            self.qd_c = self.qd_c + x.qdd_c * x.dt
