@@ -33,8 +33,11 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
+# The whole suite on the default spin path, then the graph tests once more on rclpy's stock
+# SingleThreadedExecutor (the comparison path must keep working).
 test: lint typecheck
 	$(PY) -m pytest -q
+	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_*.py
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -4,7 +4,8 @@ measured in the same run (prints them; not a test). Every case starts the real p
 - lockstep: real-time factor of the graph at 1 kHz (3 processes, with the recorder, and
   composed in 1 process);
 - real time: state-to-command latency (median, p99), missed deadlines per 10,000 ticks,
-  held steps and watchdog trips, with the normal scheduler and with SCHED_FIFO;
+  held steps and watchdog trips, with the normal scheduler and with SCHED_FIFO (the three
+  control nodes; the recorder, an observer, stays on the normal scheduler);
 - the recorder: joint states the bridge published against those recorded;
 - tracking: the real-time run's RMSE beside the lockstep run's of the same protocol.
 
@@ -34,7 +35,7 @@ SUMMARY = re.compile(
 LATENCY = re.compile(r"latency median (?P<med>[\d.]+) ms, p99 (?P<p99>[\d.]+) ms")
 RECORDED = re.compile(r"/joint_states (\d+)")
 FAST_REFERENCE = {"settle_time": 0.1, "approach_time": 0.6, "ramp_time": 0.5}
-NODES = ("sim_bridge", "task_qp", "inner_loop", "recorder")
+CONTROL_NODES = ("sim_bridge", "task_qp", "inner_loop")  # the recorder stays SCHED_OTHER
 
 
 @dataclass
@@ -62,9 +63,12 @@ def run(seconds: float, *, stepping="lockstep", executor="lean", composed=False,
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_LOG_DIR"] = str(tmp / "ros_log")
-    params: dict[str, dict] = {"task_qp": {"reference": dict(FAST_REFERENCE)}}
+    # Track the circle for the whole run (the protocol's ramp ends at 1.2 s; 2 rad/s).
+    periods = max(1, int((seconds - 1.5) * 2.0 / (2 * np.pi)))
+    params: dict[str, dict] = {"task_qp": {"reference": {**FAST_REFERENCE,
+                                                         "periods": periods}}}
     if fifo:
-        for n in NODES:
+        for n in CONTROL_NODES:
             params.setdefault(n, {})["rt_priority"] = fifo
     opts = GraphOptions(duration=seconds, stepping=stepping, executor=executor,
                         composed=composed, record=record, bag_dir=tmp, log_dir=tmp / "logs",

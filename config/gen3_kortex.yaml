@@ -2,10 +2,18 @@
 # params-file format:
 #   kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p ip:=192.168.1.10
 #   kortex_bridge --emulated --ros-args --params-file config/gen3_kortex.yaml   # no robot
-# The other nodes (task_qp, inner_loop) take their gains from config/gen3_sim.yaml.
+# The other nodes take their gains from config/gen3_sim.yaml and, on the arm, this file after
+# it (the later file wins): task_qp and inner_loop then run in real time at FIFO priority:
+#   inner_loop --ros-args --params-file config/gen3_sim.yaml --params-file config/gen3_kortex.yaml
+# The priorities need a real-time-capable account (README, "Real-time priority on a robot PC");
+# where they are refused each node says so in one line and runs on.
 /**:
   ros__parameters:
     rate_hz: 1000.0                   # cyclic rate; below ~800 Hz the actuators degrade
+    stepping: realtime                # the arm sets the pace: answer each state at once
+    rt_priority: 80                   # SCHED_FIFO of each node's threads (the cyclic: 81)
+    cpu_affinity: ""                  # e.g. "2-3" on a PC with isolcpus=2,3
+    defer_gc: true
     model:
       rotor_inertia: true             # the safe hold's gravity model (armature: no effect on g)
       armature: [0.40, 0.40, 0.40, 0.40, 0.22, 0.22, 0.22]  # kg m²
@@ -47,3 +55,15 @@ kortex_bridge:
         mass: 0.0
         offset: [0.0, 0.0, 0.0]
       initial_q: [0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633]
+
+task_qp:
+  ros__parameters:
+    rt_priority: 70                   # below the inner loop: the torque path goes first
+
+inner_loop:
+  ros__parameters:
+    rt_priority: 80
+
+recorder:
+  ros__parameters:
+    rt_priority: 0                    # an observer: it must yield to the control path

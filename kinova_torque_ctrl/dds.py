@@ -35,16 +35,24 @@ def choose_transport(env: MutableMapping[str, str]) -> str:
     """Set up `env` (os.environ, or a child's environment) for the chosen transport; say
     which in a few words. ConfigError for a profile path that is not a file."""
     choice = env.get(CHOICE_VAR, "udp-loopback").strip() or "udp-loopback"
-    if choice == "rmw":
-        return "rmw_fastrtps defaults (KTC_DDS_PROFILE=rmw)"
+    ours = config_file(DEFAULT_PROFILE).resolve()
     mine = next((env[k] for k in PROFILE_VARS if env.get(k)), None)
-    if mine:
+    inherited = mine is not None and Path(mine).resolve() == ours  # set by a parent of ours
+    if choice == "rmw":
+        if inherited:
+            for k in PROFILE_VARS:
+                env.pop(k, None)
+        return "rmw_fastrtps defaults (KTC_DDS_PROFILE=rmw)"
+    if mine and not inherited:
         return f"the Fast DDS profile {mine} (from the environment)"
-    if choice == "udp-loopback":
+    if inherited:
+        path = ours
+        choice = "udp-loopback"
+    elif choice == "udp-loopback":
         if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
             return ("rmw_fastrtps defaults (ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: "
                     "the loopback profile is not applied)")
-        path = config_file(DEFAULT_PROFILE)
+        path = ours
     else:
         path = Path(choice).expanduser()
     if not path.is_file():

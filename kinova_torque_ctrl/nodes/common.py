@@ -242,7 +242,7 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     `make_node()` returns a node or a list of nodes (one executor for all: the composed
     mode). Each node may have `on_shutdown()`, called after spinning, `exit_code`, and
     `spin_period` (s): then the process is woken at most once a period (a batch consumer:
-    the recorder).
+    the recorder; lean executor only).
     After start-up the process gets the real-time settings of its first node (`rt_priority`,
     `cpu_affinity`) and, with `defer_gc`, the garbage collector runs only between spins.
     """
@@ -268,7 +268,10 @@ def spin(make_node, argv: list[str] | None = None) -> int:
         apply_scheduling(rt, warn=log.warning, info=log.info)
         if rt.defer_gc:
             deferred.start()
-        period = min(float(getattr(n, "spin_period", 0.0)) for n in nodes)
+        # Batches need a spin that takes everything waiting: the lean one (the stock
+        # executors handle one callback a spin, so they keep waking per message).
+        period = (min(float(getattr(n, "spin_period", 0.0)) for n in nodes)
+                  if isinstance(executor, LeanExecutor) else 0.0)
         try:
             # spin() would block in its wait forever if the shutdown's wake-up is missed
             # (seen when another thread shuts the context down during the wait): a bounded
