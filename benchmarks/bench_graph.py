@@ -4,8 +4,8 @@ measured in the same run (prints them; not a test). Every case starts the real p
 - lockstep: real-time factor of the graph at 1 kHz (3 processes, with the recorder, and
   composed in 1 process);
 - real time: state-to-command latency (median, p99), missed deadlines per 10,000 ticks,
-  held steps and watchdog trips, with the normal scheduler and with SCHED_FIFO (the three
-  control nodes; the recorder, an observer, stays on the normal scheduler);
+  held steps and watchdog trips, with the normal scheduler and with SCHED_FIFO 50 for the
+  three control nodes (the recorder, an observer, stays on the normal scheduler);
 - the recorder: joint states the bridge published against those recorded;
 - tracking: the real-time run's RMSE beside the lockstep run's of the same protocol.
 
@@ -35,7 +35,11 @@ SUMMARY = re.compile(
 LATENCY = re.compile(r"latency median (?P<med>[\d.]+) ms, p99 (?P<p99>[\d.]+) ms")
 RECORDED = re.compile(r"/joint_states (\d+)")
 FAST_REFERENCE = {"settle_time": 0.1, "approach_time": 0.6, "ramp_time": 0.5}
-CONTROL_NODES = ("sim_bridge", "task_qp", "inner_loop")  # the recorder stays SCHED_OTHER
+# SCHED_FIFO for the control path only. The recorder at FIFO 10 (above the normal processes)
+# was worse, measured: 220-306 missed deadlines and 19 watchdog trips per 20,000 ticks against
+# 9-16 and 0-1 at the normal priority (it starves the kernel's normal-priority softirq work
+# that delivers the loopback packets).
+CONTROL_NODES = ("sim_bridge", "task_qp", "inner_loop")
 
 
 @dataclass

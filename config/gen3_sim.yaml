@@ -80,6 +80,8 @@ inner_loop:
       lambda: [15.0, 15.0, 15.0, 15.0, 15.0, 15.0, 15.0]    # 1/s, Λ (eq. 6), scalar or 7
     switch_blend_time: 0.02           # s, cross-fade of the feedback term on a switch
     max_state_age: 0.005              # s: an older joint state is not answered
-    max_acceleration_age: 0.005       # s, realtime: an older q̈c gives the safe command
+    max_acceleration_age: 0.020       # s, realtime: an older q̈c gives the safe command (the QP
+                                      #   may miss a few states on a busy machine; a q̈c 20 ms
+                                      #   old lags the task loop's ~8 rad/s by 0.15 rad)
     fallback_damping: 5.0             # N m s/rad, safe command = g − D q̇
     publish_float64_array: true       # mirror /effort_command on /effort_controller/commands

@@ -357,7 +357,7 @@ class InnerLoopConfig:
     et_lambda: np.ndarray = field(default_factory=lambda: np.full(7, 15.0))
     switch_blend_time: float = 0.02
     max_state_age: float = 0.005  # s: an older joint state is not answered
-    max_acceleration_age: float = 0.005  # s: real time, an older q̈c gives the safe command
+    max_acceleration_age: float = 0.020  # s: real time, an older q̈c gives the safe command
     fallback_damping: float = 5.0
 
     @classmethod

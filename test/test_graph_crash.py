@@ -58,9 +58,9 @@ def test_sigkilled_inner_loop_trips_holds_and_recovers_every_time(tmp_path):
 
     silences, restart_s, stall = [], [], 0.0
     try:
-        def commanding():
+        def commanding():  # the graph is up and commanding, and our probe hears the clock
             client.executor.spin_once(timeout_sec=0.01)
-            return commands[0] > 200
+            return commands[0] > 200 and clock["t"] > 200e6
 
         assert wait_for(commanding, 90, step=0), all_logs()  # the graph is up, commanding
         for k in range(1, KILLS + 1):

@@ -118,7 +118,8 @@ def test_realtime_watchdog_on_wall_time_and_missed_deadlines(model):
         s.published(now)
         s.on_command(s.stamp, controller(model, s.state), now + 0.0004)
         now += DT
-    assert not s.tripped and (s.stats.held, s.stats.commanded) == (1, 19)  # 1st: no command
+    # The first tick came before any command: nothing stepped (sim time starts with it).
+    assert not s.tripped and (s.stats.held, s.stats.commanded) == (0, 19)
     # No commands from now on: tripped after 10 ms of wall time.
     trip_at = None
     for _ in range(30):

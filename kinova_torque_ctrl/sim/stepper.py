@@ -16,7 +16,8 @@ trips, then on the safe hold, until a command answering the current stamp arrive
 
 Real time: `tick(now)` on a 1 kHz wall timer steps with the latest command (the safe hold
 once it is older than `timeout`) and counts missed deadlines: periods that went by with no
-tick; the plant steps through them too, so sim time keeps up with wall time.
+tick; the plant steps through them too, so sim time keeps up with wall time. As in lockstep,
+sim time starts with the first command.
 """
 
 from __future__ import annotations
@@ -242,18 +243,22 @@ class Stepper:
 
     # -- real time -----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
-        """Real-time wall timer (every dt): step with the latest command or the hold."""
+        """Real-time wall timer (every dt): step with the latest command or the hold. Before
+        the first command nothing steps (the graph is starting: sim time stands still, the
+        node re-sends the state) and no deadline counts."""
+        if not self._started:
+            return
         if self._next is None:
             self._next = now
         late = int((now - self._next) // self.dt)  # whole periods with no tick
         if late > 0:
             self.stats.missed_deadlines += late
         self._next += (late + 1) * self.dt if late > 0 else self.dt
-        ev = self.watchdog.check(now) if self._started else None
+        ev = self.watchdog.check(now)
         if ev is not None:
             self._report(ev)
         for _ in range(1 + max(late, 0)):
-            if self.tripped or not self._started:
+            if self.tripped:
                 self._step(self.hold.torque(self.state.q, self.state.qd), held=True, now=now)
             else:
                 self._step(self._tau, held=False, now=now)

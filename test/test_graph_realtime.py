@@ -1,0 +1,91 @@
+"""(e) In real time the inner loop answers every joint state at once with the latest q̈c: the
+effort command carries the very state's stamp, the q̈c it used is a tick or two old (its age
+is in the diagnostics), and a QP that stops answering (SIGSTOP) gives the safe command once
+its last q̈c is older than `max_acceleration_age`; commands resume when it answers again."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+from graph_helpers import make_graph, module_domain, read_log, stamped, wait_for
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.bag import read_messages
+
+DOMAIN = module_domain(10)
+MAX_AGE = 0.020
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A recorded real-time graph; task_qp is stopped (SIGSTOP) for 0.3 s of wall time."""
+    tmp = tmp_path_factory.mktemp("realtime")
+    graph = make_graph(tmp, DOMAIN, stepping="realtime", duration=4.0, record=True,
+                       bag_name="realtime")
+    graph.start()
+    stopped_at = None
+    try:
+        assert wait_for(lambda: "phase track" in read_log(graph, "task_qp")
+                        or graph.exited() is not None, 120), read_log(graph, "sim_bridge")
+        time.sleep(0.3)
+        graph.signal("task_qp", signal.SIGSTOP)
+        stopped_at = time.monotonic()
+        time.sleep(0.3)
+        graph.signal("task_qp", signal.SIGCONT)
+        first = graph.wait(60)
+        assert first is not None and first[0] == "sim_bridge", first
+    finally:
+        graph.signal("task_qp", signal.SIGCONT)
+        graph.stop()
+    assert stopped_at is not None
+    return graph
+
+
+def diagnostics(bag):
+    out = []
+    for b in read_messages(bag, topics=[m.DIAGNOSTICS]):
+        out.append(m.read_diagnostics(b.message))
+    return out
+
+
+def test_every_state_is_answered_with_its_own_stamp(run):
+    states = stamped(run.bag, m.JOINT_STATES, lambda msg: msg.position)
+    efforts = stamped(run.bag, m.EFFORT_COMMAND, lambda msg: msg.effort)
+    accs = stamped(run.bag, m.COMMANDED_ACCELERATION, lambda msg: msg.points[0].accelerations)
+    assert len(states) > 2000
+    assert set(efforts) <= set(states)  # no answer to a state that was never sent
+    # A depth-1 best-effort reader keeps only the newest state: one that came while the
+    # node was busy is never answered (how many depends on the machine's load).
+    answered = len(set(states) & set(efforts)) / len(states)
+    assert answered > 0.8, answered
+    # Answered at once, not when the q̈c of the same stamp comes: the q̈c used is older than
+    # the state for almost every command (the QP answers that state a hop later).
+    ages = np.array([d.qdd_c_age for d in diagnostics(run.bag) if not d.fallback])
+    assert np.mean(ages > 0) > 0.9, np.mean(ages > 0)
+    assert len(accs) > 0
+
+
+def test_qdd_age_is_a_tick_or_two_and_bounded(run):
+    diags = diagnostics(run.bag)
+    ages = np.array([d.qdd_c_age for d in diags if not d.fallback])
+    assert ages.size > 1000
+    assert np.all(ages <= MAX_AGE + 1e-9)
+    assert np.median(ages) <= 0.003  # zero-order hold of the outer loop: a hop, a tick or two
+    torques = np.array([e for e in stamped(run.bag, m.EFFORT_COMMAND,
+                                           lambda msg: msg.effort).values()])
+    assert np.all(np.isfinite(torques))
+
+
+def test_a_stopped_qp_gives_the_safe_command_then_commands_resume(run):
+    diags = diagnostics(run.bag)
+    fallback = np.array([d.fallback for d in diags])
+    # The 0.3 s stop: a run of safe commands, with commands before and after it.
+    runs = np.flatnonzero(np.diff(fallback.astype(int)) != 0)
+    assert fallback.sum() > 100, fallback.sum()
+    assert not fallback[-200:].any(), "commands did not resume after the QP came back"
+    assert len(runs) >= 2
+    text = read_log(run, "inner_loop")
+    assert "commanded acceleration" in text and "max_acceleration_age 20.0 ms" in text
