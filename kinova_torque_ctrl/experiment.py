@@ -9,6 +9,7 @@ the N periods only.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -117,8 +118,12 @@ class HeadlessRun:
         plant.reset()
         s0 = plant.state()
         task.start(s0.t, s0.q)
-        total = task.duration if duration is None else duration
-        n = round(total / dt)
+        if duration is None:
+            # Every tick that starts before the protocol's end (the last one still tracks):
+            # the graph, which runs on past it, has that tick in its tracking window too.
+            n = math.floor(task.duration / dt + 1e-9) + 1
+        else:
+            n = round(duration / dt)
         ts = np.zeros(n)
         ref = np.zeros((n, 3))
         pos = np.zeros((n, 3))
