@@ -109,13 +109,16 @@ def test_decode_joint_state_reads_any_joint_state(t, names, pos, vel, eff, frame
     msg.header.stamp = m.ns_to_time(t)
     msg.header.frame_id = frame
     msg.name, msg.position, msg.velocity, msg.effort = names, pos, vel, eff
-    d = wire.decode_joint_state(serialize_message(msg))
+    data = serialize_message(msg)
+    sent = deserialize_message(data, JointState)  # what went on the wire (C strings: a
+    names = list(sent.name)                       # NUL ends a name there)
+    d = wire.decode_joint_state(data)
     assert d.stamp_ns == t
-    assert d.names == (None if list(names) == list(JOINT_NAMES) else list(names))
+    assert d.names == (None if names == list(JOINT_NAMES) else names)
     assert d.position.tolist() == pos and d.velocity.tolist() == vel
     assert d.effort.tolist() == eff
     # In joint_1..7 order, exactly as messages.joint_arrays reads the same message.
-    for ours, theirs in zip(d.arrays(), m.joint_arrays(msg), strict=True):
+    for ours, theirs in zip(d.arrays(), m.joint_arrays(sent), strict=True):
         assert np.array_equal(ours, theirs)
 
 
