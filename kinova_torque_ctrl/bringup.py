@@ -27,6 +27,7 @@ import yaml
 from .config import ConfigError, deep_merge, default_config_path, load_setup
 from .nodes import EXECUTORS
 from .paths import bags_dir
+from .process_status import describe_exit
 from .sim.plant_config import PlantConfig
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
@@ -44,17 +45,6 @@ def ros_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
         out["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *prefixes])
     out["PYTHONUNBUFFERED"] = "1"
     return out
-
-
-def describe_exit(code: int | None) -> str:
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
 
 
 @dataclass

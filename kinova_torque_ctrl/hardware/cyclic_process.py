@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 
 from ..config import ModelConfig, RealtimeConfig
+from ..process_status import describe_exit
 from .kortex_client import NV, ConnectionConfig, KortexError
 
 # -- the records ------------------------------------------------------------------------------
@@ -911,17 +912,6 @@ def _json(text: str) -> dict[str, Any]:
     except ValueError as exc:
         return {"unreadable": f"{exc}: {text[:200]!r}"}
     return d if isinstance(d, dict) else {"unreadable": repr(d)[:200]}
-
-
-def describe_exit(code: int | None) -> str:
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
 
 
 if __name__ == "__main__":

@@ -59,11 +59,11 @@ from ..hardware.cyclic_process import (
     CyclicConfig,
     CyclicProcess,
     CyclicProcessError,
-    describe_exit,
     summary_text,
 )
 from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import NV, ConnectionConfig, KortexError
+from ..process_status import describe_exit
 from ..sim.plant_config import PlantConfig
 from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin
 
