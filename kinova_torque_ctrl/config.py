@@ -347,6 +347,66 @@ STEPPINGS = ("lockstep", "realtime")
 TASK_QP_KEYS = (*COMMON_KEYS, "task", "reference")
 
 
+#: The joint-space inertia of a Gen3 is at least its smallest reflected rotor inertia on every
+#: axis (the drives are there whether the model knows them or not), kg m²: what bounds PF's
+#: rate per tick below.
+M_MIN_EIGENVALUE = min(ROTOR_INERTIA)
+#: The most a gain may change its loop's error in one tick (1: a first-order decay that never
+#: overshoots; 2 is the edge of divergence).
+MAX_TICK_GAIN = 1.0
+
+
+def check_loop_gains(k_mass: Any, k_identity: Any, et_lambda: Any, dt: float | None,
+                     source: str = "<config>") -> tuple[float, float, np.ndarray]:
+    """PF's K = k_mass M + k_identity I (eq. 36) and ET's Λ (eq. 6), checked for what the
+    loop can run at its period dt (s; None: sign and finiteness only). Returns (a, b, Λ (7,)).
+
+    ET: the residual's error follows e_k = (1 − Λ dt) e_(k−1) (eq. 7 with the tick's explicit
+    step), so Λ_i dt ≤ 1. PF: s_(k+1) = (I − dt M⁻¹ (C + K)) s_k (eq. 12, C aside), and
+    M⁻¹ K = a I + b M⁻¹ has rates up to a + b / λmin(M), so dt (a + b / λmin(M)) ≤ 1 with
+    λmin(M) ≥ M_MIN_EIGENVALUE. Both are MAX_TICK_GAIN; the paper's gains use 1.5 % and 6 % of
+    it at 1 kHz.
+    """
+    def fail(field: str, why: str) -> None:
+        raise ConfigError(f"{source}: {field}: {why}")
+
+    vals = {}
+    for name, v in (("pf.k_mass", k_mass), ("pf.k_identity", k_identity)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            fail(name, f"expected a finite number, got {v!r}")
+        if v < 0:
+            fail(name, f"must be >= 0, got {v}")
+        vals[name] = float(v)
+    a, b = vals["pf.k_mass"], vals["pf.k_identity"]
+    if a <= 0 and b <= 0:
+        fail("pf.k_mass", "K = k_mass M + k_identity I must be positive definite (not both 0): "
+             f"got k_mass={a}, k_identity={b}")
+    if isinstance(et_lambda, str | bool) or (isinstance(et_lambda, list | tuple) and any(
+            isinstance(x, str | bool) for x in et_lambda)):
+        fail("et.lambda", f"expected numbers, got {et_lambda!r}")
+    try:
+        lam = np.asarray(et_lambda, dtype=float)
+    except (TypeError, ValueError):
+        fail("et.lambda", f"expected 1 or 7 numbers, got {et_lambda!r}")
+    if lam.ndim == 0:
+        lam = np.full(7, float(lam))
+    if lam.shape != (7,):
+        fail("et.lambda", f"expected 1 or 7 values, got shape {lam.shape}")
+    if not np.all(np.isfinite(lam)) or np.any(lam <= 0):
+        fail("et.lambda", f"every entry must be > 0 and finite, got {lam.tolist()}")
+    if dt is not None:
+        if float(lam.max()) * dt > MAX_TICK_GAIN:
+            fail("et.lambda", f"Λ dt must be <= {MAX_TICK_GAIN:g} at the loop's {1 / dt:g} Hz "
+                 f"(the residual's discrete filter, eq. 7), so Λ <= {MAX_TICK_GAIN / dt:g} 1/s;"
+                 f" got {float(lam.max()):g}")
+        rate = a + b / M_MIN_EIGENVALUE
+        if rate * dt > MAX_TICK_GAIN:
+            fail("pf.k_mass", f"dt (k_mass + k_identity / {M_MIN_EIGENVALUE:g} kg m²) must be "
+                 f"<= {MAX_TICK_GAIN:g} at {1 / dt:g} Hz (PF's s decays by that per tick, eq. "
+                 f"12): got {rate * dt:.3g} with k_mass={a:g}, k_identity={b:g}")
+    return a, b, lam
+
+
 @dataclass(frozen=True)
 class InnerLoopConfig:
     """The inner torque loop: which compensator, and the gains of each (eqs. 4, 6, 36, 37)."""
@@ -361,29 +421,33 @@ class InnerLoopConfig:
     fallback_damping: float = 5.0
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> InnerLoopConfig:
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
+                  dt: float | None = None) -> InnerLoopConfig:
+        """The `inner_loop` section; with the loop's period dt (s) the gains are checked for
+        what it can run (`check_loop_gains`)."""
         f = Fields(d, source)
         dflt = cls()
         f.known(*INNER_LOOP_KEYS)
         pf = f.sub("pf")
         pf.known("k_mass", "k_identity")
-        f.sub("et").known("lambda")
-        k_mass = pf.number("k_mass", dflt.k_mass, nonneg=True)
-        k_identity = pf.number("k_identity", dflt.k_identity, nonneg=True)
-        if k_mass <= 0 and k_identity <= 0:
-            pf.fail("k_mass", "K = k_mass M + k_identity I must be positive definite: "
-                    f"got k_mass={k_mass}, k_identity={k_identity}")
+        et = f.sub("et")
+        et.known("lambda")
+        k_mass, k_identity, lam = check_loop_gains(
+            pf.d.get("k_mass", dflt.k_mass), pf.d.get("k_identity", dflt.k_identity),
+            et.d.get("lambda", dflt.et_lambda), dt, source)
         return cls(
             compensator=f.choice("compensator", dflt.compensator, COMPENSATORS),
             k_mass=k_mass,
             k_identity=k_identity,
-            et_lambda=f.sub("et").vector("lambda", dflt.et_lambda, 7, positive=True),
-            switch_blend_time=f.number("switch_blend_time", dflt.switch_blend_time, nonneg=True),
+            et_lambda=lam,
+            switch_blend_time=f.number("switch_blend_time", dflt.switch_blend_time, nonneg=True,
+                                       hi=10.0),
             max_state_age=f.number("max_state_age", dflt.max_state_age, positive=True,
                                    hi=1.0),
             max_acceleration_age=f.number("max_acceleration_age", dflt.max_acceleration_age,
                                           nonneg=True, hi=1.0),
-            fallback_damping=f.number("fallback_damping", dflt.fallback_damping, nonneg=True),
+            fallback_damping=f.number("fallback_damping", dflt.fallback_damping, nonneg=True,
+                                      hi=1000.0),
         )
 
 
@@ -418,13 +482,14 @@ def load_setup(path: Path | str | None = None,
     br = sections.get("sim_bridge", sections["/**"])
     common = Fields(sections["/**"], src)
     Fields(qp, src).known(*TASK_QP_KEYS)
+    rate_hz = common.number("rate_hz", 1000.0, lo=100.0, hi=10000.0)
     return SetupConfig(
         source=src,
-        rate_hz=common.number("rate_hz", 1000.0, positive=True),
+        rate_hz=rate_hz,
         model=ModelConfig.from_dict(il.get("model", {}), src),
         task=TaskConfig.from_dict(qp.get("task", {}), src),
         reference=ReferenceConfig.from_dict(qp.get("reference", {}), src),
-        inner_loop=InnerLoopConfig.from_dict(il, src),
+        inner_loop=InnerLoopConfig.from_dict(il, src, dt=1.0 / rate_hz),
         plant=dict(br.get("plant", {})),
         bridge=br,
     )

@@ -107,7 +107,8 @@ class HeadlessRun:
         self.model = RobotModel(armature=setup.model.model_armature)
         self.task = TaskController(setup.task, setup.reference, self.model,
                                    source=setup.source)
-        self.inner = InnerLoop(setup.inner_loop, self.model.limits.effort, self.model)
+        self.inner = InnerLoop(setup.inner_loop, self.model.limits.effort, self.model,
+                               dt=setup.dt)
         if abs(self.plant.dt - setup.dt) > 1e-12:
             raise ConfigError(f"{setup.source}: plant.timestep {self.plant.dt} s differs from "
                               f"1/rate_hz = {setup.dt} s")

@@ -42,6 +42,9 @@ TOPIC_TYPES: dict[str, str] = {
     TASK_PHASE: "std_msgs/msg/Header",
 }
 FRAME = "base_link"
+#: A joint state stamped this much (ns) earlier than the last one is a new run: the plant
+#: (its bridge) restarted, and the nodes downstream start again. Less than that: out of order.
+RESTART_GAP_NS = 50_000_000
 COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
 DIAGNOSTICS_LAYOUT = (
     "compensator(0=ID,1=PF,2=ET),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"

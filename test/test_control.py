@@ -252,3 +252,62 @@ def test_joint_states_in_another_order_are_read_in_ours():
     assert np.allclose(a, q) and np.allclose(b, q + 1) and np.allclose(c, q + 2)
     msg.name = ["joint_1"] * 7  # not our joints: refused downstream (wrong shape)
     assert m.joint_arrays(msg)[0].shape != (7,)
+
+
+# -- what the loop refuses and how it recovers (issue 8) -------------------------------------
+@pytest.mark.parametrize("gains, words", [
+    ({"et_lambda": 2500.0}, "Λ dt must be <= 1"),  # e_k = (1 − Λdt) e_(k−1): diverges at ≥ 2
+    ({"et_lambda": [15.0] * 6 + [1000.1]}, "Λ dt must be <= 1"),
+    ({"k_identity": 400.0}, "PF's s decays"),  # dt (a + b / 0.22 kg m²) = 1.83
+    ({"k_mass": 990.0}, "PF's s decays"),
+    ({"k_mass": float("nan")}, "finite"),
+    ({"et_lambda": float("inf")}, "finite"),
+])
+def test_gains_the_loop_cannot_run_at_1khz_are_refused_and_nothing_changes(model, gains, words):
+    loop = InnerLoop(InnerLoopConfig(), model.limits.effort, model, dt=1e-3)
+    before = (loop.pf.k_mass, loop.pf.k_identity, loop.residual.Lambda.copy())
+    with pytest.raises(ConfigError, match=words):
+        loop.set_gains(**gains)
+    assert (loop.pf.k_mass, loop.pf.k_identity) == before[:2]
+    assert np.array_equal(loop.residual.Lambda, before[2])
+    # the bound is the loop's rate: at 250 Hz a quarter of the gain is the limit
+    with pytest.raises(ConfigError, match="Λ dt"):
+        InnerLoop(InnerLoopConfig(et_lambda=np.full(7, 300.0)), model.limits.effort, model,
+                  dt=4e-3)
+    loop.set_gains(et_lambda=1000.0)  # exactly at the bound: accepted
+
+
+def test_a_diverged_residual_reseeds_itself_and_et_works_again(model):
+    """Eq. 7 from a corrupted state: the residual restarts from the momentum of now (said
+    once), and ET then estimates the external torque again instead of holding safe."""
+    loop = InnerLoop(InnerLoopConfig(compensator="ET"), model.limits.effort, model)
+    tau = model.gravity(HOME) - np.array([0, 1.0, 0, 0, 0, 0, 0])
+    for _ in range(50):
+        loop.step(HOME, np.zeros(7), np.zeros(7), tau, 1e-3)
+    loop.residual.integral[:] = np.inf  # what a NaN input or an unstable gain leaves behind
+    out = loop.step(HOME, np.zeros(7), np.zeros(7), tau, 1e-3)
+    assert loop.recoveries == 1 and "re-seeded" in loop.last_recovery
+    assert np.all(np.isfinite(out.tau)) and not out.fallback
+    for _ in range(300):
+        out = loop.step(HOME, np.zeros(7), np.zeros(7), tau, 1e-3)
+    assert loop.residual.u_r[1] == pytest.approx(1.0, rel=0.02)  # u_d = g − u again
+    assert not out.fallback and loop.recoveries == 1
+
+
+def test_a_reported_torque_no_drive_can_apply_is_not_believed(model):
+    loop = InnerLoop(InnerLoopConfig(compensator="ET"), model.limits.effort, model)
+    for _ in range(20):
+        out = loop.step(HOME, np.zeros(7), np.zeros(7), np.full(7, 1e300), 1e-3)
+    assert np.all(np.isfinite(loop.residual.u_r)) and loop.recoveries == 0
+    assert np.all(np.abs(out.tau) <= model.limits.effort)
+
+
+def test_restart_starts_every_integrator_again(model):
+    loop = InnerLoop(InnerLoopConfig(compensator="PF"), model.limits.effort, model)
+    for _ in range(100):
+        loop.step(HOME, np.full(7, 0.1), np.ones(7), model.gravity(HOME), 1e-3)
+    assert np.any(loop.residual.u_r != 0) and np.any(loop.pf.s != 0)
+    loop.restart()
+    out = loop.step(HOME, np.zeros(7), np.zeros(7), model.gravity(HOME), 1e-3)
+    assert np.all(out.u_r == 0) and np.all(out.s == 0) and np.all(out.u_fb == 0)
+    assert loop.active == "PF" and (loop.pf.k_mass, loop.pf.k_identity) == (15.0, 10.0)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import COMPENSATORS, ConfigError, InnerLoopConfig
+from ..config import COMPENSATORS, ConfigError, InnerLoopConfig, check_loop_gains
 from ..model import Dynamics, RobotModel
 from .inner_loops import (
     Compensator,
@@ -73,6 +73,8 @@ class PreparedTick:
     bias: np.ndarray = field(default_factory=lambda: np.zeros(7))
 
 
+APPLIED_LIMIT = 3.0  # of the effort limits: a reported applied torque beyond is not believed
+RESIDUAL_LIMIT = 10.0  # of the effort limits: a residual beyond has diverged, re-seed it
 _NO_QDD = np.full(7, np.nan)  # LoopInput.qdd_c before this tick's q̈c is known: never read
 _NO_QDD.flags.writeable = False
 
@@ -86,7 +88,10 @@ class InnerLoop:
     """ID / PF / ET behind one `step`, switchable while running."""
 
     def __init__(self, config: InnerLoopConfig, tau_max: np.ndarray,
-                 model: RobotModel | None = None) -> None:
+                 model: RobotModel | None = None, dt: float = 0.001) -> None:
+        """`dt` (s): the loop's period, for what its gains may be (`check_loop_gains`)."""
+        check_loop_gains(config.k_mass, config.k_identity, config.et_lambda, dt, "inner_loop")
+        self.dt = dt
         self.model = model
         self.tau_max = np.asarray(tau_max, dtype=float)
         self.config = config
@@ -105,6 +110,8 @@ class InnerLoop:
         self.u_fb = np.zeros(7)  # the feedback applied on the last tick, N m
         self.tau = np.zeros(7)  # the last command, N m
         self.ticks = 0
+        self.recoveries = 0  # the loop's own state restarted because it was not sane
+        self.last_recovery = ""
 
     # -- commands ------------------------------------------------------------------------------
     @staticmethod
@@ -121,28 +128,28 @@ class InnerLoop:
 
     def set_gains(self, k_mass: float | None = None, k_identity: float | None = None,
                   et_lambda: np.ndarray | float | None = None) -> None:
-        """Change gains while running; each is checked first and nothing changes on error."""
-        a = self.pf.k_mass if k_mass is None else float(k_mass)
-        b = self.pf.k_identity if k_identity is None else float(k_identity)
-        if not (np.isfinite(a) and np.isfinite(b)) or a < 0 or b < 0 or (a <= 0 and b <= 0):
-            raise ConfigError(
-                f"pf: K = k_mass M + k_identity I must be positive definite "
-                f"(k_mass >= 0, k_identity >= 0, not both 0): got k_mass={a}, k_identity={b}")
-        lam = None
-        if et_lambda is not None:
-            arr = np.asarray(et_lambda, dtype=float)
-            if arr.ndim == 0:
-                arr = np.full(7, float(arr))
-            if arr.shape != (7,):
-                raise ConfigError(f"et.lambda: expected 1 or 7 values, got shape {arr.shape}")
-            if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-                raise ConfigError(f"et.lambda: every entry must be > 0, got {arr.tolist()}")
-            lam = arr
+        """Change gains while running; all are checked first (`config.check_loop_gains`, at
+        this loop's dt) and nothing changes on error."""
+        a, b, lam = check_loop_gains(
+            self.pf.k_mass if k_mass is None else k_mass,
+            self.pf.k_identity if k_identity is None else k_identity,
+            np.diag(self.residual.Lambda) if et_lambda is None else et_lambda, self.dt,
+            source="inner_loop")
         if (a, b) != (self.pf.k_mass, self.pf.k_identity):
             self.pf.k_mass, self.pf.k_identity = a, b
             self._restart_pf = True
-        if lam is not None:
+        if et_lambda is not None:
             self.residual.set_gain(np.diag(lam))
+
+    def restart(self) -> None:
+        """The plant restarted (its time went back): every integrator starts again from the
+        next state (the residual from its momentum, PF's q̇c at q̇); the gains, the active
+        compensator and a switch asked for stay."""
+        self.residual.reset()
+        self.pf.qd_c = None
+        self.u_fb = np.zeros(7)
+        self.tau = np.zeros(7)
+        self._blend_left = 0.0
 
     # -- the tick ------------------------------------------------------------------------------
     # A tick is prepare() (everything that does not depend on this tick's q̈c: the residual,
@@ -170,9 +177,11 @@ class InnerLoop:
             dyn = self.model.dynamics(q, qd)
         x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
-        if tau_prev.shape != (7,) or not _finite(tau_prev):
-            # No report of the applied torque (a state without `effort`): the residual
-            # takes our own last command rather than zero, which it would read as −g.
+        if tau_prev.shape != (7,) or not _finite(tau_prev) \
+                or np.any(np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max):
+            # No (believable) report of the applied torque (a state without `effort`, or one
+            # no drive can apply): the residual takes our own last command rather than zero,
+            # which it would read as −g.
             tau_prev = self.tau
         return self._prepare(x, tau_prev)
 
@@ -184,6 +193,18 @@ class InnerLoop:
     def _prepare(self, x: LoopInput, tau_applied_prev: np.ndarray) -> PreparedTick:
         self.ticks += 1
         self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
+        u_r = self.residual.u_r
+        if not _finite(u_r) or np.any(np.abs(u_r) > RESIDUAL_LIMIT * self.tau_max):
+            # No external torque the arm could take: the estimate has diverged (an input it
+            # should not have had). Start it again from the momentum of now.
+            self.residual.reset()
+            self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
+            self.recoveries += 1
+            self.last_recovery = "momentum residual re-seeded (it had diverged)"
+        if self.pf.qd_c is not None and not _finite(self.pf.qd_c):
+            self.pf.qd_c = None  # feedback() restarts it at q̇: s = 0
+            self.recoveries += 1
+            self.last_recovery = "PF's q̇c restarted (it was not finite)"
         if self._pending is not None:
             self.active, self._pending = self._pending, None
             self.loops[self.active].start(x, self.u_fb)

@@ -44,6 +44,10 @@ class TaskController:
         self.t0 = t0
         self.reference = CircleReference(self.reference_config, self.model.tool_position(q0))
 
+    def restart(self) -> None:
+        """The plant restarted: the next step starts the reference again from its pose."""
+        self.reference = None
+
     @property
     def duration(self) -> float:
         assert self.reference is not None

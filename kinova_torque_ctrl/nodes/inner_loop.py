@@ -55,14 +55,15 @@ FIXED = ("rate_hz", "switch_blend_time", "fallback_damping", "publish_float64_ar
 
 
 class InnerLoopNode(GraphNode):
-    def __init__(self) -> None:
-        super().__init__("inner_loop")
+    def __init__(self, **node_options: Any) -> None:
+        """`node_options` go to rclpy's Node (e.g. `context=`)."""
+        super().__init__("inner_loop", **node_options)
         p = declare_params(self, inner_loop_defaults())
-        config = InnerLoopConfig.from_dict(p, SOURCE)
+        self.dt = 1.0 / Fields(p, SOURCE).number("rate_hz", 1000.0, lo=100.0, hi=10000.0)
+        config = InnerLoopConfig.from_dict(p, SOURCE, dt=self.dt)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         self.realtime = Fields(p, SOURCE).choice("stepping", "lockstep", STEPPINGS) == "realtime"
-        self.loop = InnerLoop(config, model.limits.effort, model)
-        self.dt = 1.0 / float(p["rate_hz"])
+        self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt)
         self.max_age_ns = round(config.max_state_age * 1e9)
         self.state: wire.JointStateData | None = None
         self.acc: np.ndarray | None = None
@@ -72,12 +73,17 @@ class InnerLoopNode(GraphNode):
         self.last_cmd: bytes | None = None
         self.too_old = 0
         self.invalid = 0
+        self.stale = 0
+        self.restarts = 0
+        self.recoveries_seen = 0
         log = self.get_logger()
         self.warn_invalid = Throttled(log, "error")
         self.warn_old = Throttled(log, "warning")
         self.warn_shape = Throttled(log, "error")
         self.warn_effort = Throttled(log, "warning", period=5.0)
         self.warn_fallback = Throttled(log, "warning")
+        self.warn_stale = Throttled(log, "warning")
+        self.warn_recovery = Throttled(log, "warning")
         self.prepared: tuple[int, PreparedTick] | None = None  # lockstep: awaits its q̈c
         self.effort_enc = wire.JointStateEncoder(("effort",))
         self.array_enc = wire.Float64ArrayEncoder(7)
@@ -114,11 +120,7 @@ class InnerLoopNode(GraphNode):
             for name, key in GAINS.items():
                 if name in values:
                     v = values[name]
-                    v = list(v) if not isinstance(v, int | float | str | bool) else v
-                    if isinstance(v, str | bool) or (
-                            isinstance(v, list) and any(isinstance(x, bool) for x in v)):
-                        raise ConfigError(f"{name}: expected numbers, got {v!r}")
-                    gains[key] = v
+                    gains[key] = list(v) if not isinstance(v, int | float | str | bool) else v
             if gains:
                 self.loop.set_gains(**gains)  # checks all, changes all or nothing
         except (ConfigError, ValueError, TypeError) as exc:
@@ -146,9 +148,16 @@ class InnerLoopNode(GraphNode):
         except wire.WireError as exc:
             return self._refuse(f"/joint_states: {exc}")
         t_ns = st.stamp_ns
-        if t_ns <= self.answered_ns:  # re-sent: our answer was lost, send it again
-            if t_ns == self.answered_ns and self.last_cmd is not None:
-                self.effort_pub.publish(self.last_cmd)
+        if t_ns < self.answered_ns - m.RESTART_GAP_NS:
+            self.restart(t_ns)
+        elif t_ns <= self.answered_ns:
+            if t_ns == self.answered_ns:  # re-sent: our answer was lost, send it again
+                if self.last_cmd is not None:
+                    self.effort_pub.publish(self.last_cmd)
+            else:  # out of order: a stale state never reaches the motors
+                self.stale += 1
+                self.warn_stale(f"joint state at t = {t_ns * 1e-9:.3f} s, after one at "
+                                f"{self.answered_ns * 1e-9:.3f} s: ignored ({self.stale} so far)")
             return
         if self.prepared is not None and self.prepared[0] == t_ns:
             return  # re-sent before we could answer: prepared already, waiting for its q̈c
@@ -169,12 +178,28 @@ class InnerLoopNode(GraphNode):
             return self._refuse(f"/commanded_acceleration: {exc}")
         if a.accelerations.size == 0:
             return
+        if self.state is not None and a.stamp_ns > self.state.stamp_ns:
+            return  # answers a state we never had: from before the plant's restart
         self.acc, self.acc_ns = a.accelerations, a.stamp_ns
         if not self.realtime and self.prepared is not None \
                 and self.prepared[0] == a.stamp_ns:
             t_ns, prepared = self.prepared
             self.prepared = None
             self.finish(t_ns, prepared)
+
+    def restart(self, t_ns: int) -> None:
+        """Joint states went back in time: the plant (the bridge) restarted. Everything that
+        integrates starts again; the q̈c of the old run is forgotten."""
+        self.get_logger().warning(
+            f"joint states went back from t = {self.answered_ns * 1e-9:.3f} s to "
+            f"{t_ns * 1e-9:.3f} s: the plant restarted; the loop starts again (residual, PF, "
+            "q̈c)")
+        self.loop.restart()
+        self.answered_ns = self.prev_answered_ns = self.acc_ns = -1
+        self.prepared = None
+        self.acc = None
+        self.last_cmd = None
+        self.restarts += 1
 
     def _refuse(self, what: str) -> None:
         self.invalid += 1
@@ -216,6 +241,9 @@ class InnerLoopNode(GraphNode):
         self.effort_pub.publish(self.last_cmd)
         if out.fallback:
             self.warn_fallback(f"safe command: {out.reason}")
+        if self.loop.recoveries != self.recoveries_seen:
+            self.recoveries_seen = self.loop.recoveries
+            self.warn_recovery(f"{self.loop.last_recovery} ({self.loop.recoveries} so far)")
         if self.array_pub is not None:
             self.array_pub.publish(self.array_enc.encode(out.tau))
         self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
@@ -233,8 +261,9 @@ class InnerLoopNode(GraphNode):
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "
-                                f"{self.too_old} joint states too old, {self.invalid} invalid "
-                                "messages")
+                                f"{self.too_old} joint states too old, {self.stale} out of "
+                                f"order, {self.invalid} invalid messages, {self.restarts} "
+                                f"plant restarts, {self.loop.recoveries} loop recoveries")
 
 
 def main(argv: list[str] | None = None) -> int:

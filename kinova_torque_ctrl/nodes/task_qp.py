@@ -69,7 +69,14 @@ class TaskQP(GraphNode):
                               f"({self.invalid} so far)")
             return
         t_ns = msg.stamp_ns
-        if t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
+        if t_ns < self.last_stamp - m.RESTART_GAP_NS:
+            self.get_logger().warning(
+                f"joint states went back from t = {self.last_stamp * 1e-9:.3f} s to "
+                f"{t_ns * 1e-9:.3f} s: the plant restarted; the reference starts again from "
+                "its pose")
+            self.task.restart()
+            self.last_stamp, self.last_msg, self.phase = -1, None, ""
+        elif t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
             if t_ns == self.last_stamp and self.last_msg is not None:
                 self.acc_pub.publish(self.last_msg)
             return
