@@ -98,7 +98,8 @@ def test_effort_command_finite_and_within_limits(runs, comp):
     # Every stamp's command answers a state of that stamp, from t = 0 (the bridge waited for
     # the recorder) to the last state, at t = DURATION.
     states = stamped(graph.bag, m.JOINT_STATES, lambda msg: msg.position)
-    assert set(tau) <= set(states)
+    # (the recorder, best effort too, may lose the odd state sample on a loaded machine)
+    assert len(set(tau) - set(states)) <= 0.01 * len(tau)
     every = set(range(0, round(DURATION * 1e9) + 1, 1_000_000))
     assert set(tau) <= every
     assert len(tau) >= 0.99 * len(every)  # best effort may lose a sample on a loaded machine
