@@ -1,9 +1,11 @@
 """Typed, validated configuration read from ROS 2 params files (config/*.yaml).
 
-A params file has one section per node (`sim_bridge`, `task_qp`, `inner_loop`) and a
-wildcard section `/**` that every node gets. The headless run and the ROS nodes read the
-same file through `node_params`, so there is one source for every gain. Every check raises
-`ConfigError` naming the source and the dotted field, before anything runs.
+A params file has one section per node (`sim_bridge`, `task_qp`, `inner_loop`, `recorder`,
+`kortex_bridge`) and a wildcard section `/**` that every node gets. The headless run and the
+ROS nodes read the same file through `node_params`, so there is one source for every gain;
+its scalars are typed as rcl types them (`params_yaml`), so the file means the same to both.
+Every check raises `ConfigError` naming the source and the dotted field, before anything
+runs: an unknown section or field is refused, not ignored.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any, TypeVar
 import numpy as np
 import yaml
 
+from .params_yaml import load_yaml
 from .paths import config_file
 
 T = TypeVar("T")
@@ -36,13 +39,22 @@ def default_config_path() -> Path:
     return config_file("gen3_sim.yaml")
 
 
+#: The package's nodes: the sections a params file of ours may have, beside `/**`.
+NODE_SECTIONS = ("sim_bridge", "task_qp", "inner_loop", "recorder", "kortex_bridge")
+DEFAULT_RATE_HZ = 1000.0  # the control and plant rate (`rate_hz`; the plant's 1 ms step)
+
+
 def load_params_file(path: Path | str | None = None) -> dict[str, dict[str, Any]]:
-    """Read a ROS params file: {node name: parameters dict} (wildcard merged in)."""
+    """Read a ROS params file: {node name: parameters dict} (wildcard merged in). A section
+    that is no node of ours (`inner_lop:`) is refused: its gains would be silently lost. A
+    namespaced one (`arm1/inner_loop`) counts as its node."""
     path = Path(path) if path is not None else default_config_path()
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = load_yaml(path)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     if not isinstance(raw, dict):
@@ -52,7 +64,11 @@ def load_params_file(path: Path | str | None = None) -> dict[str, dict[str, Any]
     for name, body in raw.items():
         if name == "/**":
             continue
-        out[str(name).lstrip("/")] = deep_merge(wildcard, _section(body, path, str(name)))
+        node = str(name).strip("/").rsplit("/", 1)[-1]
+        if node not in NODE_SECTIONS:
+            raise ConfigError(f"{path}: {name}: not a node of this package (known: "
+                              f"{', '.join(NODE_SECTIONS)}, and /** for all)")
+        out[node] = deep_merge(wildcard, _section(body, path, str(name)))
     out["/**"] = wildcard
     return out
 
@@ -122,6 +138,8 @@ class Fields:
 
     def sub(self, key: str) -> Fields:
         v = self.d.get(key, {})
+        if v is None:  # `friction:` alone: the section with its defaults
+            v = {}
         if not isinstance(v, Mapping):
             self.fail(key, f"expected a mapping, got {v!r}")
         return Fields(v, self.source, f"{self.prefix}{key}.")
@@ -133,7 +151,7 @@ class Fields:
         """Refuse a key that is not one of `keys`: a typo must not silently keep a default."""
         unknown = sorted(set(self.d) - set(keys))
         if unknown:
-            self.fail(unknown[0], f"unknown field (known here: {', '.join(sorted(keys))})")
+            self.fail(unknown[0], f"unknown field (known here: {', '.join(sorted(set(keys)))})")
 
     def number(self, key: str, default: float, *, positive: bool = False,
                nonneg: bool = False, lo: float | None = None, hi: float | None = None) -> float:
@@ -154,7 +172,7 @@ class Fields:
         return v
 
     def integer(self, key: str, default: int, *, nonneg: bool = True,
-                lo: int | None = None) -> int:
+                lo: int | None = None, hi: int | None = None) -> int:
         v = self.d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(key, f"expected an integer, got {v!r}")
@@ -162,15 +180,25 @@ class Fields:
             self.fail(key, f"must be >= 0, got {v}")
         if lo is not None and v < lo:
             self.fail(key, f"must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            self.fail(key, f"must be <= {hi}, got {v}")
         return int(v)
 
     def vector(self, key: str, default: Any, n: int, *, positive: bool = False,
-               nonneg: bool = False, broadcast: bool = True) -> np.ndarray:
+               nonneg: bool = False, broadcast: bool = True,
+               hi: float | None = None) -> np.ndarray:
         v = self.d.get(key, default)
+        items = list(v) if isinstance(v, list | tuple | np.ndarray) else [v]
+        # "1.5" or true are no numbers (numpy would convert both)
+        if any(isinstance(x, str | bytes | bool | np.bool_) or x is None for x in items):
+            self.fail(key, f"expected {'a number or ' if broadcast else ''}a list of {n} "
+                      f"numbers, got {v!r}")
         try:
             arr = np.asarray(v, dtype=float)
         except (TypeError, ValueError):
             self.fail(key, f"expected a number or a list of {n} numbers, got {v!r}")
+        if arr.ndim == 0 and not broadcast:
+            self.fail(key, f"expected a list of {n} numbers, got {v!r}")
         if arr.ndim == 0 and broadcast:
             arr = np.full(n, float(arr))
         if arr.shape != (n,):
@@ -181,6 +209,8 @@ class Fields:
             self.fail(key, f"must be > 0, got {arr.tolist()}")
         if nonneg and np.any(arr < 0):
             self.fail(key, f"must be >= 0, got {arr.tolist()}")
+        if hi is not None and np.any(np.abs(arr) > hi):
+            self.fail(key, f"must be within ±{hi:g}, got {arr.tolist()}")
         return arr
 
     def boolean(self, key: str, default: bool) -> bool:
@@ -452,6 +482,39 @@ class InnerLoopConfig:
 
 
 @dataclass(frozen=True)
+class BridgeParams:
+    """The sim bridge's own parameters (the `sim_bridge` section), validated."""
+
+    stepping: str = "lockstep"
+    watchdog_timeout: float = 0.010  # s without an answering command -> safe hold
+    dead_graph_timeout: float = 0.5  # s (wall), lockstep: no answer that long -> the graph
+    #   is gone, and the plant steps on unanswered (the watchdog counts those steps)
+    hold_damping: float = InnerLoopConfig.fallback_damping  # N m s/rad, the safe command's
+    duration: float = 0.0  # s of sim time, 0: until stopped
+    wait_for_subscribers: int = 0  # /joint_states subscribers before the first state
+    start_delay: float = 0.0  # s (wall) after that
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
+                  prefix: str = "") -> BridgeParams:
+        """The `sim_bridge` section (its `plant` is `sim.PlantConfig`'s); unknown keys are
+        refused."""
+        f = Fields(d, source, prefix)
+        f.known(*COMMON_KEYS, "plant", *(x.name for x in dataclasses.fields(cls)))
+        return cls(
+            stepping=f.choice("stepping", "lockstep", STEPPINGS),
+            watchdog_timeout=f.number("watchdog_timeout", cls.watchdog_timeout, positive=True,
+                                      hi=10.0),
+            dead_graph_timeout=f.number("dead_graph_timeout", cls.dead_graph_timeout,
+                                        positive=True, hi=60.0),
+            hold_damping=f.number("hold_damping", cls.hold_damping, nonneg=True),
+            duration=f.number("duration", 0.0, nonneg=True),
+            wait_for_subscribers=f.integer("wait_for_subscribers", 0),
+            start_delay=f.number("start_delay", 0.0, nonneg=True),
+        )
+
+
+@dataclass(frozen=True)
 class SetupConfig:
     """Everything one run needs, from one params file."""
 
@@ -480,9 +543,28 @@ def load_setup(path: Path | str | None = None,
     qp = sections.get("task_qp", sections["/**"])
     il = sections.get("inner_loop", sections["/**"])
     br = sections.get("sim_bridge", sections["/**"])
-    common = Fields(sections["/**"], src)
-    Fields(qp, src).known(*TASK_QP_KEYS)
-    rate_hz = common.number("rate_hz", 1000.0, lo=100.0, hi=10000.0)
+    common = Fields(sections["/**"], src, "/**.")
+    common.known(*COMMON_KEYS)
+    Fields(qp, src, "task_qp.").known(*TASK_QP_KEYS)
+    rate_hz = common.number("rate_hz", DEFAULT_RATE_HZ, lo=100.0, hi=10000.0)
+    # Cross-field rules, before any process starts: one rate for the whole graph, and the
+    # plant steps at it.
+    for name, sec in sections.items():
+        if name in ("/**", "recorder", "kortex_bridge"):
+            continue
+        r = Fields(sec, src, f"{name}.").number("rate_hz", rate_hz, lo=100.0, hi=10000.0)
+        if r != rate_hz:
+            raise ConfigError(f"{src}: {name}.rate_hz: {r:g} Hz, but /** says {rate_hz:g} Hz: "
+                              "the graph runs at one rate")
+    BridgeParams.from_dict(br, src, "sim_bridge.")
+    plant = br.get("plant") or {}
+    timestep = plant.get("timestep", 1.0 / DEFAULT_RATE_HZ) if isinstance(plant, Mapping) \
+        else None
+    if isinstance(timestep, int | float) and not isinstance(timestep, bool) \
+            and abs(timestep * rate_hz - 1.0) > 1e-9:
+        raise ConfigError(f"{src}: sim_bridge.plant.timestep: {timestep:g} s, but rate_hz is "
+                          f"{rate_hz:g} Hz: the plant must step once a tick "
+                          f"(timestep = 1 / rate_hz = {1.0 / rate_hz:g} s)")
     return SetupConfig(
         source=src,
         rate_hz=rate_hz,

@@ -33,6 +33,7 @@ from .. import messages as m
 from ..bag.qos import QosProfile as BagQos
 from ..config import (
     REALTIME_KEYS,
+    ConfigError,
     InnerLoopConfig,
     ModelConfig,
     RealtimeConfig,
@@ -178,6 +179,17 @@ def sim_bridge_defaults() -> dict[str, Any]:
     return {**common_defaults(), **asdict(BridgeParams()), "plant": PlantConfig().to_dict()}
 
 
+def _distance(a: str, b: str) -> int:
+    """Levenshtein distance: which known name a typo was meant to be."""
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]
+
+
 def _python(v: Any) -> Any:
     return list(v) if isinstance(v, array.array | tuple) else v
 
@@ -190,6 +202,14 @@ def declare_params(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
     """
     flat = flatten(defaults)
     overrides = getattr(node, "_parameter_overrides", {})  # what --params-file / -p gave
+    # A name this node does not have is a typo (`watchdog_timout`, `plant.friction.coloumb`):
+    # refused, not declared and ignored. The wildcard section's names every node may get.
+    known = set(flat) | set(flatten(common_defaults())) | {"use_sim_time"}
+    unknown = sorted(n for n in overrides if n not in known)
+    if unknown:
+        near = sorted(known, key=lambda k: _distance(k, unknown[0]))[:3]
+        raise ConfigError(f"{node.get_name()} parameters: {unknown[0]}: not a parameter of "
+                          f"this node (did you mean {' or '.join(near)}?)")
     names = list(flat) + [n for n in overrides if n not in flat and n != "use_sim_time"]
     dyn = ParameterDescriptor(dynamic_typing=True)
     node.declare_parameters("", [(n, flat.get(n), dyn) for n in names])

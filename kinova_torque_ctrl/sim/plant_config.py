@@ -15,13 +15,19 @@ See /work/shared/reference/README.md.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import HOME_Q, ROTOR_INERTIA  # one figure each for plant and controller
+from ..config import (  # one figure each for plant and controller
+    DEFAULT_RATE_HZ,
+    HOME_Q,
+    ROTOR_INERTIA,
+    ConfigError,
+    Fields,
+)
 
 NV = 7
 
@@ -37,8 +43,9 @@ INTEGRATORS: tuple[str, ...] = ("implicitfast", "implicit", "euler")
 PREFILLS: tuple[str, ...] = ("gravity", "zero")
 
 
-class PlantConfigError(ValueError):
-    """A plant configuration value is refused; the message names the source and the field."""
+#: A refused plant value: the package's one configuration error (the message names the
+#: source and the field).
+PlantConfigError = ConfigError
 
 
 # -- nested sections -----------------------------------------------------------------------
@@ -123,7 +130,7 @@ class PlantConfig:
     Use `dataclasses.replace` (nested) or `from_dict` to derive variants.
     """
 
-    timestep: float = 0.001  # s
+    timestep: float = 1.0 / DEFAULT_RATE_HZ  # s
     integrator: str = "implicitfast"  # viscous damping is then integrated implicitly
     friction: FrictionConfig = field(default_factory=FrictionConfig)
     armature: ArmatureConfig = field(default_factory=ArmatureConfig)
@@ -150,11 +157,52 @@ class PlantConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, source: str = "<config>") -> PlantConfig:
-        """Validate the `plant` section `d` (missing keys take the defaults)."""
-        r = _Reader(source, "plant")
-        d = r.mapping(d if d is not None else {}, "")
-        r.known(d, "", _SCHEMA)
-        return _build(cls, d, r, defaults=cls())
+        """Validate the `plant` section `d` (missing keys take the defaults; unknown ones are
+        refused; every figure within physical bounds)."""
+        if d is None:
+            d = {}
+        if not isinstance(d, Mapping):
+            raise PlantConfigError(f"{source}: plant: expected a mapping, got {d!r}")
+        f, dflt = Fields.for_dataclass(cls, d, source, "plant.")
+
+        def section(name: str, dc: type) -> Fields:
+            sub = f.sub(name)
+            sub.known(*(x.name for x in dataclasses.fields(dc)))
+            return sub
+
+        fr, ar = section("friction", FrictionConfig), section("armature", ArmatureConfig)
+        pl, di = section("payload", PayloadConfig), section("disturbance", DisturbanceConfig)
+        no, de = section("noise", NoiseConfig), section("delay", DelayConfig)
+        vec = _vector
+        return cls(
+            timestep=f.number("timestep", dflt.timestep, positive=True, hi=0.1),
+            integrator=f.choice("integrator", dflt.integrator, INTEGRATORS),
+            friction=FrictionConfig(
+                enabled=fr.boolean("enabled", dflt.friction.enabled),
+                coulomb=vec(fr, "coulomb", dflt.friction.coulomb, nonneg=True, hi=100.0),
+                viscous=vec(fr, "viscous", dflt.friction.viscous, nonneg=True, hi=1000.0)),
+            armature=ArmatureConfig(
+                enabled=ar.boolean("enabled", dflt.armature.enabled),
+                values=vec(ar, "values", dflt.armature.values, nonneg=True, hi=100.0)),
+            payload=PayloadConfig(
+                mass=pl.number("mass", dflt.payload.mass, nonneg=True, hi=MAX_PAYLOAD),
+                offset=vec(pl, "offset", dflt.payload.offset, n=3, broadcast=False, hi=1.0)),
+            disturbance=DisturbanceConfig(
+                joint_torque=vec(di, "joint_torque", dflt.disturbance.joint_torque,
+                                 hi=1000.0),
+                tool_wrench=vec(di, "tool_wrench", dflt.disturbance.tool_wrench, n=6,
+                                broadcast=False, hi=1e4)),
+            noise=NoiseConfig(
+                position_std=vec(no, "position_std", dflt.noise.position_std, nonneg=True,
+                                 hi=1.0),
+                velocity_std=vec(no, "velocity_std", dflt.noise.velocity_std, nonneg=True,
+                                 hi=10.0),
+                seed=no.integer("seed", dflt.noise.seed)),
+            delay=DelayConfig(
+                ticks=de.integer("ticks", dflt.delay.ticks, hi=1000),
+                prefill=de.choice("prefill", dflt.delay.prefill, PREFILLS)),
+            initial_q=vec(f, "initial_q", dflt.initial_q, broadcast=False, hi=100.0),
+        )
 
     @classmethod
     def from_yaml(cls, path: Path | str, section: str = "plant") -> PlantConfig:
@@ -207,135 +255,10 @@ def replace_config(cfg: PlantConfig, **overrides: Any) -> PlantConfig:
     return PlantConfig.from_dict(merge(cfg.to_dict(), overrides), source="<replace_config>")
 
 
-# -- validation ----------------------------------------------------------------------------
-# Each leaf: (kind, extra). Kinds: "float" scalar, "vec" n-vector (scalar broadcast if
-# per_joint), "bool", "int", "choice".
-_SCHEMA: dict[str, Any] = {
-    "timestep": ("float", {"gt": 0.0, "le": 0.1}),
-    "integrator": ("choice", INTEGRATORS),
-    "friction": {
-        "enabled": ("bool", None),
-        "coulomb": ("vec", {"n": NV, "ge": 0.0}),
-        "viscous": ("vec", {"n": NV, "ge": 0.0}),
-    },
-    "armature": {
-        "enabled": ("bool", None),
-        "values": ("vec", {"n": NV, "ge": 0.0}),
-    },
-    "payload": {
-        "mass": ("float", {"ge": 0.0}),
-        "offset": ("vec", {"n": 3, "broadcast": False}),
-    },
-    "disturbance": {
-        "joint_torque": ("vec", {"n": NV}),
-        "tool_wrench": ("vec", {"n": 6, "broadcast": False}),
-    },
-    "noise": {
-        "position_std": ("vec", {"n": NV, "ge": 0.0}),
-        "velocity_std": ("vec", {"n": NV, "ge": 0.0}),
-        "seed": ("int", {"ge": 0}),
-    },
-    "delay": {
-        "ticks": ("int", {"ge": 0, "le": 1000}),
-        "prefill": ("choice", PREFILLS),
-    },
-    "initial_q": ("vec", {"n": NV, "broadcast": False}),
-}
+# -- validation: the package's one field reader (config.Fields), with physical bounds ------------
+MAX_PAYLOAD = 20.0  # kg: a Gen3 carries 4 (2 at full speed); more is allowed in simulation only
 
 
-class _Reader:
-    """Checks values and formats errors as '<source>: <dotted field>: <reason>'."""
-
-    def __init__(self, source: str, root: str) -> None:
-        self.source = source
-        self.root = root
-
-    def path(self, key: str) -> str:
-        return f"{self.root}.{key}" if key else self.root
-
-    def fail(self, key: str, why: str) -> PlantConfigError:
-        return PlantConfigError(f"{self.source}: {self.path(key)}: {why}")
-
-    def mapping(self, value: Any, key: str) -> Mapping[str, Any]:
-        if not isinstance(value, Mapping):
-            raise self.fail(key, f"must be a mapping, got {value!r}")
-        return value
-
-    def known(self, d: Mapping[str, Any], key: str, schema: Mapping[str, Any]) -> None:
-        # Refuse unknown keys: a typo ("coloumb") would otherwise silently keep the default.
-        unknown = sorted(str(k) for k in d if k not in schema)
-        if unknown:
-            prefix = f"{key}." if key else ""
-            raise self.fail(
-                prefix + unknown[0], f"unknown field (known: {', '.join(sorted(schema))})"
-            )
-
-    def real(self, value: Any, key: str) -> float:
-        # bool is an int in Python: `true` for a mass is a mistake, not 1.0.
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"must be a number, got {value!r}")
-        x = float(value)
-        if not math.isfinite(x):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        return x
-
-    def check_bounds(
-        self, xs: tuple[float, ...], key: str, opts: Mapping[str, Any], shown: Any
-    ) -> None:
-        if "ge" in opts and any(x < opts["ge"] for x in xs):
-            raise self.fail(key, f"must be >= {opts['ge']:g}, got {shown}")
-        if "gt" in opts and any(x <= opts["gt"] for x in xs):
-            raise self.fail(key, f"must be > {opts['gt']:g}, got {shown}")
-        if "le" in opts and any(x > opts["le"] for x in xs):
-            raise self.fail(key, f"must be <= {opts['le']:g}, got {shown}")
-
-    def leaf(self, value: Any, key: str, spec: tuple[str, Any]) -> Any:
-        kind, opts = spec
-        if kind == "bool":
-            if not isinstance(value, bool):
-                raise self.fail(key, f"must be true or false, got {value!r}")
-            return value
-        if kind == "choice":
-            if value not in opts:
-                raise self.fail(key, f"must be one of {list(opts)}, got {value!r}")
-            return value
-        if kind == "int":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise self.fail(key, f"must be an integer, got {value!r}")
-            self.check_bounds((value,), key, opts, value)
-            return int(value)
-        if kind == "float":
-            x = self.real(value, key)
-            self.check_bounds((x,), key, opts, value)
-            return x
-        # vec
-        n = opts["n"]
-        if isinstance(value, (list, tuple)):
-            if len(value) != n:
-                raise self.fail(key, f"must have {n} entries, got {len(value)}: {list(value)}")
-            xs = tuple(self.real(v, f"{key}[{i}]") for i, v in enumerate(value))
-        elif opts.get("broadcast", True) and not isinstance(value, (str, bytes, Mapping)):
-            xs = (self.real(value, key),) * n  # a scalar means "the same on every joint"
-        else:
-            raise self.fail(key, f"must be a list of {n} numbers, got {value!r}")
-        self.check_bounds(xs, key, opts, list(value) if isinstance(value, (list, tuple)) else value)
-        return xs
-
-
-def _build(cls: type, d: Mapping[str, Any], r: _Reader, defaults: Any, key: str = "") -> Any:
-    """Instantiate dataclass `cls` from `d`, recursing into nested sections."""
-    schema = _SCHEMA
-    for part in filter(None, key.split(".")):
-        schema = schema[part]
-    kwargs: dict[str, Any] = {}
-    for name, spec in schema.items():
-        sub = f"{key}.{name}" if key else name
-        if isinstance(spec, dict):
-            default = getattr(defaults, name)
-            value = d.get(name)
-            value = r.mapping({} if value is None else value, sub)  # `friction:` alone = {}
-            r.known(value, sub, spec)
-            kwargs[name] = _build(type(default), value, r, default, sub)
-        elif name in d:
-            kwargs[name] = r.leaf(d[name], sub, spec)
-    return cls(**kwargs)
+def _vector(f: Fields, key: str, default: tuple[float, ...], n: int = NV,
+            **bounds: Any) -> tuple[float, ...]:
+    return tuple(float(x) for x in f.vector(key, default, n, **bounds))

@@ -23,45 +23,15 @@ sim time starts with the first command.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from ..config import STEPPINGS, Fields, InnerLoopConfig
+from ..config import STEPPINGS, BridgeParams
 from ..control.safety import SafeHold
 from ..hardware.watchdog import CommandWatchdog, WatchdogEvent
 from .plant import MujocoPlant, PlantState
-
-
-@dataclass(frozen=True)
-class BridgeParams:
-    """The sim bridge's own parameters (the `sim_bridge` section), validated."""
-
-    stepping: str = "lockstep"
-    watchdog_timeout: float = 0.010  # s without an answering command -> safe hold
-    dead_graph_timeout: float = 0.5  # s (wall), lockstep: no answer that long -> the graph
-    #   is gone, and the plant steps on unanswered (the watchdog counts those steps)
-    hold_damping: float = InnerLoopConfig.fallback_damping  # N m s/rad, the safe command's
-    duration: float = 0.0  # s of sim time, 0: until stopped
-    wait_for_subscribers: int = 0  # /joint_states subscribers before the first state
-    start_delay: float = 0.0  # s (wall) after that
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> BridgeParams:
-        f = Fields(d, source)
-        return cls(
-            stepping=f.choice("stepping", "lockstep", STEPPINGS),
-            watchdog_timeout=f.number("watchdog_timeout", cls.watchdog_timeout, positive=True,
-                                      hi=10.0),
-            dead_graph_timeout=f.number("dead_graph_timeout", cls.dead_graph_timeout,
-                                        positive=True, hi=60.0),
-            hold_damping=f.number("hold_damping", cls.hold_damping, nonneg=True),
-            duration=f.number("duration", 0.0, nonneg=True),
-            wait_for_subscribers=f.integer("wait_for_subscribers", 0),
-            start_delay=f.number("start_delay", 0.0, nonneg=True),
-        )
 
 
 def stamp_ns(t: float) -> int:
