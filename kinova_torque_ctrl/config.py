@@ -269,19 +269,25 @@ class TaskConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
         f, dflt = Fields.for_dataclass(cls, d, source, "task.")
+        # Gains bounded by what a 1 ms tick can integrate (Dd dt <= 1, Dp dt² <= 1 at 1 kHz).
         return cls(
-            dp=f.number("dp", dflt.dp, positive=True),
-            dd=f.number("dd", dflt.dd, positive=True),
-            posture_weight=f.number("posture_weight", dflt.posture_weight, positive=True),
-            posture_kp=f.number("posture_kp", dflt.posture_kp, nonneg=True),
-            posture_kd=f.number("posture_kd", dflt.posture_kd, nonneg=True),
-            home_q=f.vector("home_q", dflt.home_q, 7, broadcast=False),
-            orientation_weight=f.number("orientation_weight", dflt.orientation_weight, nonneg=True),
-            orientation_kp=f.number("orientation_kp", dflt.orientation_kp, positive=True),
-            orientation_kd=f.number("orientation_kd", dflt.orientation_kd, positive=True),
+            dp=f.number("dp", dflt.dp, positive=True, hi=1e6),
+            dd=f.number("dd", dflt.dd, positive=True, hi=1e3),
+            posture_weight=f.number("posture_weight", dflt.posture_weight, positive=True,
+                                    hi=1e6),
+            posture_kp=f.number("posture_kp", dflt.posture_kp, nonneg=True, hi=1e6),
+            posture_kd=f.number("posture_kd", dflt.posture_kd, nonneg=True, hi=1e3),
+            home_q=f.vector("home_q", dflt.home_q, 7, broadcast=False, hi=100.0),
+            orientation_weight=f.number("orientation_weight", dflt.orientation_weight, nonneg=True,
+                                        hi=1e6),
+            orientation_kp=f.number("orientation_kp", dflt.orientation_kp, positive=True,
+                                    hi=1e6),
+            orientation_kd=f.number("orientation_kd", dflt.orientation_kd, positive=True,
+                                    hi=1e3),
             acceleration_limit=f.vector("acceleration_limit", dflt.acceleration_limit, 7,
-                                        positive=True),
-            velocity_horizon=f.number("velocity_horizon", dflt.velocity_horizon, positive=True),
+                                        positive=True, hi=1e4),
+            velocity_horizon=f.number("velocity_horizon", dflt.velocity_horizon, positive=True,
+                                      hi=1.0),
             torque_margin=f.number("torque_margin", dflt.torque_margin, positive=True, hi=1.0),
         )
 
@@ -302,13 +308,14 @@ class ReferenceConfig:
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
         f, dflt = Fields.for_dataclass(cls, d, source, "reference.")
         return cls(
-            center=f.vector("center", dflt.center, 3, broadcast=False),
-            radius=f.number("radius", dflt.radius, positive=True),
-            omega=f.number("omega", dflt.omega, positive=True),
-            settle_time=f.number("settle_time", dflt.settle_time, nonneg=True),
-            approach_time=f.number("approach_time", dflt.approach_time, positive=True),
-            ramp_time=f.number("ramp_time", dflt.ramp_time, positive=True),
-            periods=f.integer("periods", dflt.periods, lo=1),
+            center=f.vector("center", dflt.center, 3, broadcast=False, hi=2.0),
+            radius=f.number("radius", dflt.radius, positive=True, hi=1.0),
+            omega=f.number("omega", dflt.omega, positive=True, hi=50.0),
+            settle_time=f.number("settle_time", dflt.settle_time, nonneg=True, hi=3600.0),
+            approach_time=f.number("approach_time", dflt.approach_time, positive=True,
+                                   hi=3600.0),
+            ramp_time=f.number("ramp_time", dflt.ramp_time, positive=True, hi=3600.0),
+            periods=f.integer("periods", dflt.periods, lo=1, hi=100_000),
         )
 
 

@@ -210,9 +210,11 @@ class PlantConfig:
         (`<node>: ros__parameters: plant: ...`)."""
         import yaml  # lazy: only file loading needs it
 
+        from ..params_yaml import load_yaml
+
         path = Path(path)
         try:
-            doc = yaml.safe_load(path.read_text()) or {}
+            doc = load_yaml(path) or {}
         except (OSError, yaml.YAMLError) as exc:
             raise PlantConfigError(f"{path}: cannot read the plant config: {exc}") from exc
         if not isinstance(doc, Mapping):
