@@ -1,28 +1,45 @@
 """Read rosbag2-style MCAP files back into ROS message objects (no rclpy node).
 
-A complete file (with its summary and footer) is read through its indexes, in log-time
-order. A truncated one (the recorder was killed, the disk filled up) has no summary: it is
-then read as a stream, in file order, up to the first incomplete record, so every complete
-chunk is recovered. :attr:`BagMessage` records carry the decoded message, its topic and type
-and both timestamps.
+A finished file (with a summary that checks out against its CRC) is read through its chunk
+index, in log-time order. Any other file (the recorder was killed, the disk filled up, the
+file was cut or damaged) is read as a stream, in file order: every record is bounded by the
+file's size, a chunk whose CRC or decompression fails is skipped (its framing is intact, so
+the scan goes on after it), and the scan stops at the first record that is cut short or
+cannot be framed. Nothing is trusted that a check did not pass: what was read and what was
+lost is told in a :class:`ReadReport`, never guessed silently.
+
+Errors: :class:`BagError` (a ``ValueError``) for what makes a file no ROS 2 bag at all
+(missing, unreadable, not MCAP, a damaged or foreign header, a foreign encoding, a message
+that does not decode as its type); damage within a bag is reported, not raised.
+:attr:`BagMessage` records carry the decoded message, its topic and type and both timestamps.
 """
 
 from __future__ import annotations
 
+import heapq
 import importlib
 import io
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-from mcap.exceptions import McapError
+from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 
 from .schema import ensure_ament_prefix, normalize_type_name
 
@@ -30,6 +47,7 @@ __all__ = [
     "BagError",
     "BagInfo",
     "BagMessage",
+    "ReadReport",
     "TopicSummary",
     "bag_info",
     "message_class",
@@ -39,7 +57,14 @@ __all__ = [
 MAGIC = b"\x89MCAP0\r\n"
 _KNOWN_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl")
 _MESSAGE_ENCODING = "cdr"
-_MAX_RECORD = 1 << 32  # 4 GiB: anything longer is garbage
+_FOOTER_LEN = 9 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, CRC
+_MAX_CHUNK = 1 << 30  # uncompressed bytes a chunk may claim: anything larger is damage
+_MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+# Opcodes 0x01-0x10 are MCAP's, 0x80-0xFF private (skipped); anything else cannot start a
+# record: the scan has lost the framing.
+_LAST_OPCODE = 0x10
+# The metadata record BagWriter adds when a failed write ended a recording early.
+ENDED_METADATA = "kinova_torque_ctrl.recording_ended"
 
 
 class BagError(ValueError):
@@ -67,6 +92,68 @@ class BagMessage:
     cdr: bytes = field(repr=False)
 
 
+@dataclass
+class ReadReport:
+    """What reading a bag found, filled in while :func:`read_messages` runs.
+
+    Attributes:
+        path: The file.
+        size_bytes: Its size.
+        indexed: Read through a summary that checked out (CRC) and its chunk index.
+        data_complete: The data section was read to its end (the data-end record, the
+            footer, or the summary's last chunk).
+        summary_counts: Messages per topic the summary's statistics list (None when the
+            file has no summary that checked out): what a whole file would give.
+        read_counts: Messages yielded per topic.
+        bad_chunks: Chunks skipped because they failed a check (CRC, decompression, size).
+        bad_bytes: Their bytes, plus any record that could not be read.
+        unread_from: Offset where a stream scan had to stop before the end of the file
+            (None: it did not).
+        orphans: Messages skipped because their channel's definition was lost.
+        metadata: The file's metadata records that could be read, by name.
+        problems: One line each, for a person: empty when the bag read back whole.
+    """
+
+    path: Path | None = None
+    size_bytes: int = 0
+    indexed: bool = False
+    data_complete: bool = False
+    summary_counts: dict[str, int] | None = None
+    read_counts: dict[str, int] = field(default_factory=dict)
+    bad_chunks: int = 0
+    bad_bytes: int = 0
+    unread_from: int | None = None
+    orphans: int = 0
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def damaged(self) -> bool:
+        """Anything was lost or could not be checked (a truncated file included)."""
+        return bool(self.problems)
+
+    @property
+    def unread_bytes(self) -> int:
+        """Bytes of the file that could not be read: skipped records and the cut-off tail."""
+        tail = 0 if self.unread_from is None else max(0, self.size_bytes - self.unread_from)
+        return self.bad_bytes + tail
+
+    def lost(self, topic: str) -> int | None:
+        """Messages of ``topic`` the summary lists but the reading did not give (None when
+        there is no summary to count against)."""
+        if self.summary_counts is None or topic not in self.summary_counts:
+            return None
+        return max(0, self.summary_counts[topic] - self.read_counts.get(topic, 0))
+
+    def describe(self) -> str:
+        """The problems in one line ("" when there are none)."""
+        return "; ".join(self.problems)
+
+    def _problem(self, text: str) -> None:
+        if text not in self.problems:
+            self.problems.append(text)
+
+
 @dataclass(frozen=True)
 class TopicSummary:
     """One topic of a bag, as ``ros2 bag info`` lists it."""
@@ -86,10 +173,11 @@ class BagInfo:
     Attributes:
         path: The file.
         topics: The topics, in channel order.
-        message_count: All messages.
+        message_count: All messages (those that could be read, for a damaged file).
         start_ns / end_ns: First and last log time (0 when empty).
-        complete: False when the file was truncated (no summary: read by recovery).
+        complete: False when the file was truncated or damaged (read by recovery).
         library: The MCAP header's library string.
+        problems: What was found wrong, one line each (empty for a whole file).
     """
 
     path: Path
@@ -100,6 +188,7 @@ class BagInfo:
     complete: bool
     library: str = ""
     size_bytes: int = 0
+    problems: tuple[str, ...] = ()
 
     @property
     def duration_ns(self) -> int:
@@ -130,8 +219,11 @@ class BagInfo:
             f"Start:             {self.start_ns / 1e9:.9f}",
             f"End:               {self.end_ns / 1e9:.9f}",
             f"Messages:          {self.message_count}",
-            f"Complete:          {'yes' if self.complete else 'no (truncated, recovered)'}",
+            "Complete:          "
+            + ("yes" if self.complete else "no (truncated or damaged, recovered)"),
         ]
+        for p in self.problems:
+            lines.append(f"Damage:            {p}")
         for i, t in enumerate(self.topics):
             head = "Topic information: " if i == 0 else "                   "
             lines.append(
@@ -158,7 +250,7 @@ def message_class(type_name: str) -> type:
         pkg, ns, name = normalize_type_name(type_name)
         ensure_ament_prefix()
         cls = getattr(importlib.import_module(f"{pkg}.{ns}"), name)
-    except (LookupError, ImportError, AttributeError) as exc:
+    except (LookupError, ImportError, AttributeError, ValueError) as exc:
         raise BagError(f"cannot import the message class of {type_name!r}: {exc}") from None
     _CLASS_CACHE[type_name] = cls
     return cls
@@ -167,7 +259,10 @@ def message_class(type_name: str) -> type:
 def _deserialize(path: Path, topic: str, type_name: str, data: bytes, log_time: int) -> Any:
     from rclpy.serialization import deserialize_message  # pure serialisation helper
 
-    cls = message_class(type_name)
+    try:
+        cls = message_class(type_name)
+    except BagError as exc:
+        raise BagError(f"{path}: topic {topic}: {exc}") from None
     try:
         return deserialize_message(data, cls)
     except Exception as exc:
@@ -178,14 +273,21 @@ def _deserialize(path: Path, topic: str, type_name: str, data: bytes, log_time: 
 
 
 # -- validation ------------------------------------------------------------------------------
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
 def _open_checked(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
-    if not p.exists():
-        raise BagError(f"{p}: no such file")
-    if not p.is_file():
-        raise BagError(f"{p}: not a regular file")
-    with p.open("rb") as f:
-        magic = f.read(len(MAGIC))
+    try:
+        if not p.exists():
+            raise BagError(f"{p}: no such file")
+        if not p.is_file():
+            raise BagError(f"{p}: not a regular file")
+        with p.open("rb") as f:
+            magic = f.read(len(MAGIC))
+    except OSError as exc:
+        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
     if len(magic) == 0:
         raise BagError(f"{p}: empty file, not an MCAP file")
     if magic != MAGIC:
@@ -218,97 +320,404 @@ def _check_channel(path: Path, channel: Channel, schemas: dict[int, Schema]) -> 
         )
 
 
-# -- the stream (recovery) reader ------------------------------------------------------------
+# -- records, bounded ------------------------------------------------------------------------
+class _DamageError(Exception):
+    """A record failed a check (internal: turned into a report entry)."""
+
+
+def _parse(opcode: int, body: bytes) -> Any:
+    """One record from its exact body; anything that does not parse is damage."""
+    stream = ReadDataStream(io.BytesIO(body))
+    try:
+        if opcode == Opcode.HEADER:
+            rec: Any = Header.read(stream)
+        elif opcode == Opcode.SCHEMA:
+            rec = Schema.read(stream)
+        elif opcode == Opcode.CHANNEL:
+            rec = Channel.read(stream)
+        elif opcode == Opcode.MESSAGE:
+            if len(body) < _MESSAGE_HEAD:
+                raise _DamageError(f"a message record of {len(body)} bytes")
+            rec = Message.read(stream, len(body))
+        elif opcode == Opcode.CHUNK:
+            rec = Chunk.read(stream)
+        elif opcode == Opcode.METADATA:
+            rec = Metadata.read(stream)
+        elif opcode == Opcode.STATISTICS:
+            rec = Statistics.read(stream)
+        elif opcode == Opcode.CHUNK_INDEX:
+            rec = ChunkIndex.read(stream)
+        elif opcode == Opcode.METADATA_INDEX:
+            rec = MetadataIndex.read(stream)
+        else:
+            return None
+    except _DamageError:
+        raise
+    except Exception as exc:  # any parser error on untrusted bytes is damage
+        raise _DamageError(f"{type(exc).__name__} {exc}".strip()) from None
+    if stream.count != len(body):
+        raise _DamageError(f"{len(body) - stream.count} bytes left over in the record")
+    return rec
+
+
+def _inflate(chunk: Chunk) -> bytes:
+    """A chunk's records, checked: size and CRC as the chunk states them; output bounded."""
+    size = chunk.uncompressed_size
+    if size > _MAX_CHUNK:
+        raise _DamageError(f"it claims {size} uncompressed bytes")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
+        parts, total = [], 0
+        while total <= size:
+            piece = reader.read(min(1 << 20, size + 1 - total))
+            if not piece:
+                break
+            parts.append(piece)
+            total += len(piece)
+        data = b"".join(parts)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise _DamageError(f"unknown compression {chunk.compression!r}")
+    if len(data) != size:
+        raise _DamageError(f"{len(data)} bytes uncompressed, {size} stated")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise _DamageError("CRC mismatch")
+    return data
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """Schemas, channels and messages of a chunk, or _DamageError (nothing of a bad chunk)."""
+    try:
+        data = _inflate(chunk)
+    except _DamageError:
+        raise
+    except Exception as exc:  # zstd/lz4 errors, MemoryError: all damage
+        raise _DamageError(f"{type(exc).__name__} {exc}".strip()) from None
+    out, pos, end = [], 0, len(data)
+    while pos < end:
+        if end - pos < 9:
+            raise _DamageError("a record cut short inside the chunk")
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if length > end - pos - 9:
+            raise _DamageError("a record longer than the chunk")
+        rec = _parse(opcode, data[pos + 9 : pos + 9 + length])
+        if rec is not None:
+            out.append(rec)
+        pos += 9 + length
+    return out
+
+
+def _read_record(f: IO[bytes], pos: int, size: int) -> tuple[int, bytes] | str:
+    """The record at ``pos`` (opcode, body), or why it cannot be framed."""
+    if size - pos < 9:
+        return f"the file ends inside a record at byte {pos}"
+    f.seek(pos)
+    head = f.read(9)
+    opcode, length = struct.unpack("<BQ", head)
+    if opcode == 0 or _LAST_OPCODE < opcode < 0x80:
+        return f"no valid record at byte {pos} (opcode {opcode:#04x})"
+    if length > size - pos - 9:
+        return f"the file ends inside a record at byte {pos} ({length} bytes announced)"
+    body = f.read(length)
+    if len(body) != length:
+        return f"the file ends inside a record at byte {pos}"
+    return opcode, body
+
+
+# -- the summary -----------------------------------------------------------------------------
 @dataclass
-class _Scan:
-    """What a sequential scan of the data section found."""
+class _Summary:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
+
+
+def _read_summary(f: IO[bytes], size: int, report: ReadReport) -> _Summary | None:
+    """The summary of a finished file, if it checks out (footer, bounds, CRC, records).
+
+    None for a file without one (truncated: reported; or finished without a summary).
+    """
+    if size < 2 * len(MAGIC) + _FOOTER_LEN:
+        return None
+    f.seek(size - len(MAGIC) - _FOOTER_LEN)
+    tail = f.read(_FOOTER_LEN + len(MAGIC))
+    if tail[-len(MAGIC) :] != MAGIC:
+        return None  # no footer: the stream scan says where the file stops
+    opcode, length, start, offset_start, crc = struct.unpack("<BQQQI", tail[:_FOOTER_LEN])
+    footer_pos = size - len(MAGIC) - _FOOTER_LEN
+    if opcode != Opcode.FOOTER or length != _FOOTER_LEN - 9:
+        report._problem("the footer is damaged: read by scanning")
+        return None
+    if start == 0:
+        return None  # a finished file without a summary: the scan reads it all
+    if not len(MAGIC) < start <= footer_pos:
+        report._problem(f"the footer points outside the file (summary at {start}): "
+                        "read by scanning")
+        return None
+    f.seek(start)
+    data = f.read(footer_pos - start)
+    if crc:
+        expected = zlib.crc32(tail[: 9 + 16], zlib.crc32(data))
+        if expected != crc:
+            report._problem("the summary fails its CRC: read by scanning")
+            return None
+    summary = _Summary()
+    pos = 0
+    try:
+        while pos < len(data):
+            if len(data) - pos < 9:
+                raise _DamageError("cut short")
+            op, n = struct.unpack_from("<BQ", data, pos)
+            if n > len(data) - pos - 9:
+                raise _DamageError("a record longer than the summary")
+            rec = _parse(op, data[pos + 9 : pos + 9 + n])
+            pos += 9 + n
+            if isinstance(rec, Schema):
+                summary.schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                summary.channels[rec.id] = rec
+            elif isinstance(rec, Statistics):
+                summary.statistics = rec
+            elif isinstance(rec, ChunkIndex):
+                if not (len(MAGIC) <= rec.chunk_start_offset
+                        and rec.chunk_start_offset + rec.chunk_length <= start):
+                    raise _DamageError("a chunk index points outside the data "
+                                   f"({rec.chunk_start_offset})")
+                summary.chunk_indexes.append(rec)
+            elif isinstance(rec, MetadataIndex):
+                summary.metadata_indexes.append(rec)
+    except _DamageError as exc:
+        report._problem(f"the summary is damaged ({exc}): read by scanning")
+        return None
+    return summary
+
+
+# -- reading ---------------------------------------------------------------------------------
+def _header(f: IO[bytes], path: Path, size: int) -> tuple[Header, int]:
+    """The header record right after the magic, checked; and where the next record starts."""
+    got = _read_record(f, len(MAGIC), size)
+    if isinstance(got, str) or got[0] != Opcode.HEADER:
+        raise BagError(f"{path}: truncated MCAP file, no complete header record")
+    try:
+        header = _parse(Opcode.HEADER, got[1])
+    except _DamageError as exc:
+        raise BagError(f"{path}: the MCAP header record is damaged ({exc})") from None
+    _check_header(path, header)
+    return header, len(MAGIC) + 9 + len(got[1])
+
+
+def _chunk_at(f: IO[bytes], ci: ChunkIndex, size: int) -> list[Any]:
+    got = _read_record(f, ci.chunk_start_offset, size)
+    if isinstance(got, str):
+        raise _DamageError(got)
+    opcode, body = got
+    if opcode != Opcode.CHUNK or 9 + len(body) != ci.chunk_length:
+        raise _DamageError(f"no chunk record where the index says (opcode {opcode:#04x})")
+    chunk = _parse(Opcode.CHUNK, body)
+    return _chunk_records(chunk)
+
+
+@dataclass
+class _State:
+    """What a read found out about the file, for bag_info and the report."""
 
     header: Header | None = None
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
-    complete: bool = False  # reached the footer
 
 
-def _records(path: Path, scan: _Scan) -> Iterator[Any]:
-    """Yield the complete records of a possibly truncated file, chunks opened, in file order.
-
-    Stops silently at the first record that is incomplete (or whose chunk fails its CRC):
-    what follows a torn write cannot be trusted.
-    """
-    from mcap.data_stream import ReadDataStream
-
-    with path.open("rb") as f:
-        f.seek(len(MAGIC))
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                return
-            opcode, length = struct.unpack("<BQ", head)
-            if length > _MAX_RECORD:
-                return
-            body = f.read(length)
-            if len(body) < length:
-                return
-            if opcode == Opcode.FOOTER:
-                scan.complete = True
-                return
-            stream = ReadDataStream(io.BytesIO(body))
+def _indexed(f: IO[bytes], path: Path, size: int, summary: _Summary, wanted: set[int] | None,
+             report: ReadReport) -> Iterator[tuple[Channel, Message]]:
+    """Messages in log-time order through the chunk index (a k-way merge of the chunks,
+    each sorted); a chunk that fails a check is skipped and counted."""
+    chunks = sorted(summary.chunk_indexes,
+                    key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    heap: list[tuple[int, int, int, Message]] = []
+    i = 0
+    while i < len(chunks) or heap:
+        while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
+            ci = chunks[i]
+            i += 1
+            if wanted is not None and ci.message_index_offsets \
+                    and not wanted.intersection(ci.message_index_offsets):
+                continue  # no wanted topic in this chunk
             try:
-                if opcode == Opcode.HEADER:
-                    scan.header = Header.read(stream)
-                    yield scan.header
-                elif opcode == Opcode.SCHEMA:
-                    yield Schema.read(stream)
-                elif opcode == Opcode.CHANNEL:
-                    yield Channel.read(stream)
-                elif opcode == Opcode.MESSAGE:
-                    yield Message.read(stream, length)
-                elif opcode == Opcode.METADATA:
-                    yield Metadata.read(stream)
-                elif opcode == Opcode.CHUNK:
-                    # CRC-checked: a chunk torn by a crash or a bad disk ends the recovery.
-                    yield from breakup_chunk(Chunk.read(stream), validate_crc=True)
-                # indexes, statistics, data end, attachments: not needed here
-            except (McapError, struct.error, UnicodeDecodeError, ValueError):
-                return
-
-
-def _scan_messages(
-    path: Path, topics: set[str] | None, scan: _Scan
-) -> Iterator[tuple[Channel, Message]]:
-    for rec in _records(path, scan):
-        if isinstance(rec, Header):
-            _check_header(path, rec)
-        elif isinstance(rec, Schema):
-            scan.schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            _check_channel(path, rec, scan.schemas)
-            scan.channels[rec.id] = rec
-        elif isinstance(rec, Metadata):
-            scan.metadata.append(rec)
-        elif isinstance(rec, Message):
-            if scan.header is None:
-                _check_header(path, None)
-            channel = scan.channels.get(rec.channel_id)
+                records = _chunk_at(f, ci, size)
+            except _DamageError as exc:
+                report.bad_chunks += 1
+                report.bad_bytes += ci.chunk_length
+                report._problem("damaged chunks skipped (first at byte "
+                                f"{ci.chunk_start_offset}: {exc})")
+                continue
+            n = 0
+            for rec in records:
+                if isinstance(rec, Message) and (wanted is None or rec.channel_id in wanted):
+                    heapq.heappush(heap, (rec.log_time, ci.chunk_start_offset, n, rec))
+                    n += 1
+        if heap:
+            msg = heapq.heappop(heap)[3]
+            channel = summary.channels.get(msg.channel_id)
             if channel is None:
+                report.orphans += 1
+                report._problem("messages on channels the summary does not list were skipped")
+                continue
+            yield channel, msg
+    report.data_complete = True
+
+
+def _scanned(f: IO[bytes], path: Path, size: int, start: int, state: _State,
+             wanted_topics: set[str] | None, report: ReadReport,
+             ) -> Iterator[tuple[Channel, Message]]:
+    """Messages in file order, every record bounded; damaged chunks skipped, the scan stops
+    where the framing is lost or the file ends inside a record."""
+    pos = start
+
+    def accept(channel: Channel) -> None:
+        if channel.id in state.channels:
+            return  # the first definition wins (the summary repeats them)
+        if channel.schema_id not in state.schemas and report.damaged:
+            report._problem(f"channel {channel.topic} lost its schema: its messages skipped")
+            return
+        _check_channel(path, channel, state.schemas)
+        state.channels[channel.id] = channel
+
+    def deliver(rec: Message) -> tuple[Channel, Message] | None:
+        channel = state.channels.get(rec.channel_id)
+        if channel is None:
+            if not report.damaged:
                 raise BagError(f"{path}: message on unknown channel {rec.channel_id}")
-            if topics is None or channel.topic in topics:
-                yield channel, rec
-    if scan.header is None:
-        _check_header(path, None)
+            report.orphans += 1
+            report._problem("messages whose channel definition was lost were skipped")
+            return None
+        if wanted_topics is not None and channel.topic not in wanted_topics:
+            return None
+        return channel, rec
+
+    while True:
+        if pos == size:
+            report._problem(f"truncated: the file ends after byte {size} without its data-end "
+                            "record (the writer did not finish: killed, or the disk filled up)")
+            return
+        got = _read_record(f, pos, size)
+        if isinstance(got, str):
+            report.unread_from = pos
+            if got.startswith("the file ends"):
+                report._problem(f"truncated: {got}: the last {size - pos} bytes could not be "
+                                "read, and the rest of the recording is not in the file")
+            else:
+                report._problem(f"damaged: {got}: the last {size - pos} bytes could not be "
+                                "read")
+            return
+        opcode, body = got
+        end = pos + 9 + len(body)
+        if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            report.data_complete = True
+            return
+        try:
+            rec = _parse(opcode, body)
+            if isinstance(rec, Chunk):
+                records = _chunk_records(rec)
+            else:
+                records = [] if rec is None else [rec]
+        except _DamageError as exc:
+            if opcode == Opcode.CHUNK:
+                report.bad_chunks += 1
+                report._problem(f"damaged chunks skipped (first at byte {pos}: {exc})")
+            else:
+                report._problem(f"damaged records skipped (first at byte {pos}: {exc})")
+            report.bad_bytes += end - pos
+            pos = end
+            continue
+        for r in records:
+            if isinstance(r, Schema):
+                state.schemas.setdefault(r.id, r)
+            elif isinstance(r, Channel):
+                accept(r)
+            elif isinstance(r, Metadata):
+                state.metadata.append(r)
+                report.metadata.setdefault(r.name, r.metadata)
+            elif isinstance(r, Header):
+                continue  # a second header: ignore
+            elif isinstance(r, Message):
+                got_msg = deliver(r)
+                if got_msg is not None:
+                    yield got_msg
+        pos = end
 
 
-def _has_summary(path: Path) -> bool:
-    """Whether the file ends with a footer and the closing magic (a finished file)."""
-    size = path.stat().st_size
-    footer_len = 9 + 8 + 8 + 4
-    if size < 2 * len(MAGIC) + footer_len:
-        return False
-    with path.open("rb") as f:
-        f.seek(size - len(MAGIC) - footer_len)
-        tail = f.read(footer_len + len(MAGIC))
-    return tail[-len(MAGIC) :] == MAGIC and tail[0] == Opcode.FOOTER
+def _read_metadata(f: IO[bytes], size: int, summary: _Summary, report: ReadReport) -> None:
+    """The metadata records the summary indexes, into the report (damage reported)."""
+    for mi in summary.metadata_indexes:
+        got = _read_record(f, mi.offset, size)
+        try:
+            if isinstance(got, str) or got[0] != Opcode.METADATA:
+                raise _DamageError(f"no metadata record at byte {mi.offset}")
+            rec = _parse(Opcode.METADATA, got[1])
+        except _DamageError as exc:
+            report._problem(f"a metadata record is damaged ({exc})")
+            continue
+        report.metadata.setdefault(rec.name, rec.metadata)
+
+
+def _ended_early(report: ReadReport) -> None:
+    """The writer's note that a failed write ended the recording, as a problem."""
+    note = report.metadata.get(ENDED_METADATA)
+    if note is not None:
+        report._problem(f"the recording ended early: {note.get('reason', '?')} "
+                        f"({note.get('lost_messages', '?')} messages lost)")
+
+
+def _messages(p: Path, wanted_topics: set[str] | None, report: ReadReport, state: _State,
+              ) -> Iterator[tuple[Channel, Schema, Message]]:
+    """Every message of the file (the wanted topics), checked, with its channel and schema."""
+    report.path = p
+    try:
+        f = p.open("rb")
+    except OSError as exc:
+        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        report.size_bytes = size
+        state.header, data_start = _header(f, p, size)
+        summary = _read_summary(f, size, report)
+        if summary is not None and (summary.chunk_indexes or (
+                summary.statistics is not None and summary.statistics.message_count == 0)):
+            for channel in summary.channels.values():
+                _check_channel(p, channel, summary.schemas)
+            state.schemas, state.channels = summary.schemas, summary.channels
+            report.indexed = True
+            _read_metadata(f, size, summary, report)
+            if summary.statistics is not None:
+                counts: dict[str, int] = {}
+                for cid, ch in summary.channels.items():
+                    n = summary.statistics.channel_message_counts.get(cid, 0)
+                    counts[ch.topic] = counts.get(ch.topic, 0) + n
+                report.summary_counts = counts
+            wanted = None if wanted_topics is None else {
+                cid for cid, ch in summary.channels.items() if ch.topic in wanted_topics}
+            pairs = _indexed(f, p, size, summary, wanted, report)
+        else:
+            pairs = _scanned(f, p, size, data_start, state, wanted_topics, report)
+        for channel, rec in pairs:
+            schema = state.schemas[channel.schema_id]
+            report.read_counts[channel.topic] = report.read_counts.get(channel.topic, 0) + 1
+            yield channel, schema, rec
+        _ended_early(report)
+        if report.indexed and report.summary_counts is not None:
+            lost = sum(report.lost(t) or 0 for t in report.summary_counts
+                       if wanted_topics is None or t in wanted_topics)
+            if lost:
+                report._problem(f"{lost} of the messages the summary lists could not be read")
 
 
 # -- public API ------------------------------------------------------------------------------
@@ -317,34 +726,28 @@ def read_messages(
     topics: Iterable[str] | None = None,
     *,
     decode: bool = True,
+    report: ReadReport | None = None,
 ) -> Iterator[BagMessage]:
     """Yield the messages of a bag (all topics, or only ``topics``).
 
-    A finished file is read in log-time order through its indexes; a truncated one in file
-    order up to its last complete chunk.
+    A finished file is read in log-time order through its chunk index; any other in file
+    order, every complete and intact chunk of it. What was lost is told in ``report``.
 
     Args:
         path: The ``.mcap`` file.
         topics: Topic names to keep (None: all).
         decode: Deserialise into message objects (False: only ``cdr`` bytes are filled).
+        report: Filled in while reading (complete once the iterator is exhausted).
 
     Raises:
-        BagError: missing file, not an MCAP file, not a ``ros2`` profile, unknown schema or
-            message encoding, or a message that does not decode.
+        BagError: missing or unreadable file, not an MCAP file, a damaged or non-``ros2``
+            header, unknown schema or message encoding, or a message that does not decode.
     """
     p = _open_checked(path)
     wanted = None if topics is None else set(topics)
-    if _has_summary(p):
-        try:
-            yield from _read_indexed(p, wanted, decode)
-            return
-        except BagError:
-            raise
-        except (McapError, struct.error, OSError, EOFError) as exc:
-            raise BagError(f"{p}: corrupt MCAP file: {exc}") from None
-    scan = _Scan()
-    for channel, rec in _scan_messages(p, wanted, scan):
-        yield _make(p, scan.schemas[channel.schema_id], channel, rec, decode)
+    report = ReadReport() if report is None else report
+    for channel, schema, rec in _messages(p, wanted, report, _State()):
+        yield _make(p, schema, channel, rec, decode)
 
 
 def _make(p: Path, schema: Schema, channel: Channel, rec: Message, decode: bool) -> BagMessage:
@@ -353,70 +756,56 @@ def _make(p: Path, schema: Schema, channel: Channel, rec: Message, decode: bool)
     return BagMessage(channel.topic, type_name, msg, rec.log_time, rec.publish_time, rec.data)
 
 
-def _read_indexed(p: Path, wanted: set[str] | None, decode: bool) -> Iterator[BagMessage]:
-    with p.open("rb") as f:
-        reader = make_reader(f)
-        _check_header(p, reader.get_header())
-        summary = reader.get_summary()
-        if summary is None:
-            raise BagError(f"{p}: the footer points to no summary")
-        for channel in summary.channels.values():
-            _check_channel(p, channel, summary.schemas)
-        for schema, channel, rec in reader.iter_messages(topics=wanted):
-            if schema is None:
-                raise BagError(f"{p}: channel {channel.topic} has no schema")
-            yield _make(p, schema, channel, rec, decode)
-
-
 def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     """Topics, types, counts, start/end time and duration of a bag (like ``ros2 bag info``).
 
-    Uses the summary's statistics when the file is complete; otherwise scans the data.
+    Uses the summary's statistics when the file is finished and its summary checks out;
+    otherwise scans the data (and lists what was found wrong in ``problems``).
 
     Raises:
         BagError: as :func:`read_messages`.
     """
     p = _open_checked(path)
-    size = p.stat().st_size
-    if _has_summary(p):
-        try:
-            with p.open("rb") as f:
-                reader = make_reader(f)
-                header = reader.get_header()
-                _check_header(p, header)
-                summary = reader.get_summary()
-        except BagError:
-            raise
-        except (McapError, struct.error, OSError, EOFError) as exc:
-            raise BagError(f"{p}: corrupt MCAP file: {exc}") from None
-        if summary is not None and summary.statistics is not None:
-            stats = summary.statistics
-            topics = []
-            for cid, ch in summary.channels.items():
-                _check_channel(p, ch, summary.schemas)
-                count = stats.channel_message_counts.get(cid, 0)
-                topics.append(_topic_summary(ch, summary.schemas[ch.schema_id], count))
-            return BagInfo(
-                path=p,
-                topics=tuple(topics),
-                message_count=stats.message_count,
-                start_ns=stats.message_start_time,
-                end_ns=stats.message_end_time,
-                complete=True,
-                library=header.library,
-                size_bytes=size,
-            )
-    scan = _Scan()
+    report = ReadReport(path=p)
+    try:
+        with p.open("rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            header, _ = _header(f, p, size)
+            summary = _read_summary(f, size, report)
+            if summary is not None:
+                _read_metadata(f, size, summary, report)
+                _ended_early(report)
+    except OSError as exc:
+        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
+    if summary is not None and summary.statistics is not None:
+        stats = summary.statistics
+        topics = []
+        for cid, ch in summary.channels.items():
+            _check_channel(p, ch, summary.schemas)
+            count = stats.channel_message_counts.get(cid, 0)
+            topics.append(_topic_summary(ch, summary.schemas[ch.schema_id], count))
+        return BagInfo(
+            path=p,
+            topics=tuple(topics),
+            message_count=stats.message_count,
+            start_ns=stats.message_start_time,
+            end_ns=stats.message_end_time,
+            complete=not report.damaged,
+            library=header.library,
+            size_bytes=size,
+            problems=tuple(report.problems),
+        )
+    state = _State()
     counts: dict[int, int] = {}
     start, end, n = 0, 0, 0
-    for channel, rec in _scan_messages(p, None, scan):
+    for channel, _, rec in _messages(p, None, report, state):
         counts[channel.id] = counts.get(channel.id, 0) + 1
         start = rec.log_time if n == 0 else min(start, rec.log_time)
         end = max(end, rec.log_time)
         n += 1
     topics = [
-        _topic_summary(ch, scan.schemas[ch.schema_id], counts.get(cid, 0))
-        for cid, ch in scan.channels.items()
+        _topic_summary(ch, state.schemas[ch.schema_id], counts.get(cid, 0))
+        for cid, ch in state.channels.items()
     ]
     return BagInfo(
         path=p,
@@ -424,9 +813,10 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
         message_count=n,
         start_ns=start,
         end_ns=end,
-        complete=scan.complete,
-        library=scan.header.library if scan.header else "",
+        complete=report.data_complete and not report.damaged,
+        library=state.header.library if state.header else "",
         size_bytes=size,
+        problems=tuple(report.problems),
     )
 
 

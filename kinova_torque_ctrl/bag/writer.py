@@ -15,25 +15,52 @@ Crash safety: messages are grouped in chunks of about ``chunk_size`` bytes and e
 goes straight to the operating system (no user-space buffer), so when the process dies (even
 by SIGKILL) each chunk that was completed is on disk and :func:`.reader.read_messages` reads
 them back. :meth:`BagWriter.flush` ends the current chunk early.
+
+Nothing is overwritten: a bag file is created exclusively (``O_EXCL``), so an existing file is
+refused (:class:`BagExistsError`) unless ``overwrite=True`` is asked for;
+:meth:`BagWriter.new_in` picks a new ``<name>_<time>[_<n>].mcap`` in a folder, the name
+checked to be a plain file name (:func:`check_bag_name`) and the folder to be one
+(:func:`check_bag_dir`).
+
+A failed write (the disk is full, an I/O error) ends the recording at once, keeping what is
+whole: the file is cut back to the end of the last complete chunk, then finished with the
+rosbag2 metadata, the summary and the footer if they fit, else with a bare footer, else left
+as a truncated bag that the reader recovers up to that chunk. :class:`BagWriteError` says
+which, and how many messages the file holds.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import time
+import unicodedata
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import yaml
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer, Metadata
 from mcap.writer import CompressionType, Writer
 
 from .cdr import serialize
 from .qos import RELIABLE_QOS, QosProfile, profiles_to_yaml
+from .reader import ENDED_METADATA, MAGIC, BagError
 from .schema import normalize_type_name, schema_text, type_hash
 
-__all__ = ["BagWriter", "TopicInfo", "message_type_name", "rosbag2_metadata_yaml"]
+__all__ = [
+    "BagExistsError",
+    "BagWriteError",
+    "BagWriter",
+    "TopicInfo",
+    "check_bag_dir",
+    "check_bag_name",
+    "message_type_name",
+    "rosbag2_metadata_yaml",
+]
 
 LIBRARY = "kinova_torque_ctrl.bag (mcap python writer)"
 PROFILE = "ros2"
@@ -41,6 +68,77 @@ SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 METADATA_VERSION = 9  # rosbag2 in Jazzy
 DEFAULT_CHUNK_SIZE = 128 * 1024
+MAX_NAME_BYTES = 200  # a name plus "_YYYYmmdd_HHMMSS_NNN.mcap" fits a 255-byte file name
+
+
+class BagExistsError(BagError):
+    """The bag file exists already: it is never replaced unless that was asked for."""
+
+
+class BagWriteError(BagError):
+    """Writing failed (disk full, I/O error): the recording has ended. The message names the
+    file, the reason and what the file holds."""
+
+
+def check_bag_name(name: object) -> str:
+    """A bag name as given, if it is a plain file name; :class:`BagError` says why not.
+
+    Refused (not rewritten: a bag is never written under a name other than the one asked
+    for): not a string, empty or blank, a path separator (``/``, ``\\``), a leading ``.``
+    (hidden files, ``.`` and ``..``), control characters, more than 200 bytes.
+    """
+    if not isinstance(name, str):
+        raise BagError(f"bag name {name!r}: must be a string")
+    why = None
+    if not name.strip():
+        why = "is empty"
+    elif "/" in name or "\\" in name or (os.altsep and os.altsep in name):
+        why = "contains a path separator: give a plain file name (the folder is separate)"
+    elif name.startswith("."):
+        why = "starts with '.' (no hidden files, no '.' or '..')"
+    elif any(unicodedata.category(c) in ("Cc", "Cs") for c in name):
+        why = "contains control characters"
+    elif name != name.strip():
+        why = "starts or ends with white space"
+    elif len(name.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:
+        why = f"is longer than {MAX_NAME_BYTES} bytes"
+    if why is not None:
+        raise BagError(f"bag name {name!r}: {why}")
+    return name
+
+
+def check_bag_dir(directory: str | os.PathLike[str], create: bool = True) -> Path:
+    """The folder for bags, checked (and created with its parents when ``create``).
+
+    Raises:
+        BagError: it exists and is no folder, cannot be created, or is not writable.
+    """
+    d = Path(directory)
+    if str(directory) == "":
+        raise BagError("bag folder: empty path")
+    try:
+        if d.exists() and not d.is_dir():
+            raise BagError(f"{d}: not a folder (a file of that name exists)")
+        if not d.exists():
+            if not create:
+                raise BagError(f"{d}: no such folder")
+            d.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise BagError(f"{d}: cannot create the folder: a file is in the way") from None
+    except OSError as exc:
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(d) else ""
+        raise BagError(f"{d}: cannot create the folder{where}: {exc.strerror or exc}") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        reason = "read-only file system" if _read_only(d) else "permission denied"
+        raise BagError(f"{d}: the folder is not writable ({reason})")
+    return d
+
+
+def _read_only(d: Path) -> bool:
+    try:
+        return bool(os.statvfs(d).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 _COMPRESSION = {
     "none": CompressionType.NONE,
@@ -88,8 +186,10 @@ class _DirectSink:
     writes each batch in one call, so the system-call count stays low.
     """
 
-    def __init__(self, path: Path) -> None:
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    def __init__(self, path: Path, overwrite: bool) -> None:
+        flags = os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC
+        flags |= os.O_TRUNC if overwrite else os.O_EXCL
+        self._fd = os.open(path, flags, 0o644)
         self._pos = 0
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
@@ -102,6 +202,12 @@ class _DirectSink:
 
     def tell(self) -> int:
         return self._pos
+
+    def truncate(self, pos: int) -> None:
+        """Cut the file back to ``pos`` and write on from there."""
+        os.ftruncate(self._fd, pos)
+        os.lseek(self._fd, pos, os.SEEK_SET)
+        self._pos = pos
 
     def flush(self) -> None:
         """Nothing is buffered here."""
@@ -178,40 +284,101 @@ class BagWriter:
         ...     bag.write("/joint_states", msg, log_time_ns=t_rx, publish_time_ns=t_tx)
 
     Args:
-        path: The output file (parent folders are created). An existing file is replaced.
+        path: The output file (parent folders are created).
+        overwrite: Replace an existing file. Without it an existing file is refused
+            (:class:`BagExistsError`) and left as it is.
         chunk_size: Target uncompressed chunk size in bytes: the most a crash can lose.
         compression: ``"zstd"``, ``"lz4"`` or ``"none"`` (chunk compression).
         library: The MCAP header's library string.
+
+    Raises:
+        BagExistsError: the file exists (and ``overwrite`` is False).
+        BagError: the file or its folder cannot be created (the reason from the system).
+        BagWriteError: from any write, when the disk is full or the system refuses a write:
+            the bag is then already closed, finished as far as the disk allowed.
     """
 
     def __init__(
         self,
         path: str | os.PathLike[str],
         *,
+        overwrite: bool = False,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
         library: str = LIBRARY,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none; got {compression!r}")
-        if chunk_size <= 0:
-            raise ValueError(f"chunk_size must be positive; got {chunk_size}")
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
+            raise ValueError(f"chunk_size must be a positive integer; got {chunk_size!r}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.name in ("", ".", ".."):
+            raise BagError(f"{self.path}: not a file name")
+        if self.path.parent != Path(""):
+            check_bag_dir(self.path.parent)
+        try:
+            self._sink = _DirectSink(self.path, overwrite)
+        except FileExistsError:
+            what = "a folder" if self.path.is_dir() else "a file"
+            raise BagExistsError(
+                f"{self.path}: exists ({what}); a bag is never written over: choose another "
+                "name or folder, or remove it first") from None
+        except OSError as exc:
+            raise BagError(f"{self.path}: cannot create the bag: {exc.strerror or exc}") from None
         self._compression = compression if compression != "" else "none"
-        self._sink = _DirectSink(self.path)
         self._writer = Writer(
             self._sink,  # type: ignore[arg-type]
             chunk_size=chunk_size,
             compression=_COMPRESSION[compression],
         )
-        self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, TopicInfo] = {}
         self._start_ns: int | None = None
         self._end_ns = 0
         self._count = 0
+        self._lost = 0
+        self._ended: dict[str, str] = {}
         self._closed = False
+        self._finished = False
+        # What is on disk for sure: the end of the last complete write and the counts then.
+        self._good_pos = 0
+        self._good: tuple[dict[str, int], int, int | None, int] = ({}, 0, None, 0)
+        try:
+            self._writer.start(profile=PROFILE, library=library)
+        except OSError as exc:
+            self._sink.close()
+            self._closed = True
+            try:
+                self.path.unlink()  # ours (created exclusively), and holds nothing
+            except OSError:
+                pass
+            raise BagWriteError(f"{self.path}: {exc.strerror or exc}: nothing was recorded "
+                                "(the file is removed)") from None
+        self._commit()
+
+    @classmethod
+    def new_in(
+        cls,
+        directory: str | os.PathLike[str],
+        name: str,
+        **kwargs: Any,
+    ) -> BagWriter:
+        """A new bag ``<directory>/<name>_<YYYYmmdd_HHMMSS>.mcap`` (``_1``, ``_2``, ... added
+        when taken): the name must be a plain file name, the folder is created if needed.
+
+        Raises:
+            BagError: a bad name or folder (see :func:`check_bag_name`, :func:`check_bag_dir`).
+        """
+        name = check_bag_name(name)
+        d = check_bag_dir(directory)
+        stamp = time.strftime("%Y%m%d_%H%M%S")
+        for i in range(1000):
+            path = d / (f"{name}_{stamp}.mcap" if i == 0 else f"{name}_{stamp}_{i}.mcap")
+            try:
+                return cls(path, overwrite=False, **kwargs)
+            except BagExistsError:
+                continue
+        raise BagError(f"{d}: {name}_{stamp}_*.mcap: a thousand bags of that name exist")
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> BagWriter:
@@ -228,13 +395,24 @@ class BagWriter:
     # -- properties ------------------------------------------------------------------------
     @property
     def closed(self) -> bool:
-        """Whether :meth:`close` has run."""
+        """Whether :meth:`close` has run (or a failed write ended the recording)."""
         return self._closed
 
     @property
+    def finished(self) -> bool:
+        """Whether the file was closed with its footer (False while open or when a failed
+        write left it truncated)."""
+        return self._finished
+
+    @property
     def message_count(self) -> int:
-        """Messages written so far."""
+        """Messages written so far (after a failed write: those the file holds)."""
         return self._count
+
+    @property
+    def lost_count(self) -> int:
+        """Messages a failed write lost (they never reached the disk whole)."""
+        return self._lost
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
@@ -245,6 +423,23 @@ class BagWriter:
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: the bag is closed")
+
+    def _commit(self) -> None:
+        """Everything handed to the writer so far is on disk."""
+        self._good_pos = self._sink.tell()
+        self._good = ({t: i.message_count for t, i in self._topics.items()}, self._count,
+                      self._start_ns, self._end_ns)
+
+    def _call(self, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        """Run one writer call; commit when it reached the disk, salvage when it failed."""
+        pos = self._sink.tell()
+        try:
+            out = fn(*args, **kwargs)
+        except OSError as exc:
+            self._salvage(exc)
+        if self._sink.tell() != pos:
+            self._commit()
+        return out
 
     def add_topic(
         self,
@@ -283,13 +478,15 @@ class BagWriter:
         thash = type_hash(type_name)
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
+            schema_id = self._call(
+                self._writer.register_schema,
                 name=type_name,
                 encoding=SCHEMA_ENCODING,
                 data=schema_text(type_name).encode("utf-8"),
             )
             self._schemas[type_name] = schema_id
-        channel_id = self._writer.register_channel(
+        channel_id = self._call(
+            self._writer.register_channel,
             topic=name,
             message_encoding=MESSAGE_ENCODING,
             schema_id=schema_id,
@@ -300,6 +497,7 @@ class BagWriter:
         )
         info = TopicInfo(name, type_name, profiles, thash, channel_id)
         self._topics[name] = info
+        self._good[0].setdefault(name, 0)
         return info
 
     def write_serialized(
@@ -316,6 +514,9 @@ class BagWriter:
             cdr: The serialised message (e.g. from a ``raw=True`` subscription).
             log_time_ns: Receive time, ns.
             publish_time_ns: Send time, ns (defaults to ``log_time_ns``).
+
+        Raises:
+            BagWriteError: the write failed (see the class); the bag is closed.
         """
         self._check_open()
         info = self._topics.get(topic)
@@ -325,19 +526,26 @@ class BagWriter:
         publish_time_ns = log_time_ns if publish_time_ns is None else int(publish_time_ns)
         if log_time_ns < 0 or publish_time_ns < 0:
             raise ValueError(f"{self.path}: timestamps must be >= 0 ns")
-        self._writer.add_message(
-            channel_id=info.channel_id,
-            log_time=log_time_ns,
-            data=bytes(cdr),
-            publish_time=publish_time_ns,
-            sequence=info.message_count,
-        )
+        # Counted first: a chunk written by this call holds this message.
         info.message_count += 1
         self._count += 1
         if self._start_ns is None or log_time_ns < self._start_ns:
             self._start_ns = log_time_ns
         if log_time_ns > self._end_ns:
             self._end_ns = log_time_ns
+        pos = self._sink.tell()
+        try:
+            self._writer.add_message(
+                channel_id=info.channel_id,
+                log_time=log_time_ns,
+                data=bytes(cdr),
+                publish_time=publish_time_ns,
+                sequence=info.message_count - 1,
+            )
+        except OSError as exc:
+            self._salvage(exc)
+        if self._sink.tell() != pos:
+            self._commit()
 
     def write(
         self,
@@ -363,6 +571,14 @@ class BagWriter:
             log_time_ns = time.time_ns()
         self.write_serialized(topic, serialize(msg), log_time_ns, publish_time_ns)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (string keys and values) in the data section, where a reader of
+        a truncated file still finds it (``ReadReport.metadata``)."""
+        self._check_open()
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise ValueError(f"{self.path}: metadata {name}: keys and values must be strings")
+        self._call(self._writer.add_metadata, name, dict(data))
+
     def flush(self, fsync: bool = False) -> None:
         """End the current chunk so that everything written so far survives a crash.
 
@@ -370,38 +586,141 @@ class BagWriter:
             fsync: Also ask the OS to put the data on the disk (survives a power loss).
         """
         self._check_open()
-        # mcap 1.6 has no public "end chunk" call; its private finaliser is what finish() uses.
-        finalize = getattr(self._writer, "_Writer__finalize_chunk", None)
-        if finalize is not None:
-            finalize()
+        self._call(self._writer.flush)
         if fsync:
-            self._sink.fsync()
+            try:
+                self._sink.fsync()
+            except OSError as exc:
+                self._salvage(exc)
 
     def close(self) -> None:
         """Write the rosbag2 metadata, the summary and the footer; close the file.
 
         Calling it again does nothing.
+
+        Raises:
+            BagWriteError: the disk could not take the rest (the file is finished as far as
+                it could be, see the class).
         """
         if self._closed:
             return
-        self._closed = True
         try:
-            start = self._start_ns or 0
-            self._writer.add_metadata(
-                "rosbag2",
-                {
-                    "serialized_metadata": rosbag2_metadata_yaml(
-                        self.path,
-                        list(self._topics.values()),
-                        start,
-                        self._end_ns,
-                        self._count,
-                    )
-                },
-            )
+            self._call(self._writer.flush)  # the last chunk: committed on its own
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": self._metadata_yaml()})
             self._writer.finish()
+        except OSError as exc:
+            self._salvage(exc)
+        except BaseException:
+            self._closed = True
+            self._sink.close()
+            raise
+        self._closed = True
+        self._finished = True
+        self._sink.close()
+
+    def _metadata_yaml(self) -> str:
+        return rosbag2_metadata_yaml(self.path, list(self._topics.values()), self._start_ns or 0,
+                                     self._end_ns, self._count)
+
+    # -- a failed write ----------------------------------------------------------------------
+    def _salvage(self, exc: OSError) -> None:
+        """The recording ends: keep what is whole, finish the file if the disk allows, raise
+        :class:`BagWriteError`. Never returns."""
+        if self._closed:  # a failure while salvaging: nothing more to do
+            raise BagWriteError(f"{self.path}: {exc.strerror or exc}") from None
+        self._closed = True
+        attempted = self._count
+        counts, total, start, end = self._good
+        for t, info in self._topics.items():
+            info.message_count = counts.get(t, 0)
+        self._count, self._start_ns, self._end_ns = total, start, end
+        self._lost = attempted - total
+        reason = exc.strerror or str(exc)
+        if exc.errno == errno.ENOSPC:
+            reason = "no space left on device"
+        self._ended = {"reason": reason, "lost_messages": str(self._lost)}
+        how = "could not be finished"  # replaced below unless the salvage itself fails
+        try:
+            how = self._finish_after_failure()
         finally:
             self._sink.close()
+        raise BagWriteError(
+            f"{self.path}: {reason}: the recording stopped; the bag keeps the {total} messages "
+            f"written before ({self._lost} not yet on disk are lost) and {how}") from None
+
+    def _finish_after_failure(self) -> str:
+        """Cut back to the last complete write, then finish as well as the disk allows."""
+        try:
+            self._sink.truncate(self._good_pos)
+        except OSError:
+            return ("could not be cut back to its last complete chunk (the reader recovers "
+                    "it up to there)")
+        if self._finish_repaired():
+            self._finished = True
+            return "is finished (summary and footer)"
+        for with_metadata in (True, False):
+            try:
+                self._sink.truncate(self._good_pos)
+                self._sink.write(self._bare_tail(with_metadata))
+                self._finished = True
+                return "is finished (footer, no room for a summary)"
+            except OSError:
+                continue
+        try:
+            self._sink.truncate(self._good_pos)
+        except OSError:
+            pass
+        return ("has no footer (no room for one): it reads back up to its last complete "
+                "chunk, all of those messages")
+
+    def _finish_repaired(self) -> bool:
+        """Finish through mcap's writer, its state set back to what is on disk: the chunk
+        that failed is dropped, the statistics count what the file holds. Private attributes
+        of mcap 1.6 (pinned): if they are not there, False (the bare footer is next)."""
+        w = self._writer
+        try:
+            builder = w._Writer__chunk_builder  # type: ignore[attr-defined]
+            stats = w._Writer__statistics  # type: ignore[attr-defined]
+            chunks = w._Writer__chunk_indices  # type: ignore[attr-defined]
+            record_builder = w._Writer__record_builder  # type: ignore[attr-defined]
+            metadata = w._Writer__metadata_indexes  # type: ignore[attr-defined]
+            offsets = w._Writer__summary_offsets  # type: ignore[attr-defined]
+        except AttributeError:
+            return False
+        try:
+            if builder is not None:
+                builder.reset()
+            record_builder.end()
+            # Forget whatever a failed attempt left behind past the cut.
+            chunks[:] = [c for c in chunks if c.chunk_start_offset < self._good_pos]
+            metadata[:] = [m for m in metadata if m.offset < self._good_pos]
+            offsets.clear()
+            stats.metadata_count = len(metadata)
+            ids = {t: i.channel_id for t, i in self._topics.items()}
+            stats.message_count = self._count
+            stats.channel_message_counts = defaultdict(
+                int, {ids[t]: i.message_count for t, i in self._topics.items()})
+            stats.message_start_time = self._start_ns or 0
+            stats.message_end_time = self._end_ns
+            stats.chunk_count = len(chunks)
+            w.add_metadata(ENDED_METADATA, self._ended)
+            w.add_metadata("rosbag2", {"serialized_metadata": self._metadata_yaml()})
+            w.finish()
+            return True
+        except OSError:
+            return False
+
+    def _bare_tail(self, with_metadata: bool) -> bytes:
+        """The rosbag2 metadata record (optional), data end, a footer without a summary and
+        the closing magic: a finished MCAP file that readers scan."""
+        b = RecordBuilder()
+        Metadata(name=ENDED_METADATA, metadata=self._ended).write(b)
+        if with_metadata:
+            Metadata(name="rosbag2",
+                     metadata={"serialized_metadata": self._metadata_yaml()}).write(b)
+        DataEnd(0).write(b)
+        Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+        return b.end() + MAGIC
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
