@@ -2,12 +2,20 @@
 
 Headless (no ROS transport): `experiment`, `study`, `check`; bags: `bag info`, `analyse`,
 `plot`; the ROS graph: `bringup`, `switch`, `param`, `demo`.
+
+Errors: a refused input, a bag that cannot be read or written and any error of the
+operating system (a missing or unwritable path, a full disk, a file where a folder should
+be) end the command with one line `ktc: error: <path>: <reason>` on stderr and exit code 2,
+never a traceback. `ktc analyse` of a truncated or damaged bag prints its figures with a
+warning (what was read, what was lost) and exits 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
+import os
 import sys
 
 import numpy as np
@@ -92,28 +100,44 @@ def cmd_bag_info(a: argparse.Namespace) -> int:
 
 
 def cmd_analyse(a: argparse.Namespace) -> int:
+    """Each bag in turn: a bag that cannot be analysed is one error line, the others go on.
+    Exit 2 if any could not be analysed, else 1 if any was damaged (warned), else 0."""
     from .analysis import analyse_bag
+    from .bag import BagError
 
     out = []
+    failed = False
     for path in a.bags:
-        r = analyse_bag(path, whole_run=a.whole_run)
+        try:
+            r = analyse_bag(path, whole_run=a.whole_run)
+        except BagError as exc:
+            error(str(exc))
+            failed = True
+            continue
         out.append(r)
         if not a.json:
             e = r.rmse_mm
             print(f"{path}: {r.compensator}: RMSE x {e['x']:.1f} y {e['y']:.1f} "
                   f"z {e['z']:.1f} mm, max {r.max_error_mm:.1f} mm over {r.samples} samples")
+            for w in r.warnings:
+                print(f"  warning: {w}")
     if a.json:
-        print(json.dumps([{"bag": r.bag, "compensator": r.compensator, "rmse_mm": r.rmse_mm,
-                           "max_error_mm": r.max_error_mm} for r in out]))
-    return 0
+        print(json.dumps([r.as_json() for r in out]))
+    return 2 if failed else (1 if any(r.warnings for r in out) else 0)
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
-    from .analysis import plot_bag
+    """A PNG beside each bag; an existing one is replaced only with --force."""
+    from .analysis import analyse_bag, plot_bag
 
+    warned = False
     for path in a.bags:
-        print(plot_bag(path))
-    return 0
+        r = analyse_bag(path)
+        print(plot_bag(path, overwrite=a.force, analysis=r))
+        for w in r.warnings:
+            print(f"  warning: {w}")
+        warned = warned or bool(r.warnings)
+    return 1 if warned else 0
 
 
 def _ros(name: str):
@@ -168,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")
     pl.add_argument("bags", nargs="+")
+    pl.add_argument("--force", action="store_true", help="replace an existing PNG")
     pl.set_defaults(func=cmd_plot)
 
     for name, helptext in (("bringup", "start the ROS graph (sim bridge, QP, inner loop)"),
@@ -178,6 +203,20 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument("rest", nargs=argparse.REMAINDER)
         r.set_defaults(func=_ros(f"{name}_main"))
     return p
+
+
+def error(text: str) -> None:
+    """One line on stderr: `ktc: error: <text>`."""
+    print(f"ktc: error: {' '.join(text.split())}", file=sys.stderr, flush=True)
+
+
+def os_error_text(exc: OSError) -> str:
+    """`<path>: <reason>` of an operating-system error (both paths for a rename or a copy)."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.errno == errno.ENOSPC:
+        reason = "no space left on device"
+    paths = [str(p) for p in (exc.filename, exc.filename2) if p is not None]
+    return ": ".join([*paths, reason])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,8 +233,20 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ModelError, BagError, PlantConfigError, FileNotFoundError) as exc:
+    except BagError as exc:
+        error(str(exc))
+        return 2
+    except (ConfigError, ModelError, PlantConfigError) as exc:
         print(f"ktc: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `ktc bag info x | head`: the reader left; nothing to say
+        try:  # and no second error when Python flushes stdout at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 1
+    except OSError as exc:
+        error(os_error_text(exc))
         return 2
     except KeyboardInterrupt:
         return 130

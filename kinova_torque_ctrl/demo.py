@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .analysis import analyse_bag
-from .bag import bag_info
+from .bag import bag_info, check_bag_dir
 from .bringup import Graph, GraphOptions
 from .config import load_setup
 from .study import format_table, load_study
@@ -33,6 +33,7 @@ def demo_main(argv: list[str] | None = None) -> int:
     p.add_argument("--periods", type=int, default=None, help="circles per run (default 2)")
     p.add_argument("--bag-dir", type=Path, default=Path("bags"))
     a = p.parse_args(argv)
+    check_bag_dir(a.bag_dir)  # a file or an unwritable folder: refused before any graph runs
     rows = []
     wall0 = time.monotonic()
     sim_total = 0.0
@@ -86,6 +87,8 @@ def demo_main(argv: list[str] | None = None) -> int:
                 return 1
         assert graph.bag is not None  # `finished` checked it
         res = analyse_bag(graph.bag)
+        for w in res.warnings:
+            print(f"  warning: {w}")
         sim_total += duration
         print(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
         rows.append((run, {"rmse_mm": res.rmse_mm, "bag": str(graph.bag)}))

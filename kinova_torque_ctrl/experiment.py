@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 
 from . import messages as m
-from .bag import BEST_EFFORT_QOS, BagWriter, QosProfile
+from .bag import BEST_EFFORT_QOS, BagWriter, QosProfile, check_bag_dir, check_bag_name
 from .config import ConfigError, SetupConfig, deep_merge, load_setup
 from .control import InnerLoop, TaskController
 from .model import RobotModel
 from .sim.plant import MujocoPlant
 from .sim.plant_config import PlantConfig
 
+PROTOCOL_METADATA = "kinova_torque_ctrl"  # the bag's metadata record of the run's protocol
 # /task/phase is published on change only: late joiners need the last value.
 LATCHED_QOS = QosProfile(reliability="reliable", durability="transient_local", depth=1)
 
@@ -113,8 +114,13 @@ class HeadlessRun:
             raise ConfigError(f"{setup.source}: plant.timestep {self.plant.dt} s differs from "
                               f"1/rate_hz = {setup.dt} s")
 
-    def run(self, bag_path: Path | None = None, duration: float | None = None,
+    def run(self, bag_path: Path | BagWriter | None = None, duration: float | None = None,
             on_tick=None) -> RunResult:
+        """Run the protocol (or `duration` s); record to `bag_path` (a new file: an existing
+        one is refused) or to an open `BagWriter`, which is closed at the end.
+
+        A failed write (disk full) raises `BagWriteError` from here, the bag already closed
+        with what was whole; Ctrl-C closes the bag too."""
         plant, task, inner, dt = self.plant, self.task, self.inner, self.setup.dt
         plant.reset()
         s0 = plant.state()
@@ -130,13 +136,25 @@ class HeadlessRun:
         pos = np.zeros((n, 3))
         tracking = np.zeros(n, dtype=bool)
         fallbacks = saturated = 0
-        writer = BagWriter(bag_path) if bag_path is not None else None
+        if isinstance(bag_path, BagWriter):
+            writer: BagWriter | None = bag_path
+            bag_path = bag_path.path
+        else:
+            writer = BagWriter(bag_path) if bag_path is not None else None
         if writer is not None:
             for topic, type_name in m.TOPIC_TYPES.items():
                 if topic == m.CLOCK:
                     continue
                 qos = LATCHED_QOS if topic == m.TASK_PHASE else BEST_EFFORT_QOS
                 writer.add_topic(topic, type_name, qos)
+            # What a whole run holds, where a reader of a cut bag finds it (the first bytes):
+            # the analysis then tells how many tracking samples a damaged bag lost.
+            reference = task.reference
+            assert reference is not None
+            planned = sum(reference.phase(m.s_to_ns(s0.t + k * dt) * 1e-9 - s0.t) == "track"
+                          for k in range(n))
+            writer.add_metadata(PROTOCOL_METADATA, {"tracking_samples": str(planned),
+                                                    "rate_hz": f"{1.0 / dt:g}"})
         phase = ""
         wall0 = time.perf_counter()
         try:
@@ -163,7 +181,7 @@ class HeadlessRun:
                 if on_tick is not None:
                     on_tick(k, st, out, il)
         finally:
-            if writer is not None:
+            if writer is not None and not writer.closed:  # closed: a write failed
                 t_end = m.s_to_ns(plant.time)
                 writer.write(m.TASK_PHASE, m.phase(t_end, "done"), t_end)
                 writer.close()
@@ -192,16 +210,21 @@ class HeadlessRun:
 
 def run_experiment(options: RunOptions, config: Path | str | None = None,
                    out_dir: Path | str | None = "bags", name: str | None = None) -> RunResult:
-    """`ktc experiment`: validate everything first, then run and (optionally) record."""
+    """`ktc experiment`: validate everything first, then run and (optionally) record.
+
+    The bag is a new `<out_dir>/<name>_<time>[_<n>].mcap` (never an existing file); the name
+    must be a plain file name and `out_dir` a folder (created if missing): `BagError` else.
+    """
     setup = load_setup(config, options.overrides())
-    run = HeadlessRun(setup)
-    bag_path = None
+    label = name or f"headless_{setup.inner_loop.compensator}"
     if out_dir is not None:
-        stamp = time.strftime("%Y%m%d_%H%M%S")
-        label = name or f"headless_{setup.inner_loop.compensator}"
-        bag_path = Path(out_dir) / f"{label}_{stamp}.mcap"
-        i = 1
-        while bag_path.exists():
-            bag_path = Path(out_dir) / f"{label}_{stamp}_{i}.mcap"
-            i += 1
-    return run.run(bag_path)
+        check_bag_name(label)
+        check_bag_dir(out_dir)
+    run = HeadlessRun(setup)
+    writer = BagWriter.new_in(out_dir, label) if out_dir is not None else None
+    try:
+        return run.run(writer)
+    except BaseException:
+        if writer is not None and not writer.closed:  # failed before its loop began
+            writer.close()
+        raise

@@ -67,6 +67,12 @@ def run_study(config: str | None = None, out_dir: str | None = "bags",
               study: str | None = None, periods: int | None = None, jobs: int | None = None,
               runner: Callable[..., Any] | None = None) -> list[tuple[StudyRun, dict[str, Any]]]:
     runs = load_study(study)
+    if out_dir is not None:  # a bad folder or run name is refused before anything runs
+        from .bag import check_bag_dir, check_bag_name
+
+        check_bag_dir(out_dir)
+        for r in runs:
+            check_bag_name(r.name)
     jobs = jobs or min(len(runs), os.cpu_count() or 1)
     args = [(r, config, out_dir, periods) for r in runs]
     if runner is not None:
