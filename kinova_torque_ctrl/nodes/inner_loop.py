@@ -211,7 +211,8 @@ class InnerLoopNode(GraphNode):
         t_ns = st.stamp_ns
         age = self.get_clock().now().nanoseconds - t_ns
         if age > self.max_age_ns:
-            self.answered_ns = t_ns
+            # Not marked answered: the same state sent again (lockstep re-sends it) is
+            # answered once our clock has caught up (after a restart /clock may come late).
             self.too_old += 1
             hint = (" (the stamps look like sim time: run with -p use_sim_time:=true)"
                     if age > 1_000_000 * 1_000_000_000 else "")
