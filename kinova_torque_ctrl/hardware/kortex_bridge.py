@@ -38,6 +38,7 @@ import numpy as np
 
 from ..config import Fields
 from ..control.safety import SafeHold
+from ..control.watchdog import CommandWatchdog
 from ..model.robot_model import JOINT_NAMES
 from .kortex_client import (
     DEVICE_IDS,
@@ -53,7 +54,6 @@ from .kortex_client import (
     ServoingMode,
 )
 from .kortex_units import CONTINUOUS, JointUnwrapper, command_position_deg, degps_to_radps
-from .watchdog import CommandWatchdog
 
 #: (level, message) with level in {"info", "warning", "error"}.
 LogFn = Callable[[str, str], None]

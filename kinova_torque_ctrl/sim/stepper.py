@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import STEPPINGS, BridgeParams
 from ..control.safety import SafeHold
-from ..hardware.watchdog import CommandWatchdog, WatchdogEvent
+from ..control.watchdog import CommandWatchdog, WatchdogEvent
 from .plant import MujocoPlant, PlantState
 
 

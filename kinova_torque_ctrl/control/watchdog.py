@@ -1,5 +1,8 @@
 """The command watchdog of a bridge (sim or Kortex): no fresh command -> safe hold.
 
+It lives in the control layer beside the hold it leads to (`safety.SafeHold`), so that both
+bridges, the sim's and the Kortex one, import it downwards.
+
 Pure bookkeeping on a clock the caller chooses (sim time in lockstep, wall time in real
 time): `feed(t)` on every valid command, `check(t)` every tick. It trips once the last
 command is older than `timeout` and recovers on the next command; each transition is
