@@ -146,11 +146,24 @@ class ReadReport:
         return max(0, self.summary_counts[topic] - self.read_counts.get(topic, 0))
 
     def describe(self) -> str:
-        """The problems in one line ("" when there are none)."""
-        return "; ".join(self.problems)
+        """The problems in one line ("" when there are none), with the totals."""
+        text = "; ".join(self.problems)
+        totals = []
+        if self.bad_chunks:
+            totals.append(f"{self.bad_chunks} damaged chunk{'s' * (self.bad_chunks > 1)}")
+        if self.orphans:
+            totals.append(f"{self.orphans} messages without their channel")
+        if self.unread_bytes:
+            totals.append(f"{self.unread_bytes} of {self.size_bytes} bytes unread")
+        return f"{text} ({', '.join(totals)})" if text and totals else text
 
     def _problem(self, text: str) -> None:
         if text not in self.problems:
+            self.problems.append(text)
+
+    def _first(self, kind: str, text: str) -> None:
+        """Only the first problem of a kind is told (the totals count them all)."""
+        if not any(p.startswith(kind) for p in self.problems):
             self.problems.append(text)
 
 
@@ -414,6 +427,48 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
     return out
 
 
+def _plausible_chunk(b: bytes, room: int) -> bool:
+    """Whether `b` starts like a chunk record whose fields agree (no other record is
+    searched for: a bag's messages are all in chunks)."""
+    if len(b) < 41:
+        return False
+    op, length = struct.unpack_from("<BQ", b, 0)
+    if op != Opcode.CHUNK or not 40 <= length <= room - 9:
+        return False
+    (usize,) = struct.unpack_from("<Q", b, 25)
+    (clen,) = struct.unpack_from("<I", b, 37)
+    if usize > _MAX_CHUNK or clen not in (0, 3, 4) or len(b) < 49 + clen:
+        return False
+    if b[41 : 41 + clen] not in (b"", b"lz4", b"zstd"):
+        return False
+    (rlen,) = struct.unpack_from("<Q", b, 41 + clen)
+    return bool(rlen == length - 40 - clen)
+
+
+def _next_chunk(f: IO[bytes], start: int, size: int) -> int | None:
+    """Where the next intact chunk (its fields agree, its CRC and size check out) begins
+    at or after `start`, or None. Read in blocks: a bounded cost even for a long file."""
+    block = 1 << 20
+    q = start
+    while q < size:
+        f.seek(q)
+        buf = f.read(block + 64)
+        i = buf.find(b"\x06")
+        while 0 <= i < min(len(buf), block):
+            cand = q + i
+            if _plausible_chunk(buf[i : i + 64], size - cand):
+                try:
+                    got = _read_record(f, cand, size)
+                    if not isinstance(got, str):
+                        _chunk_records(_parse(Opcode.CHUNK, got[1]))
+                        return cand
+                except _DamageError:
+                    pass
+            i = buf.find(b"\x06", i + 1)
+        q += block
+    return None
+
+
 def _read_record(f: IO[bytes], pos: int, size: int) -> tuple[int, bytes] | str:
     """The record at ``pos`` (opcode, body), or why it cannot be framed."""
     if size - pos < 9:
@@ -556,8 +611,8 @@ def _indexed(f: IO[bytes], path: Path, size: int, summary: _Summary, wanted: set
             except _DamageError as exc:
                 report.bad_chunks += 1
                 report.bad_bytes += ci.chunk_length
-                report._problem("damaged chunks skipped (first at byte "
-                                f"{ci.chunk_start_offset}: {exc})")
+                report._first("damaged chunks skipped", "damaged chunks skipped (first at byte "
+                              f"{ci.chunk_start_offset}: {exc})")
                 continue
             n = 0
             for rec in records:
@@ -610,6 +665,14 @@ def _scanned(f: IO[bytes], path: Path, size: int, start: int, state: _State,
             return
         got = _read_record(f, pos, size)
         if isinstance(got, str):
+            resume = _next_chunk(f, pos + 1, size)
+            if resume is not None:  # the framing was lost, but an intact chunk follows
+                report.bad_bytes += resume - pos
+                report._first("unreadable data skipped",
+                              f"unreadable data skipped (first at byte {pos}: {got}; the "
+                              "scan went on at the next intact chunk)")
+                pos = resume
+                continue
             report.unread_from = pos
             if got.startswith("the file ends"):
                 report._problem(f"truncated: {got}: the last {size - pos} bytes could not be "
@@ -632,9 +695,11 @@ def _scanned(f: IO[bytes], path: Path, size: int, start: int, state: _State,
         except _DamageError as exc:
             if opcode == Opcode.CHUNK:
                 report.bad_chunks += 1
-                report._problem(f"damaged chunks skipped (first at byte {pos}: {exc})")
+                report._first("damaged chunks skipped",
+                              f"damaged chunks skipped (first at byte {pos}: {exc})")
             else:
-                report._problem(f"damaged records skipped (first at byte {pos}: {exc})")
+                report._first("damaged records skipped",
+                              f"damaged records skipped (first at byte {pos}: {exc})")
             report.bad_bytes += end - pos
             pos = end
             continue

@@ -43,7 +43,7 @@ from typing import Any
 
 import yaml
 from mcap.data_stream import RecordBuilder
-from mcap.records import DataEnd, Footer, Metadata
+from mcap.records import Channel, DataEnd, Footer, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from .cdr import serialize
@@ -477,24 +477,33 @@ class BagWriter:
             profiles = list(qos) if isinstance(qos, list) else [qos]
         thash = type_hash(type_name)
         schema_id = self._schemas.get(type_name)
+        first_of_type = schema_id is None
+        text = schema_text(type_name).encode("utf-8") if first_of_type else b""
         if schema_id is None:
             schema_id = self._call(
                 self._writer.register_schema,
                 name=type_name,
                 encoding=SCHEMA_ENCODING,
-                data=schema_text(type_name).encode("utf-8"),
+                data=text,
             )
             self._schemas[type_name] = schema_id
+        metadata = {"offered_qos_profiles": profiles_to_yaml(profiles), "topic_type_hash": thash}
         channel_id = self._call(
             self._writer.register_channel,
             topic=name,
             message_encoding=MESSAGE_ENCODING,
             schema_id=schema_id,
-            metadata={
-                "offered_qos_profiles": profiles_to_yaml(profiles),
-                "topic_type_hash": thash,
-            },
+            metadata=metadata,
         )
+        # A copy of the schema and the channel outside any chunk too (mcap's writer puts them
+        # in the next chunk only): a reader of an unfinished bag whose first chunk is damaged
+        # still knows every channel, so no intact chunk after it is lost.
+        b = RecordBuilder()
+        if first_of_type:
+            Schema(id=schema_id, name=type_name, encoding=SCHEMA_ENCODING, data=text).write(b)
+        Channel(id=channel_id, topic=name, message_encoding=MESSAGE_ENCODING,
+                schema_id=schema_id, metadata=metadata).write(b)
+        self._call(self._sink.write, b.end())
         info = TopicInfo(name, type_name, profiles, thash, channel_id)
         self._topics[name] = info
         self._good[0].setdefault(name, 0)
