@@ -252,3 +252,25 @@ def test_a_full_disk_ends_the_recording_not_the_graph(tmp_path, tmpfs):
               for b in read_messages(bags[0], topics=[m.JOINT_STATES])]
     assert len(states) > 100 and states == sorted(states)
     assert f"keeps the {info.message_count} messages" in ended[0]
+
+
+def test_a_full_disk_in_a_composed_graph_stops_only_the_recording(tmp_path, tmpfs):
+    """All nodes in one process: the recorder stops recording but leaves the process to the
+    others, which run the whole duration; the process then exits 3 (the recording ended
+    early), the bag readable."""
+    fill(tmpfs, leave=250_000)
+    graph = make_graph(tmp_path, DOMAIN, record=True, bag_dir=tmpfs, bag_name="full",
+                       duration=3.0, stepping="lockstep", composed=True)
+    graph.start()
+    try:
+        assert wait_for(lambda: graph.procs["composed"].poll() is not None, 120)
+    finally:
+        graph.stop()
+    log = read_log(graph, "composed")
+    assert graph.procs["composed"].returncode == 3, log
+    assert "Traceback" not in log and "duration 3.0 s reached" in log
+    ended = [ln for ln in log.splitlines() if "recording ended" in ln]
+    assert len(ended) == 1 and "no space left on device" in ended[0]
+    assert log.index("recording ended") < log.index("duration 3.0 s reached")
+    [bag] = tmpfs.glob("full_*.mcap")
+    assert sum(1 for _ in read_messages(bag, topics=[m.JOINT_STATES])) > 100
