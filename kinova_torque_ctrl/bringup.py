@@ -5,19 +5,35 @@ Each node runs as `python -m kinova_torque_ctrl.nodes.<name> --ros-args --params
 <config> --params-file <overrides>` in a process group of its own; the overrides file holds
 `use_sim_time: true` and the command line's choices under each node's own section (a `-p`
 on the command line would lose against the node's section of the config file). When one
-process exits, or on Ctrl-C, all are stopped: SIGINT, then SIGTERM, then SIGKILL.
+process exits, or on Ctrl-C, all are stopped: SIGINT, then SIGTERM, then SIGKILL; except
+the recorder: when it exits (a full disk ends its recording), the control graph runs on and
+bringup says so. The bag's path is printed only when the bag was written (it reads back).
+
+One graph per ROS domain. `ktc bringup` without ROS_DOMAIN_ID (or `--domain`) takes the
+first free domain of 42-59, 1-41 (`KTC_ROS_DOMAINS`, e.g. "20-29", says which to try) and
+prints it; a domain given explicitly that is in use is refused (exit 5, the nodes found
+there named) unless `--force-domain`; a second graph of ours found there is refused even so
+(exit 4), before any node starts. "In use" is decided on this host without joining the
+domain: a DDS participant of domain d binds the RTPS unicast port pair 7410 + 250 d + 2 i,
+7411 + 250 d + 2 i (i: its index; the standard port mapping Fast DDS and Cyclone DDS use)
+on a local address, which `/proc/net/udp` shows at once and which goes when the process
+does, SIGKILL included; a domain is also held by a lock file for the life of a bringup, so
+that two started at the same moment (neither has bound a port yet) pick two domains.
+Graphs on other hosts (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET) are not seen this way; the
+nodes' own check (`nodes.common.GraphGuard`) still refuses a second graph there.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,19 +42,133 @@ import yaml
 
 from .config import ConfigError, deep_merge, default_config_path, load_setup
 from .nodes import EXECUTORS
+from .nodes.common import EXIT_GRAPH_CONFLICT, rtps_participants
 from .paths import bags_dir
 from .process_status import describe_exit
 from .sim.plant_config import PlantConfig
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
 STOP_ORDER = ("sim_bridge", "task_qp", "inner_loop", "recorder")
+#: The graph's node names: a node of that name in the domain is a second graph.
+GRAPH_NODE_NAMES = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
+
+# A refusal to run beside another graph: EXIT_GRAPH_CONFLICT (4, the nodes' and bringup's:
+# a second graph in the domain), or bringup's:
+EXIT_DOMAIN_BUSY = 5  # the domain given has DDS participants (run there with --force-domain)
+
+AUTO_DOMAINS = (*range(42, 60), *range(1, 42))  # not 0 (every unset tool), not 60+ (tests)
+DOMAINS_VAR = "KTC_ROS_DOMAINS"
+MAX_DOMAIN = 232  # the last domain whose RTPS ports fit in 16 bits
+
+
+# -- which ROS domain ----------------------------------------------------------------------
+def parse_domains(text: str) -> list[int]:
+    """`KTC_ROS_DOMAINS`: "42-59,1-41" -> [42, ..., 59, 1, ..., 41]."""
+    out: list[int] = []
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        lo, _, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise ConfigError(f"{DOMAINS_VAR}: {text!r}: expected domains such as "
+                              "\"42-59,1-41\"") from None
+        if not (0 <= a <= b <= MAX_DOMAIN):
+            raise ConfigError(f"{DOMAINS_VAR}: {part}: domains are 0 to {MAX_DOMAIN}")
+        out += [d for d in range(a, b + 1) if d not in out]
+    if not out:
+        raise ConfigError(f"{DOMAINS_VAR}: {text!r}: no domain")
+    return out
+
+
+def _lock_dir() -> Path:
+    return Path(tempfile.gettempdir()) / "ktc-ros-domains"
+
+
+class DomainLock:
+    """An exclusive lock on one ROS domain among `ktc bringup`s of this host (flock on
+    <tmp>/ktc-ros-domains/<d>.lock, released when the process ends, SIGKILL included)."""
+
+    def __init__(self, domain: int) -> None:
+        self.domain = domain
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        """True when we hold it (or locking is not possible here: then it locks nothing)."""
+        try:
+            _lock_dir().mkdir(mode=0o777, exist_ok=True)
+            fd = os.open(_lock_dir() / f"{self.domain}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError:
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return True
+
+    def holder(self) -> int | None:
+        """The pid of the bringup that holds this domain (as it wrote it), if readable."""
+        try:
+            return int((_lock_dir() / f"{self.domain}.lock").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            return None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the file releases the flock
+            self._fd = None
+
+
+class DomainRefusedError(Exception):
+    """bringup will not run in this domain; `code` is its exit code, str() the reason."""
+
+    def __init__(self, text: str, code: int) -> None:
+        super().__init__(text)
+        self.code = code
+
+
+def pick_domain(candidates: Iterable[int]) -> tuple[int, DomainLock, list[int]]:
+    """The first candidate no bringup holds and no participant uses, locked; the ones
+    skipped as busy. DomainRefusedError if none is free."""
+    busy: list[int] = []
+    for d in candidates:
+        lock = DomainLock(d)
+        if not lock.acquire():
+            busy.append(d)
+            continue
+        if rtps_participants(d):
+            lock.release()
+            busy.append(d)
+            continue
+        return d, lock, busy
+    raise DomainRefusedError(f"no free ROS domain among {_ranges(busy)}: set ROS_DOMAIN_ID "
+                             f"(or {DOMAINS_VAR}) to one", EXIT_DOMAIN_BUSY)
+
+
+def _ranges(ds: list[int]) -> str:
+    if not ds:
+        return "none"
+    out, start, prev = [], ds[0], ds[0]
+    for d in [*ds[1:], None]:
+        if d is not None and d == prev + 1:
+            prev = d
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if d is not None:
+            start = prev = d
+    return ",".join(out)
 
 
 def ros_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
-    """The environment every node gets: loopback only, a domain, the wheels' ament index."""
+    """The environment every node gets: loopback only, the wheels' ament index (the domain:
+    `Graph.claim_domain`)."""
     out = dict(os.environ if env is None else env)
     out.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    out.setdefault("ROS_DOMAIN_ID", "42")
     out.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     prefixes = [p for p in out.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if sys.prefix not in prefixes:
@@ -61,6 +191,8 @@ class GraphOptions:
     executor: str | None = None
     composed: bool = False
     log_dir: Path | None = None  # each node's output to <log_dir>/<node>.log
+    domain: int | None = None  # the ROS domain (None: ROS_DOMAIN_ID, or a free one)
+    force_domain: bool = False  # run in a given domain that has other participants
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         over: dict[str, dict[str, Any]] = {n: {"use_sim_time": True} for n in NODES}
@@ -115,6 +247,96 @@ class Graph:
             {n: {"ros__parameters": p} for n, p in over.items()}, sort_keys=False))
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, Any] = {}
+        self._restarts = 0
+        self.domain: int | None = None  # once claimed
+        self._lock: DomainLock | None = None
+        self.recorder_stopped: int | None = None  # its exit code, if it ended on its own
+
+    # -- the ROS domain ------------------------------------------------------------------------
+    def given_domain(self) -> tuple[int, str] | None:
+        """The domain asked for (`--domain`, else ROS_DOMAIN_ID) and where it came from."""
+        if self.options.domain is not None:
+            d, source = self.options.domain, "--domain"
+        else:
+            text = self.env.get("ROS_DOMAIN_ID", "").strip()
+            if not text:
+                return None
+            try:
+                d, source = int(text), "ROS_DOMAIN_ID"
+            except ValueError:
+                raise ConfigError(f"ROS_DOMAIN_ID: {text!r}: not a domain number") from None
+        if not 0 <= d <= MAX_DOMAIN:
+            raise ConfigError(f"{source}: {d}: ROS domains are 0 to {MAX_DOMAIN}")
+        return d, source
+
+    def claim_domain(self, check: bool = True) -> int:
+        """Choose the domain and hold it (module docstring), say which; the nodes get it.
+        None given: the first free candidate. Given, with `check`: DomainRefusedError if a
+        graph of ours is there (EXIT_GRAPH_CONFLICT), or anything else and not
+        `force_domain` (EXIT_DOMAIN_BUSY)."""
+        if self.domain is not None:
+            return self.domain
+        given = self.given_domain()
+        if given is None:
+            spec = self.env.get(DOMAINS_VAR, "").strip()
+            d, lock, busy = pick_domain(parse_domains(spec) if spec else AUTO_DOMAINS)
+            skipped = f"; {_ranges(busy)} in use" if busy else ""
+            self.log(f"ROS domain {d} (ROS_DOMAIN_ID not set: a free one{skipped}); "
+                     f"`export ROS_DOMAIN_ID={d}` to reach this graph (ktc switch, ktc param)")
+        else:
+            d, source = given
+            lock = DomainLock(d)
+            held = not lock.acquire()
+            participants = rtps_participants(d) if check else []
+            if check and (held or participants):
+                holder = lock.holder() if held else None
+                try:
+                    conflicts, found = self._survey(d)
+                except Exception as exc:  # rclpy could not join the domain: say what we know
+                    conflicts, found = [], [f"(not surveyed: {exc})"]
+                if conflicts:
+                    lock.release()
+                    raise DomainRefusedError(
+                        f"ROS domain {d} ({source}) already runs a graph: "
+                        f"{'; '.join(conflicts)}: stop it, or use another domain (unset "
+                        "ROS_DOMAIN_ID: a free one is picked)", EXIT_GRAPH_CONFLICT)
+                what = ", ".join(
+                    ([f"ktc bringup (pid {holder})" if holder else "another ktc bringup"]
+                     if held else [])
+                    + (found or [f"{len(participants)} DDS participant(s) with no ROS node "
+                                 "found"]))
+                if not self.options.force_domain:
+                    lock.release()
+                    raise DomainRefusedError(
+                        f"ROS domain {d} ({source}) is in use: {what}: use another, unset "
+                        "ROS_DOMAIN_ID to pick a free one, or --force-domain to share it",
+                        EXIT_DOMAIN_BUSY)
+                self.log(f"ROS domain {d} ({source}), shared with {what} (--force-domain)")
+            else:
+                self.log(f"ROS domain {d} ({source})")
+        self.env["ROS_DOMAIN_ID"] = str(d)
+        self.domain, self._lock = d, lock
+        return d
+
+    def _survey(self, domain: int) -> tuple[list[str], list[str]]:
+        """`nodes.common.survey_domain` from this process, on the nodes' transport."""
+        from . import messages as m
+        from .dds import PROFILE_VARS, choose_transport
+        from .nodes.common import survey_domain
+
+        for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "KTC_DDS_PROFILE",
+                  *PROFILE_VARS):
+            if k in self.env:
+                os.environ[k] = self.env[k]
+        choose_transport(os.environ)
+        return survey_domain(domain, GRAPH_NODE_NAMES,
+                             (m.JOINT_STATES, m.EFFORT_COMMAND, m.COMMANDED_ACCELERATION,
+                              m.CLOCK))
+
+    def release_domain(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     @property
     def names(self) -> list[str]:
@@ -139,12 +361,26 @@ class Graph:
         for name in self.names:
             self.start_node(name)
 
-    def start_node(self, name: str) -> subprocess.Popen:
+    def start_node(self, name: str, params: Mapping[str, Any] | None = None
+                   ) -> subprocess.Popen:
+        """Start (or restart) one node; `params` (nested) override its section for this
+        start only (a restarted recorder needs a new `path`)."""
+        if self.domain is None and not self.env.get("ROS_DOMAIN_ID", "").strip():
+            self.claim_domain()  # no domain given: never domain 0 by default
+        cmd = self.command(name)
+        if params:
+            self._restarts += 1
+            extra = self.workdir / f"overrides_{name}_{self._restarts}.yaml"
+            extra.write_text(yaml.safe_dump({name: {"ros__parameters": dict(params)}},
+                                             sort_keys=False))
+            cmd += ["--params-file", str(extra)]
         out = None
         if self.options.log_dir is not None:
+            if name in self._logs:
+                self._logs[name].close()
             out = open(self.log_path(name), "ab")  # closed in stop()
             self._logs[name] = out
-        proc = subprocess.Popen(self.command(name), env=self.env, stdout=out,
+        proc = subprocess.Popen(cmd, env=self.env, stdout=out,
                                 stderr=subprocess.STDOUT if out else None,
                                 start_new_session=True)
         self.procs[name] = proc
@@ -158,18 +394,20 @@ class Graph:
             except ProcessLookupError:
                 pass
 
-    def exited(self) -> tuple[str, int] | None:
+    def exited(self, ignore: Iterable[str] = ()) -> tuple[str, int] | None:
         for name, proc in self.procs.items():
             code = proc.poll()
-            if code is not None:
+            if code is not None and name not in ignore:
                 return name, code
         return None
 
-    def wait(self, timeout: float | None = None) -> tuple[str, int] | None:
-        """Until one process exits (its name and exit code) or `timeout` s (None)."""
+    def wait(self, timeout: float | None = None, ignore: Iterable[str] = ()
+             ) -> tuple[str, int] | None:
+        """Until one process (not in `ignore`) exits (its name and exit code) or `timeout`
+        s (None)."""
         end = None if timeout is None else time.monotonic() + timeout
         while end is None or time.monotonic() < end:
-            done = self.exited()
+            done = self.exited(ignore)
             if done is not None:
                 return done
             time.sleep(0.05)
@@ -191,21 +429,57 @@ class Graph:
         for f in self._logs.values():
             f.close()
         self._logs.clear()
+        self.release_domain()
         return {n: p.returncode for n, p in self.procs.items()}
 
+    def bag_written(self) -> str | None:
+        """The bag, if it was written and reads back: "path (N messages)"; else None."""
+        if self.bag is None or not self.bag.is_file():
+            return None
+        from .bag import bag_info
+
+        try:
+            info = bag_info(self.bag)
+        except Exception:  # BagError, OSError, ...: not a readable bag
+            return None
+        if info.message_count == 0 and not info.complete:
+            return None
+        state = "" if info.complete else ", not finished: read up to its last complete chunk"
+        return f"{self.bag} ({info.message_count} messages{state})"
+
     def run(self) -> int:
-        """Start, wait for Ctrl-C or the first exit, stop all. The first exit's code."""
+        """Claim the domain, start, wait for Ctrl-C or the first exit of a control node,
+        stop all. The first exit's code (the recorder's, if it alone failed)."""
         def on_term(signum, frame):
             raise KeyboardInterrupt
 
+        try:
+            self.claim_domain()
+        except DomainRefusedError as exc:
+            self.log(f"error: {exc}")
+            return exc.code
         previous = signal.signal(signal.SIGTERM, on_term)
         code = 0
         try:
             self.start()
-            first = self.wait()
-            if first is not None:
+            ignore: list[str] = []
+            while True:
+                first = self.wait(ignore=ignore)
+                if first is None:
+                    break
                 name, code = first
-                self.log(f"{name} stopped ({describe_exit(code)}): stopping the graph")
+                if name == "recorder" and len(self.procs) > 1 and self._recorder_began():
+                    # A full disk ends the recording, not the control.
+                    self.recorder_stopped = code
+                    ignore.append(name)
+                    self.log(f"recorder stopped ({describe_exit(code)}): the control graph "
+                             "runs on, no longer recorded")
+                    code = 0
+                    continue
+                why = (": a second graph in this ROS domain" if code == EXIT_GRAPH_CONFLICT
+                       else "")
+                self.log(f"{name} stopped ({describe_exit(code)}{why}): stopping the graph")
+                break
         except KeyboardInterrupt:
             self.log("Ctrl-C: stopping the graph")
         finally:
@@ -215,8 +489,20 @@ class Graph:
         for n, c in bad.items():
             self.log(f"{n}: {describe_exit(c)}")
         if self.bag is not None:
-            self.log(f"bag: {self.bag}")
-        return code if code > 0 else (1 if bad else 0)
+            written = self.bag_written()
+            self.log(f"bag: {written}" if written else
+                     f"no bag written ({self.bag} is missing or unreadable)")
+        if code > 0:
+            return code
+        if self.recorder_stopped is not None and self.recorder_stopped > 0:
+            return self.recorder_stopped
+        return 1 if bad else 0
+
+    def _recorder_began(self) -> bool:
+        """The recorder had opened its bag: it ran, so the control graph was (or will be)
+        started with it. A recorder that failed before (a refused path) leaves the bridge
+        waiting for its subscriber: that stops the graph."""
+        return self.bag is not None and self.bag.is_file()
 
 
 def bringup_parser() -> argparse.ArgumentParser:
@@ -237,6 +523,11 @@ def bringup_parser() -> argparse.ArgumentParser:
     p.add_argument("--composed", action="store_true",
                    help="all nodes in one process, on one executor")
     p.add_argument("--log-dir", type=Path, help="each node's output to LOG_DIR/<node>.log")
+    p.add_argument("--domain", type=int, metavar="N",
+                   help="ROS domain (default: ROS_DOMAIN_ID, or else a free one)")
+    p.add_argument("--force-domain", action="store_true",
+                   help="run in the given domain although other DDS participants use it "
+                        "(a graph of ours there is refused even so)")
     return p
 
 
@@ -245,10 +536,19 @@ def bringup_main(argv: list[str] | None = None) -> int:
     opts = GraphOptions(config=a.config, compensator=a.compensator, payload=a.payload,
                         duration=a.duration, stepping=a.stepping or "lockstep",
                         record=a.record, bag_dir=a.bag_dir, bag_name=a.name,
-                        executor=a.executor, composed=a.composed, log_dir=a.log_dir)
+                        executor=a.executor, composed=a.composed, log_dir=a.log_dir,
+                        domain=a.domain, force_domain=a.force_domain)
+
+    def log(text: str) -> None:
+        print(text, file=sys.stderr if text.startswith("error:") else sys.stdout, flush=True)
+
     try:
-        graph = Graph(opts)
+        graph = Graph(opts, log=log)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return graph.run()
+    try:
+        return graph.run()
+    except ConfigError as exc:  # a bad ROS_DOMAIN_ID or KTC_ROS_DOMAINS
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

@@ -4,13 +4,17 @@ package's config/gen3_sim.yaml, sim time from the bridge's /clock.
 
     ros2 launch kinova_torque_ctrl sim.launch.py compensator:=ET payload:=1.25 record:=true
 
-Here (PyPI wheels, no launch) `ktc bringup` starts the same processes.
+As `ktc bringup` does (here, PyPI wheels, no launch): a control node that exits ends the
+launch; the recorder exiting (a full disk ends its recording) leaves the control graph
+running. One graph per ROS domain: give each its own ROS_DOMAIN_ID (`ktc bringup` picks a
+free one; `ros2 launch` takes the environment's); a second graph's bridge refuses to run
+(exit 4, naming the nodes already there) before it publishes anything.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
@@ -31,8 +35,11 @@ def generate_launch_description() -> LaunchDescription:
 
     def node(name, extra=None, condition=None):
         # The dict after the params file wins over the file's section for this node.
+        # A control node's exit stops the graph; the recorder's does not (an observer).
+        stop = None if name == "recorder" else Shutdown(reason=f"{name} exited")
         return Node(package=PACKAGE, executable=name, name=name, output="screen",
-                    parameters=[config, {**sim_time, **(extra or {})}], condition=condition)
+                    parameters=[config, {**sim_time, **(extra or {})}], condition=condition,
+                    on_exit=stop)
 
     return LaunchDescription([
         DeclareLaunchArgument("compensator", default_value="PF",

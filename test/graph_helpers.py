@@ -4,6 +4,8 @@ test module in a DDS domain of its own (60-99)."""
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,7 +28,8 @@ def module_domain(block: int) -> int:
     """A DDS domain for one test module: block k (0..15) owns domains 60+8k .. 67+8k, and the
     process id picks one, so that two sessions running the same tests at once (CI and a
     developer) rarely meet on one domain. Blocks: 0 lockstep, 1 switch, 2 watchdog,
-    3 params, 4 recorder, 5 stale, 6 lean executor, 7-8 Kortex, 9 crash, 10 real time."""
+    3 params, 4 recorder, 5 stale, 6 lean executor, 7-8 Kortex, 9 crash, 10 real time,
+    14 faults, 15 graph integrity (and its domain picking: the whole block)."""
     assert 0 <= block <= 15
     return 60 + 8 * block + os.getpid() % 8
 
@@ -108,3 +111,65 @@ def stamped(bag: Path, topic: str, field) -> dict[int, np.ndarray]:
 def position(msg) -> list[float]:
     p = msg.pose.position
     return [p.x, p.y, p.z]
+
+
+# -- `ktc` as a user runs it, and the processes it starts -----------------------------------
+def block_domains(block: int) -> list[int]:
+    """Every domain of a module_domain block, this session's first."""
+    first = module_domain(block)
+    base = 60 + 8 * block
+    return [base + (first - base + k) % 8 for k in range(8)]
+
+
+def ktc_env(tmp: Path, domain: int | None) -> dict[str, str]:
+    """The environment of a `ktc` command: loopback; ROS_DOMAIN_ID only if `domain`."""
+    env = ros_env(0, tmp)
+    del env["ROS_DOMAIN_ID"]
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain)
+    # The user's settings, not the test process's (conftest made them SYSTEM_DEFAULT + file).
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        env.pop(k, None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def ktc(args: list[str], env: dict[str, str], out: Path | None = None) -> subprocess.Popen:
+    """`ktc ARGS` as a process of its own (its output to `out`, else captured)."""
+    stdout = open(out, "wb") if out is not None else subprocess.PIPE
+    return subprocess.Popen([sys.executable, "-m", "kinova_torque_ctrl.cli", *args], env=env,
+                            stdout=stdout, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def children(pid: int) -> dict[str, int]:
+    """{node module name: pid} of the node processes `pid` started (`ktc bringup`)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rpartition(")")[2].split()[1])
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid and b"-m" in cmd:
+            module = cmd[cmd.index(b"-m") + 1].decode()
+            out[module.rpartition(".")[2]] = int(d.name)
+    return out
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 20.0) -> int:
+    """SIGINT the process group, then SIGKILL; its exit code."""
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:  # not a session of its own
+            proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+    return proc.wait()

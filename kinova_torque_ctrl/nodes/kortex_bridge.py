@@ -31,6 +31,12 @@ holds the arm (the watchdog) and after `orphan_timeout` s ends torque control by
 
 Without Kinova's kortex_api wheel (and not emulated) it says how to install it and exits 1.
 
+One arm per ROS domain (`common.GraphGuard`, as the sim bridge): before it has any endpoint
+or has started the cyclic process, the node refuses to run (one line naming the other
+nodes, exit 4) if the domain has another publisher of /joint_states, two of
+/effort_command, or another /kortex_bridge; while running it checks every second and stops
+the same way (the cyclic process leaves torque control as on any stop).
+
 Test hook (not a parameter): KTC_KORTEX_TEST_STALL="AFTER,SECONDS" makes the publish path,
 once, AFTER s after the first /effort_command came, hold the GIL for SECONDS (a C sleep that
 keeps the GIL, as a stalled `rcl_publish` does) and log the window, to show that the arm's
@@ -65,7 +71,7 @@ from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import NV, ConnectionConfig, KortexError
 from ..process_status import describe_exit
 from ..sim.plant_config import PlantConfig
-from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin
+from .common import STREAM_QOS, GraphGuard, GraphNode, common_defaults, declare_params, spin
 
 NODE = "kortex_bridge"
 SOURCE = "kortex_bridge parameters"
@@ -120,6 +126,7 @@ def _sleep_holding_the_gil(seconds: float) -> None:
 class KortexBridgeNode(GraphNode):
     def __init__(self, emulated: bool = False) -> None:
         super().__init__(NODE)
+        self.guard = GraphGuard(self, publishes=(m.JOINT_STATES,), takes=(m.EFFORT_COMMAND,))
         p = declare_params(self, kortex_bridge_defaults())
         # After the context is shut down, /rosout is gone: log through a logger not bound to it.
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
@@ -142,6 +149,7 @@ class KortexBridgeNode(GraphNode):
         self._stall_window: tuple[float, float, int, float] | None = None
         self._stall_reported = False
         self.state_enc = wire.JointStateEncoder()
+        self.guard.require()  # alone in the domain, or exit 4 before the arm is touched
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
         self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
                                  raw=True)
@@ -156,6 +164,7 @@ class KortexBridgeNode(GraphNode):
         except BaseException:
             self._stop_child()
             raise
+        self.guard.start()
         rt = info.get("realtime") or []
         self.log.info(
             f"torque control of {info['where']} at {config.bridge.rate_hz:.0f} Hz, watchdog "

@@ -6,6 +6,12 @@ and /clock; takes /effort_command. Parameters: the `sim_bridge` section of the p
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
 subscribers, then that many seconds, so that a recorder sees the run from t = 0).
 
+One plant per ROS domain (`common.GraphGuard`): at start, before it has any endpoint, the
+bridge refuses to run (one line naming the other nodes, exit 4) if the domain has another
+publisher of /joint_states or /clock, two of /effort_command, or another /sim_bridge; while
+running it checks again every second and stops (exit 4) on a second publisher or source,
+or on a second /sim_bridge still there after 10 s.
+
     sim_bridge --ros-args --params-file config/gen3_sim.yaml -p duration:=5.0
 """
 
@@ -29,6 +35,7 @@ from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams, Stepper
 from .common import (
     STREAM_QOS,
+    GraphGuard,
     GraphNode,
     Throttled,
     declare_params,
@@ -38,6 +45,7 @@ from .common import (
 )
 
 SOURCE = "sim_bridge parameters"
+WAIT_WARNING = 10.0  # s waiting for the graph's subscribers before saying so
 
 
 class SimBridge(GraphNode):
@@ -49,6 +57,8 @@ class SimBridge(GraphNode):
             self.set_parameters([Parameter("use_sim_time", value=False)])
             self.get_logger().info("use_sim_time ignored: the bridge publishes /clock and "
                                    "runs on wall time")
+        self.guard = GraphGuard(self, publishes=(m.JOINT_STATES, m.CLOCK),
+                                takes=(m.EFFORT_COMMAND,))
         p = declare_params(self, sim_bridge_defaults())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
@@ -64,6 +74,7 @@ class SimBridge(GraphNode):
         self.warn_invalid = Throttled(self.get_logger(), "error")
         self.state_enc = wire.JointStateEncoder()
         self.clock_enc = wire.ClockEncoder()
+        self.guard.require()  # alone in the domain, or exit 4 before any endpoint exists
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
         self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
@@ -71,6 +82,9 @@ class SimBridge(GraphNode):
         # Wall-clock timer whatever use_sim_time says: this node makes the sim time.
         self.timer = self.create_timer(self.stepper.dt, self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.guard.start()
+        self.waiting_since = time.monotonic()
+        self.wait_warned = False
         self.get_logger().info(
             f"{self.stepper.mode} at {1 / self.stepper.dt:.0f} Hz, watchdog "
             f"{self.stepper.watchdog.timeout * 1e3:.1f} ms, payload {plant.config.payload.mass} kg"
@@ -95,7 +109,14 @@ class SimBridge(GraphNode):
     def graph_ready(self) -> bool:
         """`wait_for_subscribers` on /joint_states, then `start_delay` s more (wall) for the
         other nodes' endpoints to be discovered too."""
-        if self.state_pub.get_subscription_count() < self.wait_for_subscribers:
+        count = self.state_pub.get_subscription_count()
+        if count < self.wait_for_subscribers:
+            if not self.wait_warned and time.monotonic() - self.waiting_since > WAIT_WARNING:
+                self.wait_warned = True
+                self.get_logger().warning(
+                    f"waiting for {self.wait_for_subscribers} /joint_states subscribers "
+                    f"before the first state: {count} after {WAIT_WARNING:g} s (a node of "
+                    "the graph is missing?)")
             return False
         if self.ready_at is None:
             self.ready_at = time.monotonic() + self.start_delay

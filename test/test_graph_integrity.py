@@ -1,0 +1,312 @@
+"""One graph per ROS domain (issue 8, row 3): a second graph's bridge refuses to run, before
+it publishes anything, with one line naming the node already there, and the first graph runs
+on as if alone (its lockstep run is still the headless one); `ktc bringup` refuses a busy
+domain given to it and picks free, different ones when none is given; a running bridge stops
+on a second command source at once, and on a second node of its name that stays.
+
+Real processes and DDS on loopback, in the domains of module_domain block 15."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from graph_helpers import (
+    TRACK_START,
+    block_domains,
+    fast_config,
+    fast_overrides,
+    ktc,
+    ktc_env,
+    make_graph,
+    module_domain,
+    position,
+    read_log,
+    stamped,
+    stop_process,
+    wait_for,
+)
+from rclpy.context import Context
+from sensor_msgs.msg import JointState
+
+from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.bringup import (
+    EXIT_DOMAIN_BUSY,
+    EXIT_GRAPH_CONFLICT,
+    DomainLock,
+    rtps_participants,
+)
+from kinova_torque_ctrl.config import load_setup
+from kinova_torque_ctrl.experiment import HeadlessRun, rmse_mm
+from kinova_torque_ctrl.nodes.common import STREAM_QOS
+
+DOMAIN = module_domain(15)
+DURATION = 4.0  # s of sim time: long enough for the intruders to come and go meanwhile
+REFUSAL = re.compile(r"refusing to run beside another graph in ROS domain (\d+): (.*)")
+
+
+class Peer:
+    """A plain rclpy node of the test in `domain` (a context of its own)."""
+
+    def __init__(self, domain: int, name: str) -> None:
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.ctx)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def output(proc: subprocess.Popen, timeout: float) -> tuple[int, str]:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stop_process(proc)
+        out, _ = proc.communicate()
+        pytest.fail(f"still running after {timeout} s:\n{out.decode(errors='replace')}")
+    return proc.returncode, out.decode(errors="replace")
+
+
+@pytest.fixture(scope="module")
+def first_and_intruders(tmp_path_factory):
+    """Graph A (lockstep, recorded) runs; while it does, a second sim_bridge, `ktc bringup`
+    and `ktc bringup --force-domain` are started in its domain. {what: (code, output)}."""
+    tmp = tmp_path_factory.mktemp("integrity")
+    for sub in ("a", "b"):
+        (tmp / sub).mkdir()
+    graph = make_graph(tmp / "a", DOMAIN, duration=DURATION, record=True, bag_name="first")
+    second = make_graph(tmp / "b", DOMAIN)  # only its bridge is started: by hand
+    out: dict = {}
+    graph.start()
+    try:
+        assert wait_for(lambda: "phase approach" in read_log(graph, "task_qp")
+                        or graph.exited() is not None, 120), read_log(graph, "sim_bridge")
+        assert graph.exited() is None, graph.exited()
+        t0 = time.monotonic()
+        second.start_node("sim_bridge")
+        env = ktc_env(tmp, DOMAIN)
+        args = ["bringup", "--config", str(fast_config(tmp)), "--duration", "1",
+                "--log-dir", str(tmp / "c")]
+        plain = ktc(args, env)
+        forced = ktc([*args, "--force-domain"], env)
+        out["bridge"] = (wait_for(lambda: second.procs["sim_bridge"].poll() is not None, 60),
+                         time.monotonic() - t0)
+        out["bringup"] = output(plain, 60)
+        out["forced"] = output(forced, 60)
+        # The first graph was still running when the three had gone.
+        out["first running"] = graph.procs["sim_bridge"].poll() is None
+        out["c logs"] = sorted(p.name for p in (tmp / "c").glob("*.log"))
+        first = graph.wait(180)
+        assert first == ("sim_bridge", 0), f"{first}: {read_log(graph, 'sim_bridge')}"
+    finally:
+        second.stop()
+        graph.stop()
+    return graph, second, out
+
+
+def test_second_bridge_refuses_naming_the_first(first_and_intruders):
+    graph, second, out = first_and_intruders
+    exited, seconds = out["bridge"]
+    assert exited, "the second bridge kept running"
+    text = read_log(second, "sim_bridge")
+    assert second.procs["sim_bridge"].returncode == EXIT_GRAPH_CONFLICT, text
+    refusal = REFUSAL.search(text)
+    assert refusal is not None, text
+    assert int(refusal.group(1)) == DOMAIN
+    pid = graph.procs["sim_bridge"].pid
+    assert f"another publisher of /joint_states: /sim_bridge (pid {pid})" in refusal.group(2)
+    assert f"another node named /sim_bridge: /sim_bridge (pid {pid})" in refusal.group(2)
+    assert "Traceback" not in text
+    # It never got as far as its own endpoints: it published nothing.
+    assert "lockstep at" not in text and "states published" not in text
+    print(f"second bridge refused after {seconds:.1f} s: {refusal.group(0)}")
+
+
+def test_bringup_refuses_a_domain_with_a_graph_forced_or_not(first_and_intruders):
+    graph, _, out = first_and_intruders
+    for key in ("bringup", "forced"):
+        code, text = out[key]
+        assert code == EXIT_GRAPH_CONFLICT, text
+        lines = [x for x in text.splitlines() if x.startswith("error:")]
+        assert len(lines) == 1, text
+        assert f"ROS domain {DOMAIN} (ROS_DOMAIN_ID) already runs a graph" in lines[0]
+        assert f"a node named /sim_bridge (pid {graph.procs['sim_bridge'].pid})" in lines[0]
+        assert f"/inner_loop (pid {graph.procs['inner_loop'].pid})" in lines[0]
+        assert "Traceback" not in text
+    assert out["c logs"] == [], "bringup started nodes in a domain with a graph"
+    assert out["first running"]
+
+
+def test_first_graph_runs_on_as_if_alone(first_and_intruders):
+    """The lockstep run with intruders is the headless run: same RMSE (2 %), every tick
+    commanded, no restart seen downstream (a second plant's t = 0 states would be one)."""
+    graph, _, _ = first_and_intruders
+    setup = load_setup(graph.config, fast_overrides())
+    head = HeadlessRun(setup).run(duration=DURATION)
+    ref = stamped(graph.bag, m.TASK_REFERENCE, position)
+    pos = stamped(graph.bag, m.TASK_STATE, position)
+    window = [k for k, t in enumerate(head.t) if head.tracking[k]]
+    assert head.t[window[0]] == pytest.approx(TRACK_START, abs=0.002)
+    keep = [(k, m.s_to_ns(head.t[k])) for k in window]
+    keep = [(k, s) for k, s in keep if s in ref and s in pos]
+    assert len(keep) >= 0.99 * len(window)
+    g, _ = rmse_mm(np.array([ref[s] for _, s in keep]), np.array([pos[s] for _, s in keep]))
+    h, _ = rmse_mm(head.reference[[k for k, _ in keep]], head.position[[k for k, _ in keep]])
+    print(f"with intruders: graph RMSE {g} mm, headless {h} mm")
+    for axis in "xyz":
+        assert g[axis] == pytest.approx(h[axis], rel=0.02, abs=0.01)
+    summary = read_log(graph, "sim_bridge")
+    n = int(DURATION * 1000)
+    assert f"{n} ticks ({n} commanded, 0 held, 0 unanswered)" in summary, summary[-2000:]
+    for node in ("task_qp", "inner_loop"):
+        assert "went back" not in read_log(graph, node), read_log(graph, node)[-2000:]
+    states = stamped(graph.bag, m.JOINT_STATES, lambda msg: msg.position)
+    assert len(states) >= 0.99 * (n + 1)
+    assert sorted(states) == sorted(set(states))  # one plant's stamps only
+
+
+def test_running_bridge_stops_on_a_second_command_source(tmp_path):
+    graph = make_graph(tmp_path, DOMAIN, duration=0.0)
+    graph.start_node("sim_bridge")
+    peers = []
+    try:
+        assert wait_for(lambda: "alone in its role" in read_log(graph, "sim_bridge"), 60), \
+            read_log(graph, "sim_bridge")
+        a = Peer(DOMAIN, "intruder_a")
+        peers.append(a)
+        a.node.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
+        # One source of /effort_command is the graph's inner loop: allowed.
+        assert not wait_for(lambda: graph.exited() is not None, 3.0)
+        b = Peer(DOMAIN, "intruder_b")
+        peers.append(b)
+        b.node.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
+        t0 = time.monotonic()
+        assert wait_for(lambda: graph.exited() is not None, 10), read_log(graph, "sim_bridge")
+        took = time.monotonic() - t0
+    finally:
+        for p in peers:
+            p.close()
+        codes = graph.stop()
+    text = read_log(graph, "sim_bridge")
+    assert codes["sim_bridge"] == EXIT_GRAPH_CONFLICT, text
+    line = next(x for x in text.splitlines() if "stopping: a second graph" in x)
+    assert "2 publishers of /effort_command" in line
+    assert "/intruder_a (pid" in line and "/intruder_b (pid" in line
+    assert "Traceback" not in text
+    assert took < 4.0, took  # checked every second (discovery of the new publisher: < 1 s)
+
+
+def test_a_namesake_that_stays_stops_the_bridge_after_the_grace(tmp_path):
+    graph = make_graph(tmp_path, DOMAIN, duration=0.0)
+    graph.start_node("sim_bridge")
+    peers = []
+
+    def log():
+        return read_log(graph, "sim_bridge")
+
+    try:
+        assert wait_for(lambda: "alone in its role" in log(), 60), log()
+        gone = Peer(DOMAIN, "sim_bridge")  # comes and goes within the grace: a warning
+        assert wait_for(lambda: "another node named /sim_bridge" in log(), 10), log()
+        gone.close()
+        assert wait_for(lambda: "has gone" in log(), 10), log()
+        stays = Peer(DOMAIN, "sim_bridge")
+        peers.append(stays)
+        assert wait_for(lambda: log().count("another node named /sim_bridge") >= 2, 10)
+        t0 = time.monotonic()
+        assert not wait_for(lambda: graph.exited() is not None, 7.0), log()
+        assert wait_for(lambda: graph.exited() is not None, 10), log()
+        took = time.monotonic() - t0
+    finally:
+        for p in peers:
+            p.close()
+        codes = graph.stop()
+    assert codes["sim_bridge"] == EXIT_GRAPH_CONFLICT, log()
+    assert "stopping: a second graph" in log() and "another node named /sim_bridge" in log()
+    assert 7.0 <= took <= 14.0, took
+
+
+def test_kortex_bridge_refuses_before_touching_the_arm(tmp_path):
+    peer = Peer(DOMAIN, "other_plant")
+    try:
+        peer.node.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+        env = ktc_env(tmp_path, DOMAIN)
+        # The node's defaults (no SCHED_FIFO in tests), the emulated arm.
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "kinova_torque_ctrl.nodes.kortex_bridge", "--emulated"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        code, text = output(proc, 60)
+    finally:
+        peer.close()
+    assert code == EXIT_GRAPH_CONFLICT, text
+    assert "another publisher of /joint_states: /other_plant (pid" in text
+    assert "torque control of" not in text  # the cyclic process never started
+    assert "Traceback" not in text
+
+
+# -- which domain bringup takes ------------------------------------------------------------
+def test_two_bringups_without_a_domain_take_two_free_ones(tmp_path):
+    """Started at the same moment, ROS_DOMAIN_ID unset: the first candidate is in use (a
+    participant of this test), the two take two others, say which, and run."""
+    first, *rest = block_domains(15)
+    squatter = Peer(first, "squatter")
+    try:
+        assert wait_for(lambda: rtps_participants(first), 5)
+        env = ktc_env(tmp_path, None)
+        env["KTC_ROS_DOMAINS"] = ",".join(map(str, [first, *rest]))
+        args = ["bringup", "--composed", "--config", str(fast_config(tmp_path)),
+                "--duration", "0.5"]
+        procs = [ktc([*args, "--log-dir", str(tmp_path / f"g{k}")], env) for k in range(2)]
+        results = [output(p, 120) for p in procs]
+    finally:
+        squatter.close()
+    picked = []
+    for code, text in results:
+        assert code == 0, text
+        found = re.search(r"ROS domain (\d+) \(ROS_DOMAIN_ID not set: a free one; ([\d,-]+) "
+                          r"in use\); `export ROS_DOMAIN_ID=(\d+)`", text)
+        assert found is not None, text
+        assert found.group(1) == found.group(3)
+        picked.append(int(found.group(1)))
+    logs = [(tmp_path / f"g{k}" / "composed.log").read_text(errors="replace") for k in range(2)]
+    assert all("duration 0.5 s reached" in x for x in logs), logs
+    print(f"picked {picked} (domain {first} in use)")
+    assert picked[0] != picked[1]
+    assert first not in picked and set(picked) <= set(rest)
+
+
+def test_bringup_refuses_a_busy_domain_unless_forced(tmp_path):
+    first, second, *_ = block_domains(15)
+    squatter = Peer(first, "squatter")
+    lock = DomainLock(second)
+    try:
+        assert lock.acquire()  # as another `ktc bringup` holds it, before its nodes are up
+        assert wait_for(lambda: rtps_participants(first), 5)
+        args = ["bringup", "--composed", "--config", str(fast_config(tmp_path)),
+                "--duration", "0.3", "--log-dir", str(tmp_path / "logs")]
+        code, text = output(ktc(args, ktc_env(tmp_path, first)), 60)
+        assert code == EXIT_DOMAIN_BUSY, text
+        line = next(x for x in text.splitlines() if x.startswith("error:"))
+        assert f"ROS domain {first} (ROS_DOMAIN_ID) is in use: /squatter (pid " in line
+        assert "--force-domain" in line
+        code, text = output(ktc(["bringup", "--domain", str(second), "--duration", "0.3"],
+                                ktc_env(tmp_path, None)), 60)
+        assert code == EXIT_DOMAIN_BUSY, text
+        assert f"ROS domain {second} (--domain) is in use: ktc bringup (pid " in text
+        assert not list((tmp_path / "logs").glob("*.log"))  # no node started
+        # Forced: it shares the domain with the squatter (no graph of ours there) and runs.
+        code, text = output(ktc([*args, "--force-domain"], ktc_env(tmp_path, first)), 120)
+        assert code == 0, text
+        assert f"ROS domain {first} (ROS_DOMAIN_ID), shared with /squatter" in text
+        assert "Traceback" not in text
+    finally:
+        lock.release()
+        squatter.close()
+    code, text = output(ktc(["bringup", "--domain", "999"], ktc_env(tmp_path, None)), 30)
+    assert code == 2 and "ROS domains are 0 to 232" in text and "Traceback" not in text
