@@ -45,9 +45,12 @@ bench: $(STAMP)
 bench-graph: $(STAMP)
 	$(PY) benchmarks/bench_graph.py
 
-# The long fault runs (CI runs the short versions inside `make test`).
+# The long fault runs (CI runs the short versions inside `make test`): 20 kills of the inner
+# loop in one real-time graph, then every node killed, stopped and restarted in a real-time
+# and a lockstep graph, and a second graph in the same domain (the fault matrix with -s).
 faults: $(STAMP)
 	KTC_CRASH_KILLS=20 $(PY) -m pytest -q -s test/test_graph_crash.py
+	KTC_FAULTS=full $(PY) -m pytest -q -s -rxX test/test_faults.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
