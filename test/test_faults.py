@@ -286,10 +286,12 @@ def task_qp_stopped(f: FaultRun) -> str:
         assert len(f.trips()) > trips, f.all_logs()
         assert f.count("watchdog recovered") > rec, f.all_logs()
         return f"trip after {f.trips()[trips]:.1f} ms (sim), recovered after SIGCONT"
+    # Fractions of what was answered and recorded (a loaded 2-core machine answers and
+    # records a part of the 1 kHz states in real time: the count is speed, not the fault's).
     during = f.diagnostics(t0 + 0.05, t1)
     after = f.diagnostics(t1 + 0.2, t1 + 1.0)
-    assert during.size > 300 and during.mean() > 0.95, (during.size, during.mean())
-    assert after.size > 300 and after.mean() < 0.05, (after.size, after.mean())
+    assert during.size > 100 and during.mean() > 0.95, (during.size, during.mean())
+    assert after.size > 100 and after.mean() < 0.05, (after.size, after.mean())
     assert not f.outages(trips), f.log()[-2000:]
     return f"{during.mean():.0%} safe commands while stopped, {after.mean():.0%} after"
 
