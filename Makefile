@@ -6,9 +6,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-# Stay on loopback, in a DDS domain of our own; find the wheels' ament index.
+# Stay on loopback; find the wheels' ament index. No ROS_DOMAIN_ID: `make demo` picks a free
+# domain (and says which), the tests give each graph one of their own.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID ?= 42
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export AMENT_PREFIX_PATH := $(abspath $(VENV)):$(AMENT_PREFIX_PATH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
@@ -51,6 +51,9 @@ bench-graph: $(STAMP)
 faults: $(STAMP)
 	KTC_CRASH_KILLS=20 $(PY) -m pytest -q -s test/test_graph_crash.py
 	KTC_FAULTS=full $(PY) -m pytest -q -s -rxX test/test_faults.py
+	KTC_FUZZ_EXAMPLES=1000 $(PY) -m pytest -q test/test_bag_fuzz.py
+	KTC_HOSTILE_EXAMPLES=300 $(PY) -m pytest -q test/test_hostile_params.py \
+		test/test_hostile_config.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -20,7 +20,7 @@ on a local address, which `/proc/net/udp` shows at once and which goes when the 
 does, SIGKILL included; a domain is also held by a lock file for the life of a bringup, so
 that two started at the same moment (neither has bound a port yet) pick two domains.
 Graphs on other hosts (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET) are not seen this way; the
-nodes' own check (`nodes.common.GraphGuard`) still refuses a second graph there.
+nodes' own check (`nodes.graph_guard.GraphGuard`) still refuses a second graph there.
 """
 
 from __future__ import annotations
@@ -40,11 +40,12 @@ from typing import Any
 
 import yaml
 
+from .bag import check_bag_dir, check_bag_name
 from .config import ConfigError, deep_merge, default_config_path, load_setup
+from .dds import MAX_DOMAIN, rtps_participants
 from .nodes import EXECUTORS
-from .nodes.common import EXIT_GRAPH_CONFLICT, rtps_participants
 from .paths import bags_dir
-from .process_status import describe_exit
+from .process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
 from .sim.plant_config import PlantConfig
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
@@ -52,13 +53,8 @@ STOP_ORDER = ("sim_bridge", "task_qp", "inner_loop", "recorder")
 #: The graph's node names: a node of that name in the domain is a second graph.
 GRAPH_NODE_NAMES = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
 
-# A refusal to run beside another graph: EXIT_GRAPH_CONFLICT (4, the nodes' and bringup's:
-# a second graph in the domain), or bringup's:
-EXIT_DOMAIN_BUSY = 5  # the domain given has DDS participants (run there with --force-domain)
-
 AUTO_DOMAINS = (*range(42, 60), *range(1, 42))  # not 0 (every unset tool), not 60+ (tests)
 DOMAINS_VAR = "KTC_ROS_DOMAINS"
-MAX_DOMAIN = 232  # the last domain whose RTPS ports fit in 16 bits
 
 
 # -- which ROS domain ----------------------------------------------------------------------
@@ -229,19 +225,20 @@ class Graph:
         setup = load_setup(self.config, {k: v for k, v in over.items() if k != "recorder"})
         PlantConfig.from_dict(setup.plant, source=setup.source)
         self.setup = setup
-        self.workdir = Path(options.log_dir) if options.log_dir else Path(
-            tempfile.mkdtemp(prefix="ktc_bringup_"))
-        self.workdir.mkdir(parents=True, exist_ok=True)
         self.bag: Path | None = None
         if options.record:
-            name = options.bag_name or f"graph_{setup.inner_loop.compensator}"
-            directory = Path(options.bag_dir) if options.bag_dir else bags_dir()
+            # A bad name or folder is refused here, before any node starts (bag.BagError).
+            name = check_bag_name(options.bag_name or f"graph_{setup.inner_loop.compensator}")
+            directory = check_bag_dir(Path(options.bag_dir) if options.bag_dir else bags_dir())
             self.bag = directory / f"{name}_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
             i = 1
             while self.bag.exists():
                 self.bag = directory / f"{name}_{time.strftime('%Y%m%d_%H%M%S')}_{i}.mcap"
                 i += 1
             over["recorder"]["path"] = str(self.bag.resolve())
+        self.workdir = Path(options.log_dir) if options.log_dir else Path(
+            tempfile.mkdtemp(prefix="ktc_bringup_"))
+        self.workdir.mkdir(parents=True, exist_ok=True)
         self.overrides_file = self.workdir / "overrides.yaml"
         self.overrides_file.write_text(yaml.safe_dump(
             {n: {"ros__parameters": p} for n, p in over.items()}, sort_keys=False))
@@ -319,10 +316,10 @@ class Graph:
         return d
 
     def _survey(self, domain: int) -> tuple[list[str], list[str]]:
-        """`nodes.common.survey_domain` from this process, on the nodes' transport."""
+        """`nodes.graph_guard.survey_domain` from this process, on the nodes' transport."""
         from . import messages as m
         from .dds import PROFILE_VARS, choose_transport
-        from .nodes.common import survey_domain
+        from .nodes.graph_guard import survey_domain
 
         for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "KTC_DDS_PROFILE",
                   *PROFILE_VARS):
@@ -456,7 +453,7 @@ class Graph:
         try:
             self.claim_domain()
         except DomainRefusedError as exc:
-            self.log(f"error: {exc}")
+            self.log(f"ktc: error: {exc}")
             return exc.code
         previous = signal.signal(signal.SIGTERM, on_term)
         code = 0
@@ -540,15 +537,15 @@ def bringup_main(argv: list[str] | None = None) -> int:
                         domain=a.domain, force_domain=a.force_domain)
 
     def log(text: str) -> None:
-        print(text, file=sys.stderr if text.startswith("error:") else sys.stdout, flush=True)
+        print(text, file=sys.stderr if text.startswith("ktc: error:") else sys.stdout, flush=True)
 
     try:
         graph = Graph(opts, log=log)
     except (ConfigError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"ktc: error: {exc}", file=sys.stderr)
         return 2
     try:
         return graph.run()
     except ConfigError as exc:  # a bad ROS_DOMAIN_ID or KTC_ROS_DOMAINS
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"ktc: error: {exc}", file=sys.stderr)
         return 2

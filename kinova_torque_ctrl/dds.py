@@ -63,3 +63,31 @@ def choose_transport(env: MutableMapping[str, str]) -> str:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"  # the profile decides
     return f"UDPv4 on 127.0.0.1 only ({path.name})" if choice == "udp-loopback" \
         else f"the Fast DDS profile {path}"
+
+
+# -- who is in a domain, from /proc alone (no participant of ours joins it) -------------------
+_PB, _DG, _PG, _D1, _D3 = 7400, 250, 2, 10, 11  # the RTPS standard port mapping
+MAX_DOMAIN = 232  # the last domain whose RTPS ports fit in 16 bits
+
+
+def rtps_participants(domain: int) -> list[int]:
+    """The indices i of the DDS participants of `domain` on this host: those whose unicast
+    port pair (metatraffic 7410 + 250 d + 2 i, user 7411 + 250 d + 2 i) is bound, on any
+    address, in /proc/net/udp{,6}. A pair, not a port: a random ephemeral socket in the
+    range (domains above 101 overlap Linux's 32768-60999) is not a participant. Empty
+    where /proc cannot be read."""
+    base = _PB + _DG * domain
+    bound: set[int] = set()
+    for name in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            if len(parts) > 1 and ":" in parts[1]:
+                port = int(parts[1].rsplit(":", 1)[1], 16)
+                if base <= port < base + _DG:
+                    bound.add(port - base)
+    return sorted(i for i in range((_DG - _D3) // _PG + 1)
+                  if _D1 + _PG * i in bound and _D3 + _PG * i in bound)

@@ -481,19 +481,23 @@ def test_bringup_runs_the_control_graph_on_when_the_recorder_dies(tmp_path):
 
 
 def test_bringup_prints_no_bag_when_none_was_written(tmp_path):
-    """A recorder that cannot write (--bag-dir is a file) stops before recording: the graph
-    is stopped (its bridge would wait for the recorder), and no bag path is printed."""
+    """A bag folder that is a file, or a bag name that is a path: refused before any node
+    starts (no log, no domain claimed), one line naming the problem, exit 2, no bag."""
     not_a_dir = tmp_path / "file"
     not_a_dir.write_text("x")
-    proc = _bringup(tmp_path, "--duration", "1", "--bag-dir", str(not_a_dir))
-    try:
-        out, _ = proc.communicate(timeout=120)
-    finally:
-        stop_process(proc)
-    text = out.decode(errors="replace")
-    assert proc.returncode != 0, text
-    assert re.search(r"recorder stopped \(exit code \d\): stopping the graph", text), text
-    assert "no bag written" in text and not re.search(r"^bag: ", text, re.M), text
+    for extra, reason in ((("--bag-dir", str(not_a_dir)), f"{not_a_dir}: not a folder"),
+                          (("--name", "../x"), "contains a path separator")):
+        proc = _bringup(tmp_path, "--duration", "1", *extra)
+        try:
+            out, _ = proc.communicate(timeout=120)
+        finally:
+            stop_process(proc)
+        text = out.decode(errors="replace")
+        assert proc.returncode == 2, text
+        assert re.search(rf"^ktc: error: .*{re.escape(reason)}", text, re.M), text
+        assert not re.search(r"^bag: ", text, re.M) and "Traceback" not in text, text
+        assert not (tmp_path / "logs").exists(), text  # no node was started
+    assert not_a_dir.read_text() == "x"
 
 
 def _log(tmp: Path, name: str) -> str:

@@ -133,3 +133,18 @@ def test_realtime_watchdog_on_wall_time_and_missed_deadlines(model):
     ticks = s.stats.ticks
     s.tick(now + 2 * DT)
     assert s.stats.missed_deadlines == 2 and s.stats.ticks == ticks + 3
+
+
+def test_lockstep_a_stopped_bridge_does_not_blame_the_graph(model):
+    """SIGSTOP of the bridge itself for 1 s: no poll ran, so that time is no silence of the
+    graph (the fault suite saw 'the graph counts as gone' after a stop of the bridge)."""
+    s = make(model, dead=0.5)
+    s.published(0.0)
+    s.on_command(s.stamp, controller(model, s.state), 0.0)
+    s.published(0.0)
+    for k in range(1, 4):
+        s.poll(k * 0.001)
+    s.poll(1.003)  # the next poll, a second later: the process was stopped
+    assert not s._dead and s.stats.unanswered == 0
+    assert s.on_command(s.stamp, controller(model, s.state), 1.004)  # the answer counts
+    assert s.stats.commanded == 2 and not s.tripped

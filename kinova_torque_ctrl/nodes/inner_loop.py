@@ -45,6 +45,7 @@ from .common import (
     quiet_logger,
     spin,
 )
+from .graph_guard import GraphGuard
 
 SOURCE = "inner_loop parameters"
 _NO_ACC = np.full(7, np.nan)  # no q̈c yet: the loop gives the safe command
@@ -59,6 +60,11 @@ class InnerLoopNode(GraphNode):
         """`node_options` go to rclpy's Node (e.g. `context=`)."""
         super().__init__("inner_loop", **node_options)
         p = declare_params(self, inner_loop_defaults())
+        # The only torque loop of the domain, fed by one bridge and one QP (else: exit 4).
+        self.guard = GraphGuard(self, publishes=(m.EFFORT_COMMAND, m.EFFORT_CONTROLLER_COMMANDS,
+                                                 m.EXTERNAL_TORQUES, m.DIAGNOSTICS),
+                                takes=(m.JOINT_STATES, m.COMMANDED_ACCELERATION))
+        self.guard.require()
         self.dt = 1.0 / Fields(p, SOURCE).number("rate_hz", 1000.0, lo=100.0, hi=10000.0)
         config = InnerLoopConfig.from_dict(p, SOURCE, dt=self.dt)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
@@ -99,6 +105,7 @@ class InnerLoopNode(GraphNode):
         self.create_subscription(JointTrajectory, m.COMMANDED_ACCELERATION, self.on_acc,
                                  STREAM_QOS, raw=True)
         self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.guard.start()
         self.get_logger().info(f"compensator {self.loop.active}, "
                                f"{'real time' if self.realtime else 'lockstep'} pairing")
 

@@ -31,7 +31,7 @@ holds the arm (the watchdog) and after `orphan_timeout` s ends torque control by
 
 Without Kinova's kortex_api wheel (and not emulated) it says how to install it and exits 1.
 
-One arm per ROS domain (`common.GraphGuard`, as the sim bridge): before it has any endpoint
+One arm per ROS domain (`graph_guard.GraphGuard`, as the sim bridge): before it has any endpoint
 or has started the cyclic process, the node refuses to run (one line naming the other
 nodes, exit 4) if the domain has another publisher of /joint_states, two of
 /effort_command, or another /kortex_bridge; while running it checks every second and stops
@@ -71,7 +71,8 @@ from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import NV, ConnectionConfig, KortexError
 from ..process_status import describe_exit
 from ..sim.plant_config import PlantConfig
-from .common import STREAM_QOS, GraphGuard, GraphNode, common_defaults, declare_params, spin
+from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin
+from .graph_guard import GraphGuard
 
 NODE = "kortex_bridge"
 SOURCE = "kortex_bridge parameters"

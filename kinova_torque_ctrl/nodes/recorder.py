@@ -30,6 +30,7 @@ from .. import messages as m
 from ..bag import BagError, BagWriter, check_bag_dir, check_bag_name, message_class
 from ..bag.writer import DEFAULT_CHUNK_SIZE
 from ..paths import bags_dir
+from ..process_status import EXIT_WRITE_FAILED
 from .common import (
     LATCHED_QOS,
     RECORD_STREAM_QOS,
@@ -40,9 +41,9 @@ from .common import (
     spin,
     topic_qos,
 )
+from .graph_guard import GraphGuard
 
 BATCH_PERIOD = 0.01  # s: well within the 1000-deep queues (1 s of a 1 kHz topic)
-EXIT_WRITE_FAILED = 3  # the recording ended on a write error; the bag is readable
 
 
 class Recorder(GraphNode):
@@ -52,6 +53,8 @@ class Recorder(GraphNode):
                                   "topics": list(m.TOPIC_TYPES),
                                   "chunk_size": DEFAULT_CHUNK_SIZE,
                                   "batch_period": BATCH_PERIOD})
+        self.guard = GraphGuard(self)  # one recorder of this name in the domain
+        self.guard.require()  # before the bag file and any endpoint exist
         period = p["batch_period"]
         if isinstance(period, bool) or not isinstance(period, int | float) \
                 or not 0 <= period <= 0.5:
@@ -97,6 +100,7 @@ class Recorder(GraphNode):
             self.subs.append(self.create_subscription(
                 message_class(m.TOPIC_TYPES[topic]), topic, self._writer_for(topic), qos,
                 raw=True))
+        self.guard.start()
         self.get_logger().info(f"recording {len(self.subs)} topics to {self.path}")
 
     def _writer_for(self, topic: str):

@@ -6,7 +6,7 @@ and /clock; takes /effort_command. Parameters: the `sim_bridge` section of the p
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
 subscribers, then that many seconds, so that a recorder sees the run from t = 0).
 
-One plant per ROS domain (`common.GraphGuard`): at start, before it has any endpoint, the
+One plant per ROS domain (`graph_guard.GraphGuard`): at start, before it has any endpoint, the
 bridge refuses to run (one line naming the other nodes, exit 4) if the domain has another
 publisher of /joint_states or /clock, two of /effort_command, or another /sim_bridge; while
 running it checks again every second and stops (exit 4) on a second publisher or source,
@@ -35,7 +35,6 @@ from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams, Stepper
 from .common import (
     STREAM_QOS,
-    GraphGuard,
     GraphNode,
     Throttled,
     declare_params,
@@ -43,6 +42,7 @@ from .common import (
     sim_bridge_defaults,
     spin,
 )
+from .graph_guard import GraphGuard
 
 SOURCE = "sim_bridge parameters"
 WAIT_WARNING = 10.0  # s waiting for the graph's subscribers before saying so

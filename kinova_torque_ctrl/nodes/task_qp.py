@@ -30,6 +30,7 @@ from .common import (
     spin,
     task_qp_defaults,
 )
+from .graph_guard import GraphGuard
 
 SOURCE = "task_qp parameters"
 
@@ -38,6 +39,11 @@ class TaskQP(GraphNode):
     def __init__(self) -> None:
         super().__init__("task_qp")
         p = declare_params(self, task_qp_defaults())
+        # The only QP of the domain, fed by one bridge (else: one line and exit 4).
+        self.guard = GraphGuard(self, publishes=(m.COMMANDED_ACCELERATION, m.TASK_REFERENCE,
+                                                 m.TASK_STATE, m.TASK_PHASE),
+                                takes=(m.JOINT_STATES,))
+        self.guard.require()
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
                                    ReferenceConfig.from_dict(p["reference"], SOURCE), model,
@@ -59,6 +65,7 @@ class TaskQP(GraphNode):
         self.phase_pub = self.create_publisher(Header, m.TASK_PHASE, LATCHED_QOS)
         self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
                                  raw=True)
+        self.guard.start()
 
     def on_state(self, data: bytes) -> None:
         try:

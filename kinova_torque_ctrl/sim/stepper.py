@@ -81,6 +81,7 @@ class Stepper:
     RESEND_FIRST = 0.05  # s between re-sends of the first state, until the first command
     RESEND_AFTER = 0.004  # s (wall) of silence before the first re-send; doubles after each
     HOLD_PERIOD = 0.005  # s (wall) per unanswered step: room for a restarted graph to answer
+    FROZEN_GAP = 0.1  # s between two polls (every 1 ms): this process was stopped, not the graph
 
     def __init__(self, plant: MujocoPlant, hold: SafeHold, timeout: float,
                  mode: str = "lockstep", duration: float = 0.0,
@@ -104,6 +105,7 @@ class Stepper:
         self._started = False
         self._resend_at = self.RESEND_AFTER  # s after the first send: the next re-send
         self._dead = False  # lockstep: the graph has not answered for dead_graph_timeout
+        self._last_poll: float | None = None
         self._tau = np.zeros(7)  # the latest valid command
         self._next: float | None = None  # real time: when the next tick is due
         self._sent: dict[int, float] = {}  # real time: stamp -> wall time published
@@ -179,6 +181,13 @@ class Stepper:
         re-send)."""
         if self.sent_at is None:
             return True
+        if self._last_poll is not None and now - self._last_poll > self.FROZEN_GAP:
+            # This process itself did not run (SIGSTOP, a suspended machine): that time is
+            # not the graph's silence, so the wait starts again.
+            gap = now - self._last_poll
+            self._first_sent_at += gap
+            self.sent_at += gap
+        self._last_poll = now
         waited = now - self._first_sent_at  # since this state was first sent
         if not self._started:
             if now - self.sent_at >= self.RESEND_FIRST:
