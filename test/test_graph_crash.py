@@ -65,6 +65,10 @@ def test_sigkilled_inner_loop_trips_holds_and_recovers_every_time(tmp_path):
         assert wait_for(commanding, 90, step=0), all_logs()  # the graph is up, commanding
         for k in range(1, KILLS + 1):
             spin_for(0.4)  # commanded for a while
+            # Kill while commands flow: where the graph cannot keep up, a late command trips
+            # the watchdog for a tick or two, and a kill inside that hold would add no trip.
+            assert wait_for(lambda: len(TRIP.findall(log()))
+                            == log().count("watchdog recovered"), 10), all_logs()
             trips, recoveries = len(TRIP.findall(log())), log().count("watchdog recovered")
             graph.signal("inner_loop", signal.SIGKILL)
             assert wait_for(lambda: graph.procs["inner_loop"].poll() is not None, 10)

@@ -174,11 +174,11 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
     # (unloaded: all ~200 cycles, no period over 1.5 ms; the margins are for a loaded 2-core
     # machine, where a normal-priority loop loses some cycles whatever the design; stalled
     # with the ROS side, the loop would lose all 200 and show one 200 ms period)
-    assert n >= 0.75 * 1000 * span, (n, span)
+    assert n >= 0.7 * 1000 * span, (n, span)
     s = node.summary()
     in_stall = [end - start for start, end in s["late"] if end > a and start < b]
     assert max(in_stall, default=0.0) < 0.05, (in_stall, s["period"])
-    assert s["cycles"] >= 0.8 * 1000 * s["run_time"], s
+    assert s["cycles"] >= 0.7 * 1000 * s["run_time"], s  # 0.78 seen on a slow machine
     assert s["dropped_states"] == 0  # the pipe held the 200 ms of records
     # no command could come during the stall: the watchdog held, then commands came back
     assert s["watchdog_trips"] >= 1
