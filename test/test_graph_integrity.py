@@ -133,7 +133,7 @@ def test_bringup_refuses_a_domain_with_a_graph_forced_or_not(first_and_intruders
     for key in ("bringup", "forced"):
         code, text = out[key]
         assert code == EXIT_GRAPH_CONFLICT, text
-        lines = [x for x in text.splitlines() if x.startswith("error:")]
+        lines = [x for x in text.splitlines() if x.startswith("ktc: error:")]
         assert len(lines) == 1, text
         assert f"ROS domain {DOMAIN} (ROS_DOMAIN_ID) already runs a graph" in lines[0]
         assert f"a node named /sim_bridge (pid {graph.procs['sim_bridge'].pid})" in lines[0]
@@ -292,7 +292,7 @@ def test_bringup_refuses_a_busy_domain_unless_forced(tmp_path):
                 "--duration", "0.3", "--log-dir", str(tmp_path / "logs")]
         code, text = output(ktc(args, ktc_env(tmp_path, first)), 60)
         assert code == EXIT_DOMAIN_BUSY, text
-        line = next(x for x in text.splitlines() if x.startswith("error:"))
+        line = next(x for x in text.splitlines() if x.startswith("ktc: error:"))
         assert f"ROS domain {first} (ROS_DOMAIN_ID) is in use: /squatter (pid " in line
         assert "--force-domain" in line
         code, text = output(ktc(["bringup", "--domain", str(second), "--duration", "0.3"],
