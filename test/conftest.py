@@ -1,7 +1,12 @@
-"""Every test run stays on loopback, in a DDS domain of its own."""
+"""Every test run stays on loopback, in a DDS domain of its own; every test draws its own
+random numbers (`seed`, `rng`)."""
 
 import os
 import sys
+import zlib
+
+import numpy as np
+import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
@@ -17,3 +22,16 @@ if _prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
 from kinova_torque_ctrl.dds import choose_transport  # noqa: E402
 
 choose_transport(os.environ)
+
+
+@pytest.fixture
+def seed(request: pytest.FixtureRequest) -> int:
+    """This test's own seed, from its node id (file, name and parameters): its draws are the
+    same whichever other tests run, and in whatever order."""
+    return zlib.crc32(request.node.nodeid.encode())
+
+
+@pytest.fixture
+def rng(seed: int) -> np.random.Generator:
+    """A generator of this test's own (see `seed`)."""
+    return np.random.default_rng(seed)

@@ -98,8 +98,8 @@ def typestore():
 
 
 @pytest.mark.parametrize("type_name", TYPES)
-def test_exact_length_matches_rosbags(type_name, typestore):
-    rng = random.Random(hash(type_name) & 0xFFFF)
+def test_exact_length_matches_rosbags(type_name, typestore, seed):
+    rng = random.Random(seed)  # this case's own: not hash(str), which differs run to run
     cls = message_class(type_name)
     padded = 0
     for _ in range(25):

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from kinova_torque_ctrl.config import HOME_Q
 from kinova_torque_ctrl.hardware.kortex_units import (
     CONTINUOUS,
     JointUnwrapper,
@@ -16,12 +17,11 @@ from kinova_torque_ctrl.hardware.kortex_units import (
     wrap_deg180,
     wrap_pi,
 )
+from kinova_torque_ctrl.model import NV
 
-RNG = np.random.default_rng(12345)
 
-
-def test_wrap_pi_range_and_equivalence():
-    x = RNG.uniform(-50.0, 50.0, 100_000)
+def test_wrap_pi_range_and_equivalence(rng):
+    x = rng.uniform(-50.0, 50.0, 100_000)
     w = wrap_pi(x)
     assert np.all(w > -math.pi) and np.all(w <= math.pi)
     k = (x - w) / (2 * math.pi)
@@ -30,8 +30,8 @@ def test_wrap_pi_range_and_equivalence():
     assert wrap_pi(-math.pi) == pytest.approx(math.pi)  # half-open: −π maps to +π
 
 
-def test_degrees_in_0_360_map_to_minus_pi_pi_and_back():
-    deg = RNG.uniform(0.0, 360.0, 100_000)
+def test_degrees_in_0_360_map_to_minus_pi_pi_and_back(rng):
+    deg = rng.uniform(0.0, 360.0, 100_000)
     rad = deg360_to_rad(deg)
     assert np.all(rad > -math.pi) and np.all(rad <= math.pi)
     back = rad_to_deg360(rad)
@@ -47,19 +47,19 @@ def test_rad_to_deg360_is_half_open_even_for_tiny_negatives():
     assert np.all(d >= 0.0) and np.all(d < 360.0)
 
 
-def test_rad_round_trip_within_minus_pi_pi():
-    q = RNG.uniform(-math.pi, math.pi, 100_000)
+def test_rad_round_trip_within_minus_pi_pi(rng):
+    q = rng.uniform(-math.pi, math.pi, 100_000)
     np.testing.assert_allclose(wrap_pi(deg360_to_rad(rad_to_deg360(q)) - q), 0.0, atol=1e-12)
 
 
-def test_velocity_round_trip_and_scale():
-    v = RNG.normal(0.0, 100.0, 10_000)
+def test_velocity_round_trip_and_scale(rng):
+    v = rng.normal(0.0, 100.0, 10_000)
     np.testing.assert_allclose(radps_to_degps(degps_to_radps(v)), v, rtol=1e-14)
     assert degps_to_radps(180.0) == pytest.approx(math.pi)
 
 
-def test_command_position_is_the_measured_degrees_unchanged_and_a_copy():
-    measured = RNG.uniform(0.0, 360.0, 7)
+def test_command_position_is_the_measured_degrees_unchanged_and_a_copy(rng):
+    measured = rng.uniform(0.0, 360.0, NV)
     cmd = command_position_deg(measured)
     assert np.array_equal(cmd, measured)  # bit-exact: no round trip through radians
     measured[0] += 10.0
@@ -97,7 +97,7 @@ def test_unwrap_leaves_limited_joints_wrapped():
 
 
 def test_unwrap_reference_picks_the_branch_nearest_the_reference():
-    home = np.array([0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633])
+    home = np.array(HOME_Q)
     sample = home.copy()
     sample[2] = math.pi + 0.001  # joint_3 just past π: wraps to −π + 0.001
     assert deg360_to_rad(rad_to_deg360(sample))[2] < 0

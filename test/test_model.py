@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kinova_torque_ctrl.model import JOINT_NAMES, ModelError, RobotModel
+from kinova_torque_ctrl.model import JOINT_NAMES, NV, ModelError, RobotModel
 
 # Kinova's reference figures live in shared/ beside the checkout (CI lays it there).
 REFERENCE = Path(os.environ.get("KTC_REFERENCE_DIR",
@@ -17,7 +17,6 @@ REF_LINKS = [
     "Shoulder_Link", "HalfArm1_Link", "HalfArm2_Link", "ForeArm_Link",
     "SphericalWrist1_Link", "SphericalWrist2_Link", "Bracelet_Link",
 ]
-rng = np.random.default_rng(7)
 
 
 @pytest.fixture(scope="module")
@@ -25,11 +24,11 @@ def model() -> RobotModel:
     return RobotModel()
 
 
-def random_states(model: RobotModel, n: int):
+def random_states(model: RobotModel, rng: np.random.Generator, n: int):
     lo = np.where(np.isfinite(model.limits.lower), model.limits.lower, -np.pi)
     hi = np.where(np.isfinite(model.limits.upper), model.limits.upper, np.pi)
     for _ in range(n):
-        yield rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, 7)
+        yield rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, NV)
 
 
 def _ref_model():
@@ -40,12 +39,12 @@ def _ref_model():
     return pin.buildModelFromUrdf(str(REF_URDF))
 
 
-def test_forward_kinematics_matches_kinova_reference(model):
+def test_forward_kinematics_matches_kinova_reference(model, rng):
     ref = _ref_model()
     ref_data = ref.createData()
     ref_ee = ref.getFrameId("EndEffector_Link")
     worst = 0.0
-    for q, _ in random_states(model, 100):
+    for q, _ in random_states(model, rng, 100):
         qp = model.to_pinocchio(q).copy()
         pin.framesForwardKinematics(ref, ref_data, qp)
         p_ref = ref_data.oMf[ref_ee]
@@ -73,16 +72,16 @@ def test_joint_limits_are_kinovas(model):
     assert np.all(np.isinf(model.limits.upper[[0, 2, 4, 6]]))
 
 
-def test_mass_matrix_symmetric_positive_definite(model):
-    for q, _ in random_states(model, 100):
+def test_mass_matrix_symmetric_positive_definite(model, rng):
+    for q, _ in random_states(model, rng, 100):
         M = model.mass_matrix(q)
         assert np.allclose(M, M.T, atol=1e-14)
         assert np.linalg.eigvalsh(M).min() > 0
 
 
-def test_mdot_minus_2c_is_skew_symmetric(model):
+def test_mdot_minus_2c_is_skew_symmetric(model, rng):
     eps = 1e-6
-    for q, qd in random_states(model, 100):
+    for q, qd in random_states(model, rng, 100):
         C = model.dynamics(q, qd).C
         Mdot = (model.mass_matrix(q + eps * qd) - model.mass_matrix(q - eps * qd)) / (2 * eps)
         N = Mdot - 2 * C
@@ -92,28 +91,28 @@ def test_mdot_minus_2c_is_skew_symmetric(model):
         assert np.abs(C).max() > 1e-4
 
 
-def test_inverse_dynamics_equals_rnea(model):
-    for q, qd in random_states(model, 100):
-        qdd = rng.uniform(-3, 3, 7)
+def test_inverse_dynamics_equals_rnea(model, rng):
+    for q, qd in random_states(model, rng, 100):
+        qdd = rng.uniform(-3, 3, NV)
         d = model.dynamics(q, qd)
         tau = d.M @ qdd + d.C @ qd + d.g
         assert np.allclose(tau, model.rnea(q, qd, qdd), atol=1e-10)
-        assert np.allclose(d.g, model.rnea(q, np.zeros(7), np.zeros(7)), atol=1e-10)
+        assert np.allclose(d.g, model.rnea(q, np.zeros(NV), np.zeros(NV)), atol=1e-10)
 
 
-def test_jacobian_and_dJdq_against_finite_differences(model):
+def test_jacobian_and_dJdq_against_finite_differences(model, rng):
     eps = 1e-6
-    for q, qd in random_states(model, 100):
+    for q, qd in random_states(model, rng, 100):
         d = model.dynamics(q, qd)
         J_fd = np.column_stack(
             [
                 (model.tool_position(q + eps * e) - model.tool_position(q - eps * e)) / (2 * eps)
-                for e in np.eye(7)
+                for e in np.eye(NV)
             ]
         )
         assert np.allclose(d.J[:3], J_fd, atol=1e-8)
         # angular part: rotation increment R(q - e)^T R(q + e) ~ exp([ω]×), ω in world axes
-        for k, e in enumerate(np.eye(7)):
+        for k, e in enumerate(np.eye(NV)):
             _, Rp = model.tool_pose(q + eps * e)
             _, Rm = model.tool_pose(q - eps * e)
             w = pin.log3(Rp @ Rm.T) / (2 * eps)
