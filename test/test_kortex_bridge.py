@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from kinova_torque_ctrl.config import DEFAULT_RATE_HZ
 from kinova_torque_ctrl.control.safety import SafeHold
 from kinova_torque_ctrl.hardware.emulated_arm import FOLLOWING_ERROR_BIT, EmulatedKortexArm
 from kinova_torque_ctrl.hardware.kortex_bridge import (
@@ -21,12 +22,12 @@ from kinova_torque_ctrl.hardware.kortex_client import (
     ServoingMode,
 )
 from kinova_torque_ctrl.hardware.kortex_units import rad_to_deg360
-from kinova_torque_ctrl.model import RobotModel
+from kinova_torque_ctrl.model import NV, RobotModel
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
-DT = 0.001
-POSITION_ALL = [ControlMode.POSITION] * 7
+DT = 1.0 / DEFAULT_RATE_HZ  # the plant's step (PlantConfig.timestep), the bridge's cycle
+POSITION_ALL = [ControlMode.POSITION] * NV
 
 
 @pytest.fixture(scope="module")
@@ -34,12 +35,24 @@ def model():
     return RobotModel()
 
 
-def make(model, plant_config=None, **bridge_kw):
-    plant = MujocoPlant(plant_config if plant_config is not None else PlantConfig.ideal())
-    arm = EmulatedKortexArm(plant)
-    bridge = KortexBridge(arm, SafeHold(model, 5.0), BridgeConfig(**bridge_kw),
-                          log=lambda level, msg: None)
-    return arm, bridge
+@pytest.fixture
+def make(model):
+    """make(plant_config=None, **bridge_kw) -> (arm, bridge): an emulated arm and its bridge.
+    Every bridge made is closed after the test, however the test ends (close is idempotent:
+    a test that closes its bridge itself, to check what closing does, may)."""
+    bridges: list[KortexBridge] = []
+
+    def make_bridge(plant_config=None, **bridge_kw):
+        plant = MujocoPlant(plant_config if plant_config is not None else PlantConfig.ideal())
+        arm = EmulatedKortexArm(plant)
+        bridge = KortexBridge(arm, SafeHold(model, 5.0), BridgeConfig(**bridge_kw),
+                              log=lambda level, msg: None)
+        bridges.append(bridge)
+        return arm, bridge
+
+    yield make_bridge
+    for bridge in bridges:
+        bridge.close()
 
 
 def assert_back_in_position_mode(arm):
@@ -56,8 +69,8 @@ def run_gravity(bridge, model, fb, n, t0=0.0, extra=None):
 
 
 # -- the safe sequence ----------------------------------------------------------------------
-def test_safe_sequence_order_on_the_arm(model):
-    arm, bridge = make(model)
+def test_safe_sequence_order_on_the_arm(make):
+    arm, bridge = make()
     bridge.start(0.0)
     log = [(e.kind, e.detail) for e in arm.events]
     expected = [("servoing", "SINGLE_LEVEL_SERVOING"), ("refresh_feedback", ""),
@@ -81,8 +94,8 @@ def test_safe_sequence_order_on_the_arm(model):
     assert kinds.index("position_command") < kinds.index("stopped")
 
 
-def test_torque_applied_only_after_each_actuator_switched(model):
-    arm, bridge = make(model)
+def test_torque_applied_only_after_each_actuator_switched(model, make):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     switch_tick = {int(e.detail.split(":")[0]): e.tick for e in arm.events
                    if e.kind == "control_mode" and e.detail.endswith("TORQUE")}
@@ -90,7 +103,6 @@ def test_torque_applied_only_after_each_actuator_switched(model):
     run_gravity(bridge, model, fb, 5)
     for dev in range(1, 8):
         assert arm.first_torque_tick[dev - 1] >= switch_tick[dev]
-    bridge.close()
 
 
 def test_emulated_arm_refuses_torque_mode_out_of_order(model):
@@ -103,15 +115,15 @@ def test_emulated_arm_refuses_torque_mode_out_of_order(model):
     assert arm.violations == 2 and arm.modes == POSITION_ALL
 
 
-def test_step_before_start_sends_nothing(model):
-    arm, bridge = make(model)
+def test_step_before_start_sends_nothing(make):
+    arm, bridge = make()
     with pytest.raises(KortexBridgeError):
         bridge.step(np.zeros(7), 0.0)
     assert arm.sends == 0
 
 
-def test_start_refused_on_a_fault_and_leaves_the_arm_alone(model):
-    arm, bridge = make(model)
+def test_start_refused_on_a_fault_and_leaves_the_arm_alone(make):
+    arm, bridge = make()
     arm.fault_bank_a[2] = 0x4
     with pytest.raises(KortexBridgeError, match="actuator 3 fault_bank_a=0x4"):
         bridge.start(0.0)
@@ -120,10 +132,10 @@ def test_start_refused_on_a_fault_and_leaves_the_arm_alone(model):
 
 
 # -- the cycle ------------------------------------------------------------------------------
-def test_command_position_always_measured_across_the_wrap(model):
+def test_command_position_always_measured_across_the_wrap(model, make):
     """Joint 7 spun through ±π and joint 1 swung across 0/360°: never a following error, and
     the reported angles stay continuous and equal to the plant's."""
-    arm, bridge = make(model)
+    arm, bridge = make()
     fb = bridge.start(0.0)
     q_prev = fb.q.copy()
     max_jump = 0.0
@@ -144,7 +156,6 @@ def test_command_position_always_measured_across_the_wrap(model):
     np.testing.assert_allclose(fb.q, arm.plant.true_state().q, atol=1e-9)
     assert max_jump < 0.01
     assert arm.frame_errors == 0
-    bridge.close()
 
 
 def test_emulated_following_error_faults_on_an_offset_position(model):
@@ -159,8 +170,8 @@ def test_emulated_following_error_faults_on_an_offset_position(model):
     assert out.fault_bank_a[[0, 1, 2, 3, 5, 6]].sum() == 0
 
 
-def test_watchdog_trips_within_the_timeout_then_recovers(model):
-    arm, bridge = make(model, watchdog_timeout=0.010)
+def test_watchdog_trips_within_the_timeout_then_recovers(model, make):
+    arm, bridge = make(watchdog_timeout=0.010)
     hold = SafeHold(model, 5.0)
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 50)  # commands up to t = 0.050
@@ -182,13 +193,12 @@ def test_watchdog_trips_within_the_timeout_then_recovers(model):
     np.testing.assert_allclose(fb.tau_command, tau, atol=1e-12)  # the command, not the hold
     assert bridge.stats.watchdog_trips == 1
     assert bridge.event_kinds().count("watchdog_recover") == 2  # first command, and now
-    bridge.close()
 
 
 @pytest.mark.parametrize("bad", [np.full(7, np.nan), np.array([0, 0, np.inf, 0, 0, 0, 0.0]),
                                  np.zeros(6), np.array([1.0, 2.0, np.nan, 0, 0, 0, 0])])
-def test_nan_command_never_reaches_the_arm(model, bad):
-    arm, bridge = make(model)
+def test_nan_command_never_reaches_the_arm(model, make, bad):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 5)
     for i in range(30):
@@ -198,20 +208,18 @@ def test_nan_command_never_reaches_the_arm(model, bad):
     assert bridge.stats.invalid_commands == 30
     assert fb.status == "hold"  # a bad command is no command: the watchdog tripped
     assert np.all(np.isfinite(arm.plant.true_state().q))
-    bridge.close()
 
 
-def test_torque_clipped_to_effort_limits(model):
-    arm, bridge = make(model)
+def test_torque_clipped_to_effort_limits(make):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     fb = bridge.step(np.full(7, 100.0), DT)
     np.testing.assert_array_equal(fb.tau_command, [39.0] * 4 + [9.0] * 3)
     assert bridge.stats.clipped == 1
-    bridge.close()
 
 
-def test_velocity_over_the_limit_holds_and_reports(model):
-    arm, bridge = make(model, PlantConfig(),  # armature: joint 7 speeds up over ~0.1 s
+def test_velocity_over_the_limit_holds_and_reports(model, make):
+    arm, bridge = make(PlantConfig(),  # armature: joint 7 speeds up over ~0.1 s
                        velocity_limit=(1.3963,) * 4 + (1.2218,) * 2 + (0.5,))
     fb = bridge.start(0.0)
     push = np.array([0, 0, 0, 0, 0, 0, 2.5])
@@ -234,11 +242,10 @@ def test_velocity_over_the_limit_holds_and_reports(model):
     np.testing.assert_allclose(fb.tau_command, SafeHold(model, 5.0).torque(*prev), atol=1e-9)
     assert abs(fb.qd[6]) < 0.5 * peak  # damped, not driven
     assert bridge.active  # the hold needs torque mode: it stays on
-    bridge.close()
 
 
-def test_fault_bank_ends_torque_control(model):
-    arm, bridge = make(model)
+def test_fault_bank_ends_torque_control(model, make):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 20)
     arm.inject_fault(4)
@@ -251,8 +258,8 @@ def test_fault_bank_ends_torque_control(model):
     assert arm.sends == sends and fb.status == "stopped"
 
 
-def test_exception_mid_loop_runs_shutdown(model):
-    arm, bridge = make(model)
+def test_exception_mid_loop_runs_shutdown(model, make):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 10)
     arm.fail_next_send(RuntimeError("cable pulled"))
@@ -262,8 +269,8 @@ def test_exception_mid_loop_runs_shutdown(model):
     assert_back_in_position_mode(arm)
 
 
-def test_exception_in_the_callers_loop_runs_shutdown(model):
-    arm, bridge = make(model)
+def test_exception_in_the_callers_loop_runs_shutdown(model, make):
+    arm, bridge = make()
     with pytest.raises(ZeroDivisionError), bridge:
         fb = bridge.step(None, DT)
         fb = run_gravity(bridge, model, fb, 10, t0=DT)
@@ -274,8 +281,8 @@ def test_exception_in_the_callers_loop_runs_shutdown(model):
 
 
 @pytest.mark.parametrize("dropped,stops", [(19, False), (20, True), (40, True)])
-def test_missed_replies_in_a_row_end_torque_control(model, dropped, stops):
-    arm, bridge = make(model, max_missed_replies=20)
+def test_missed_replies_in_a_row_end_torque_control(model, make, dropped, stops):
+    arm, bridge = make(max_missed_replies=20)
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 10)
     arm.drop_replies(dropped)
@@ -288,20 +295,18 @@ def test_missed_replies_in_a_row_end_torque_control(model, dropped, stops):
             assert "position_command_failed" in bridge.event_kinds()
     else:
         assert bridge.active and bridge.stats.max_missed_in_row == 19 and fb.fresh
-        bridge.close()
 
 
-def test_frame_id_wraps_modulo_65536(model):
-    arm, bridge = make(model, first_frame_id=65530)
+def test_frame_id_wraps_modulo_65536(model, make):
+    arm, bridge = make(first_frame_id=65530)
     fb = bridge.start(0.0)
     run_gravity(bridge, model, fb, 20)
     assert arm.frame_errors == 0
     assert bridge._cmd.frame_id == (65530 + 21) % 65536
-    bridge.close()
 
 
-def test_shutdown_is_idempotent(model):
-    arm, bridge = make(model)
+def test_shutdown_is_idempotent(make):
+    arm, bridge = make()
     bridge.start(0.0)
     bridge.shutdown()
     n = len(arm.events)
@@ -314,8 +319,8 @@ def test_shutdown_is_idempotent(model):
 
 @pytest.mark.parametrize("plant_config", [PlantConfig.ideal(), PlantConfig()],
                          ids=["ideal", "friction+armature"])
-def test_gravity_compensation_through_the_bridge_holds_still(model, plant_config):
-    arm, bridge = make(model, plant_config)
+def test_gravity_compensation_through_the_bridge_holds_still(model, make, plant_config):
+    arm, bridge = make(plant_config)
     fb = bridge.start(0.0)
     q0 = fb.q.copy()
     fb = run_gravity(bridge, model, fb, 1000)
@@ -337,24 +342,23 @@ def test_real_arm_without_kortex_api_says_how_to_install():
         KortexApiArm(ConnectionConfig())
 
 
-def test_units_of_the_feedback(model):
-    arm, bridge = make(model)
+def test_units_of_the_feedback(make):
+    arm, bridge = make()
     fb = bridge.start(0.0)
     true = arm.plant.true_state()
     np.testing.assert_allclose(fb.q, true.q, atol=1e-9)
     raw = arm.refresh_feedback()
     np.testing.assert_allclose(raw.position, rad_to_deg360(true.q), atol=1e-9)
     assert np.all((raw.position >= 0) & (raw.position < 360))
-    bridge.close()
 
 
-def test_close_during_a_shutdown_in_another_thread_waits_for_it(model):
+def test_close_during_a_shutdown_in_another_thread_waits_for_it(model, make):
     """The node's exit (close) racing its cyclic thread's shutdown: the sessions are closed
     only after every actuator is back in POSITION mode."""
     import threading
     import time
 
-    arm, bridge = make(model)
+    arm, bridge = make()
     fb = bridge.start(0.0)
     run_gravity(bridge, model, fb, 10)
     slow_set_mode = arm.set_control_mode
