@@ -6,13 +6,14 @@ wait set once per entity change, not once per spin. It relies on rclpy's non-pub
 
 from __future__ import annotations
 
-import os
 import threading
 import time
+from contextlib import ExitStack
 from importlib.metadata import version
 
 import pytest
 import rclpy
+from graph_helpers import module_domain
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -26,7 +27,7 @@ from kinova_torque_ctrl.nodes.lean_executor import (
     LeanExecutorError,
 )
 
-DOMAIN = 60 + 8 * 6 + os.getpid() % 8  # graph_helpers.module_domain(6)
+DOMAIN = module_domain(6)
 
 
 @pytest.fixture
@@ -35,6 +36,33 @@ def ctx():
     rclpy.init(context=c, domain_id=DOMAIN)
     yield c
     rclpy.try_shutdown(context=c)
+
+
+class Lean:
+    """A test's nodes and lean executors in its context: after the test, however it ends,
+    the executors are shut down, then the nodes destroyed (in reverse order of creation)."""
+
+    def __init__(self, ctx: rclpy.Context, stack: ExitStack) -> None:
+        self.ctx = ctx
+        self._stack = stack
+
+    def node(self, name: str) -> GraphNode:
+        node = GraphNode(name, context=self.ctx)
+        self._stack.callback(node.destroy_node)
+        return node
+
+    def executor(self, node: GraphNode) -> LeanExecutor:
+        """A lean executor serving `node`."""
+        ex = LeanExecutor(context=self.ctx)
+        self._stack.callback(ex.shutdown)
+        ex.add_node(node)
+        return ex
+
+
+@pytest.fixture
+def lean(ctx):
+    with ExitStack() as stack:
+        yield Lean(ctx, stack)
 
 
 def spin_until(ex, pred, timeout=10.0):
@@ -53,15 +81,14 @@ def test_pinned_rclpy_is_the_one_it_was_written_for():
         assert hasattr(_rclpy.WaitSet, name), name
 
 
-def test_subscriptions_raw_info_and_deep_queues(ctx):
-    node = GraphNode("lean_sub", context=ctx)
+def test_subscriptions_raw_info_and_deep_queues(lean):
+    node = lean.node("lean_sub")
     pub = node.create_publisher(String, "/lean/a", 100)
     got, raw, info = [], [], []
     node.create_subscription(String, "/lean/a", lambda msg: got.append(msg.data), 100)
     node.create_subscription(String, "/lean/a", lambda data: raw.append(data), 100, raw=True)
     node.create_subscription(String, "/lean/a", lambda msg, i: info.append(i), 100)
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+    ex = lean.executor(node)
     assert spin_until(ex, lambda: pub.get_subscription_count() == 3)
     for k in range(50):
         pub.publish(String(data=str(k)))
@@ -69,14 +96,11 @@ def test_subscriptions_raw_info_and_deep_queues(ctx):
     assert got == [str(k) for k in range(50)]  # in order, none lost with a deep queue
     assert all(isinstance(b, bytes) for b in raw)
     assert all("received_timestamp" in i for i in info)
-    ex.shutdown()
-    node.destroy_node()
 
 
-def test_wait_set_is_built_once_per_entity_change(ctx):
-    node = GraphNode("lean_rebuild", context=ctx)
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+def test_wait_set_is_built_once_per_entity_change(lean):
+    node = lean.node("lean_rebuild")
+    ex = lean.executor(node)
     for _ in range(20):
         ex.spin_once(timeout_sec=0.001)
     built = ex.rebuilds
@@ -92,28 +116,23 @@ def test_wait_set_is_built_once_per_entity_change(ctx):
     pub.publish(Float64(data=2.5))
     assert spin_until(ex, lambda: values == [2.5])
     assert built < ex.rebuilds <= built + 2  # at most one per created entity (its wake)
-    ex.shutdown()
-    node.destroy_node()
 
 
-def test_timer_rate_and_guard_condition_from_another_thread(ctx):
-    node = GraphNode("lean_timer", context=ctx)
+def test_timer_rate_and_guard_condition_from_another_thread(lean):
+    node = lean.node("lean_timer")
     ticks, woken = [], []
     node.create_timer(0.01, lambda: ticks.append(time.monotonic()))
     gc = node.create_guard_condition(lambda: woken.append(threading.get_ident()))
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+    ex = lean.executor(node)
     t0 = time.monotonic()
     threading.Timer(0.1, gc.trigger).start()
     spin_until(ex, lambda: time.monotonic() - t0 > 0.5)
     assert 35 <= len(ticks) <= 52, len(ticks)  # 10 ms timer over 0.5 s
     assert woken == [threading.get_ident()]  # once, on the executor's thread
-    ex.shutdown()
-    node.destroy_node()
 
 
-def test_parameter_services_work_and_a_refusal_changes_nothing(ctx):
-    node = GraphNode("lean_params", context=ctx)
+def test_parameter_services_work_and_a_refusal_changes_nothing(ctx, lean):
+    node = lean.node("lean_params")
     node.declare_parameter("gain", 1.0)
 
     def check(params):
@@ -123,8 +142,7 @@ def test_parameter_services_work_and_a_refusal_changes_nothing(ctx):
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(check)
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+    ex = lean.executor(node)
     stop = threading.Event()
     th = threading.Thread(target=lambda: [ex.spin_once(0.05) for _ in iter(stop.is_set, True)])
     th.start()
@@ -149,29 +167,22 @@ def test_parameter_services_work_and_a_refusal_changes_nothing(ctx):
         th.join(5)
         cex.shutdown()
         client_node.destroy_node()
-        ex.shutdown()
-        node.destroy_node()
 
 
-def test_nodes_with_clients_are_refused(ctx):
-    node = GraphNode("lean_client", context=ctx)
+def test_nodes_with_clients_are_refused(lean):
+    node = lean.node("lean_client")
     AsyncParameterClient(node, "other")
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+    ex = lean.executor(node)
     with pytest.raises(LeanExecutorError, match="--executor single"):
         ex.spin_once(timeout_sec=0.01)
-    ex.shutdown()
-    node.destroy_node()
 
 
-def test_shutdown_of_the_context_ends_the_spin(ctx):
-    node = GraphNode("lean_stop", context=ctx)
-    ex = LeanExecutor(context=ctx)
-    ex.add_node(node)
+def test_shutdown_of_the_context_ends_the_spin(ctx, lean):
+    node = lean.node("lean_stop")
+    ex = lean.executor(node)
     threading.Timer(0.2, lambda: rclpy.try_shutdown(context=ctx)).start()
     t0 = time.monotonic()
     with pytest.raises(rclpy.executors.ExternalShutdownException):
         while True:
             ex.spin_once(timeout_sec=5.0)  # the shutdown wakes the wait long before 5 s
     assert time.monotonic() - t0 < 2.0
-    ex.shutdown()
