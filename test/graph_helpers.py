@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +72,33 @@ def make_graph(tmp: Path, domain: int, **options) -> Graph:
     options.setdefault("log_dir", tmp / "logs")
     options.setdefault("bag_dir", tmp / "bags")
     return Graph(GraphOptions(**options), env=ros_env(domain, tmp), log=print)
+
+
+@contextmanager
+def running_nodes(tmp: Path, domain: int, *names: str, **options) -> Iterator[Graph]:
+    """A graph (make_graph) of which only the nodes `names` are started, in that order;
+    stopped on leaving the block, however it ends."""
+    graph = make_graph(tmp, domain, **options)
+    try:
+        for name in names:
+            graph.start_node(name)
+        yield graph
+    finally:
+        graph.stop()
+
+
+@contextmanager
+def ros_context(domain: int):
+    """An rclpy context of the test process's own on `domain`; shut down on leaving the
+    block, however it ends."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
 
 
 def run_graph(graph: Graph, timeout: float = 120.0) -> dict[str, int]:

@@ -3,8 +3,10 @@ one is applied (a running inner_loop node, through the standard parameter servic
 
 from __future__ import annotations
 
+from contextlib import closing
+
 import pytest
-from graph_helpers import make_graph, module_domain, read_log, wait_for
+from graph_helpers import module_domain, read_log, running_nodes, wait_for
 
 from kinova_torque_ctrl.param_client import ParamClient, ParamError
 
@@ -13,11 +15,8 @@ DOMAIN = module_domain(3)
 
 @pytest.fixture(scope="module")
 def inner_loop(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("params")
-    graph = make_graph(tmp, DOMAIN)
-    graph.start_node("inner_loop")
-    client = ParamClient(domain_id=DOMAIN)
-    try:
+    with running_nodes(tmp_path_factory.mktemp("params"), DOMAIN, "inner_loop") as graph, \
+            closing(ParamClient(domain_id=DOMAIN)) as client:
         def up():
             try:
                 return client.get("inner_loop", "compensator", timeout=1.0) == "PF"
@@ -25,9 +24,6 @@ def inner_loop(tmp_path_factory):
                 return False
         assert wait_for(up, 60), read_log(graph, "inner_loop")
         yield client
-    finally:
-        client.close()
-        graph.stop()
 
 
 @pytest.mark.parametrize("name, value, words", [

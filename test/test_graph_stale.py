@@ -7,8 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rclpy
-from graph_helpers import make_graph, module_domain, read_log, wait_for
-from rclpy.context import Context
+from graph_helpers import module_domain, read_log, ros_context, running_nodes, wait_for
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -23,34 +22,30 @@ DOMAIN = module_domain(5)
 
 @pytest.fixture(scope="module")
 def graph_io(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("stale")
-    graph = make_graph(tmp, DOMAIN)
-    graph.start_node("inner_loop")
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
-    node = rclpy.create_node("stale_test", context=ctx, start_parameter_services=False)
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    got: dict[int, np.ndarray] = {}
+    with running_nodes(tmp_path_factory.mktemp("stale"), DOMAIN, "inner_loop") as graph, \
+            ros_context(DOMAIN) as ctx:
+        node = rclpy.create_node("stale_test", context=ctx, start_parameter_services=False)
+        try:
+            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            got: dict[int, np.ndarray] = {}
 
-    def on_effort(msg: JointState) -> None:
-        got[m.time_to_ns(msg.header.stamp)] = np.asarray(msg.effort)
+            def on_effort(msg: JointState) -> None:
+                got[m.time_to_ns(msg.header.stamp)] = np.asarray(msg.effort)
 
-    node.create_subscription(JointState, m.EFFORT_COMMAND, on_effort, STREAM_QOS)
-    pubs = {
-        "clock": node.create_publisher(Clock, m.CLOCK, STREAM_QOS),
-        "state": node.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS),
-        "acc": node.create_publisher(JointTrajectory, m.COMMANDED_ACCELERATION, STREAM_QOS),
-    }
-    try:
-        assert wait_for(lambda: pubs["acc"].get_subscription_count() > 0
-                        and pubs["state"].get_subscription_count() > 0, 60), \
-            read_log(graph, "inner_loop")
-        yield graph, ex, pubs, got
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        graph.stop()
+            node.create_subscription(JointState, m.EFFORT_COMMAND, on_effort, STREAM_QOS)
+            pubs = {
+                "clock": node.create_publisher(Clock, m.CLOCK, STREAM_QOS),
+                "state": node.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS),
+                "acc": node.create_publisher(JointTrajectory, m.COMMANDED_ACCELERATION,
+                                             STREAM_QOS),
+            }
+            assert wait_for(lambda: pubs["acc"].get_subscription_count() > 0
+                            and pubs["state"].get_subscription_count() > 0, 60), \
+                read_log(graph, "inner_loop")
+            yield graph, ex, pubs, got
+        finally:
+            node.destroy_node()
 
 
 def _ask(ex, pubs, got, clock_ns: int, state_ns: int, qdd, tries: int = 20):

@@ -13,7 +13,7 @@ from importlib.metadata import version
 
 import pytest
 import rclpy
-from graph_helpers import module_domain
+from graph_helpers import module_domain, ros_context
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -32,10 +32,8 @@ DOMAIN = module_domain(6)
 
 @pytest.fixture
 def ctx():
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=DOMAIN)
-    yield c
-    rclpy.try_shutdown(context=c)
+    with ros_context(DOMAIN) as c:
+        yield c
 
 
 class Lean:
