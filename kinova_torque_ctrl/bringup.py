@@ -43,6 +43,7 @@ import yaml
 from .bag import check_bag_dir, check_bag_name
 from .config import ConfigError, deep_merge, default_config_path, load_setup
 from .dds import MAX_DOMAIN, rtps_participants
+from .errors import KtcError
 from .nodes import EXECUTORS
 from .paths import bags_dir
 from .process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
@@ -120,7 +121,7 @@ class DomainLock:
             self._fd = None
 
 
-class DomainRefusedError(Exception):
+class DomainRefusedError(KtcError):
     """bringup will not run in this domain; `code` is its exit code, str() the reason."""
 
     def __init__(self, text: str, code: int) -> None:

@@ -21,6 +21,7 @@ import sys
 import numpy as np
 
 from .config import COMPENSATORS
+from .gen3 import NV
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -74,8 +75,8 @@ def cmd_check(a: argparse.Namespace) -> int:
     rng = np.random.default_rng(0)
     worst_m = worst_b = 0.0
     for _ in range(100):
-        q = rng.uniform(-2.0, 2.0, 7)
-        qd = rng.uniform(-1, 1, 7)
+        q = rng.uniform(-2.0, 2.0, NV)
+        qd = rng.uniform(-1, 1, NV)
         plant.reset(q, qd)
         d = model.dynamics(q, qd)
         worst_m = max(worst_m, np.abs(plant.mass_matrix() - d.M).max() / np.abs(d.M).max())
@@ -83,7 +84,7 @@ def cmd_check(a: argparse.Namespace) -> int:
         worst_b = max(worst_b, np.abs(plant.bias_forces() - b).max() / np.abs(b).max())
     q = np.array(HOME_Q)
     print(f"model: {model.urdf}")
-    print(f"  total mass {model.total_mass:.4f} kg, 7 joints, tool frame at home "
+    print(f"  total mass {model.total_mass:.4f} kg, {NV} joints, tool frame at home "
           f"{np.round(model.tool_position(q), 4).tolist()} m")
     print(f"  effort limits {model.limits.effort.tolist()} N m")
     print("MuJoCo plant (every extra off) against Pinocchio, 100 random states:")

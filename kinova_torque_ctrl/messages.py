@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from .model import JOINT_NAMES
+from .gen3 import JOINT_NAMES
 
 JOINT_STATES = "/joint_states"
 COMMANDED_ACCELERATION = "/commanded_acceleration"
@@ -69,6 +69,7 @@ def time_to_ns(t: Time) -> int:
 
 
 def s_to_ns(t: float) -> int:
+    """A time (s, e.g. the plant's) as the integer ns stamp every message carries."""
     return round(t * 1e9)
 
 

@@ -18,9 +18,10 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter, parameter_value_to_python
 
 from .dds import choose_transport
+from .errors import KtcError
 
 
-class ParamError(RuntimeError):
+class ParamError(KtcError, RuntimeError):
     """The node or its parameter service did not answer, or the parameter is not set."""
 
 

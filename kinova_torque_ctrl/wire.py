@@ -31,7 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import JOINT_NAMES
+from .errors import KtcError
+from .gen3 import JOINT_NAMES
 
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian, no options
 _U32 = struct.Struct("<I")
@@ -42,7 +43,7 @@ IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])  # quaternion (x, y, z, w)
 IDENTITY.flags.writeable = False
 
 
-class WireError(ValueError):
+class WireError(KtcError, ValueError):
     """Bytes that are not a valid CDR message of the expected type."""
 
 

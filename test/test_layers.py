@@ -3,7 +3,7 @@
 - control, model, sim, hardware, bag and the base modules never import rclpy (bag may use
   `rclpy.serialization`); only the nodes and the ROS clients do;
 - a module imports only its own layer or lower ones: base (paths, params_yaml,
-  process_status) < config < model, realtime, dds < control, messages, wire < sim <
+  process_status, gen3, errors) < config < model, realtime, dds < control, messages, wire < sim <
   hardware < bag < the headless applications (experiment, study, analysis) < nodes < the
   entry points (bringup, demo, cli, ros_cli, param_client).
 """
@@ -17,7 +17,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "kinova_torque_ctrl"
 RANK = {
-    "paths": 0, "params_yaml": 0, "process_status": 0,
+    "paths": 0, "params_yaml": 0, "process_status": 0, "gen3": 0, "errors": 0,
     "config": 1,
     "model": 2, "realtime": 2, "dds": 2,
     "control": 3, "messages": 3, "wire": 3,

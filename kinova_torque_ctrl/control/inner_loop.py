@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import COMPENSATORS, ConfigError, InnerLoopConfig, check_loop_gains
+from ..gen3 import NV
 from ..model import Dynamics, RobotModel
 from .inner_loops import (
     Compensator,
@@ -27,6 +28,7 @@ from .inner_loops import (
     MomentumResidualCompensation,
     PassivityFeedback,
 )
+from .safety import hold_torque
 
 
 @dataclass
@@ -65,17 +67,17 @@ class PreparedTick:
     x: LoopInput | None
     qd: np.ndarray
     fault: str
-    u_fb: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    u_fb: np.ndarray = field(default_factory=lambda: np.zeros(NV))
     blend: float = 1.0
-    s: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    s: np.ndarray = field(default_factory=lambda: np.zeros(NV))
     V: float = 0.0
     s_K_s: float = 0.0
-    bias: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(NV))
 
 
 APPLIED_LIMIT = 3.0  # of the effort limits: a reported applied torque beyond is not believed
 RESIDUAL_LIMIT = 10.0  # of the effort limits: a residual beyond has diverged, re-seed it
-_NO_QDD = np.full(7, np.nan)  # LoopInput.qdd_c before this tick's q̈c is known: never read
+_NO_QDD = np.full(NV, np.nan)  # LoopInput.qdd_c before this tick's q̈c is known: never read
 _NO_QDD.flags.writeable = False
 
 
@@ -104,11 +106,11 @@ class InnerLoop:
         self.pf: PassivityFeedback = self.loops["PF"]  # type: ignore[assignment]
         self.active = config.compensator
         self._pending: str | None = None
-        self._fade_from = np.zeros(7)  # the feedback applied at the last switch, N m
+        self._fade_from = np.zeros(NV)  # the feedback applied at the last switch, N m
         self._blend_left = 0.0
         self._restart_pf = False  # K changed: restart PF's q̇c at the next tick
-        self.u_fb = np.zeros(7)  # the feedback applied on the last tick, N m
-        self.tau = np.zeros(7)  # the last command, N m
+        self.u_fb = np.zeros(NV)  # the feedback applied on the last tick, N m
+        self.tau = np.zeros(NV)  # the last command, N m
         self.ticks = 0
         self.recoveries = 0  # the loop's own state restarted because it was not sane
         self.last_recovery = ""
@@ -147,8 +149,8 @@ class InnerLoop:
         compensator and a switch asked for stay."""
         self.residual.reset()
         self.pf.qd_c = None
-        self.u_fb = np.zeros(7)
-        self.tau = np.zeros(7)
+        self.u_fb = np.zeros(NV)
+        self.tau = np.zeros(NV)
         self._blend_left = 0.0
 
     # -- the tick ------------------------------------------------------------------------------
@@ -177,7 +179,7 @@ class InnerLoop:
             dyn = self.model.dynamics(q, qd)
         x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
-        if tau_prev.shape != (7,) or not _finite(tau_prev) \
+        if tau_prev.shape != (NV,) or not _finite(tau_prev) \
                 or np.any(np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max):
             # No (believable) report of the applied torque (a state without `effort`, or one
             # no drive can apply): the residual takes our own last command rather than zero,
@@ -240,7 +242,7 @@ class InnerLoop:
         x = p.x
         if x is None:
             return self._safe(None, p.qd, p.fault)
-        if qdd_c.shape != (7,) or not _finite(qdd_c):
+        if qdd_c.shape != (NV,) or not _finite(qdd_c):
             return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
                               x.M)
         if not qdd_c_age <= self.config.max_acceleration_age:  # NaN too
@@ -267,11 +269,12 @@ class InnerLoop:
 
     def _safe(self, g: np.ndarray | None, qd: np.ndarray, reason: str,
               M: np.ndarray | None = None) -> InnerLoopOutput:
-        """Gravity compensation with damping, g − D q̇; zero torque if even that is unknown."""
-        z = np.zeros(7)
+        """The safe hold (`safety.hold_torque`: g − D q̇ within the effort limits); zero
+        torque if even that is unknown."""
+        z = np.zeros(NV)
         tau = z.copy()
         if g is not None and _finite(g, qd):
-            tau = np.clip(g - self.config.fallback_damping * qd, -self.tau_max, self.tau_max)
+            tau = hold_torque(g, qd, self.config.fallback_damping, self.tau_max)
         # Restart PF's integral afterwards: s accumulated through a fault means nothing.
         self.pf.qd_c = None
         self.u_fb = z.copy()

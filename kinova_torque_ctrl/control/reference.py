@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import ConfigError, ReferenceConfig
+from ..gen3 import NV
 
 PHASES = ("settle", "approach", "ramp", "track", "done")
 
@@ -124,7 +125,7 @@ def check_reachable(config: ReferenceConfig, model, q_start: np.ndarray,
             err = float(np.linalg.norm(e))
             if err < tol / 10:
                 break
-            J = model.dynamics(q, np.zeros(7)).J[:3]
+            J = model.dynamics(q, np.zeros(NV)).J[:3]
             step = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e)
             q = np.clip(q + np.clip(step, -0.2, 0.2), lo + 1e-3, hi - 1e-3)
         if err > tol:

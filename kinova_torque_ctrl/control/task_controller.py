@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import ReferenceConfig, TaskConfig
+from ..gen3 import NV
 from ..model import Dynamics, RobotModel
 from .reference import CircleReference, ReferenceSample, check_reachable
 from .task_qp import QPResult, TaskQP
@@ -63,5 +64,5 @@ class TaskController:
         qdd = res.qdd
         if not res.ok:
             self.failures += 1
-            qdd = np.full(7, np.nan)
+            qdd = np.full(NV, np.nan)
         return TaskOutput(qdd_c=qdd, reference=ref, position=dyn.position, qp=res, dyn=dyn)

@@ -18,12 +18,11 @@ import osqp
 import scipy.sparse as sp
 
 from ..config import TaskConfig
+from ..gen3 import NV
 from ..model import Dynamics, JointLimits
 from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
 from .qp_types import Limit, QPContext, Task
 from .tasks import OrientationTask, PositionTask, PostureTask
-
-NV = 7
 
 
 @dataclass

@@ -68,8 +68,9 @@ from typing import Any
 import numpy as np
 
 from ..config import ModelConfig, RealtimeConfig
+from ..gen3 import NV
 from ..process_status import describe_exit
-from .kortex_client import NV, ConnectionConfig, KortexError
+from .kortex_client import ConnectionConfig, KortexError
 
 # -- the records ------------------------------------------------------------------------------
 CMD_TORQUE = 1

@@ -30,12 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..gen3 import NV
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
 from .kortex_client import (
     DEVICE_IDS,
     FRAME_ID_MODULO,
-    NV,
     SERVO_ENABLE,
     ControlMode,
     CyclicCommand,
@@ -147,7 +147,7 @@ class EmulatedKortexArm:
     @staticmethod
     def _check_id(actuator: int) -> None:
         if actuator not in DEVICE_IDS:
-            raise KortexCommandError(f"actuator device id must be in 1..7, got {actuator}")
+            raise KortexCommandError(f"actuator device id must be in 1..{NV}, got {actuator}")
 
     def _check_open(self) -> None:
         if self.closed:

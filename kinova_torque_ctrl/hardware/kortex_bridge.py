@@ -39,11 +39,11 @@ import numpy as np
 from ..config import Fields
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog
-from ..model.robot_model import JOINT_NAMES
+from ..gen3 import JOINT_NAMES, NV
+from ..model import urdf_limits
 from .kortex_client import (
     DEVICE_IDS,
     FRAME_ID_MODULO,
-    NV,
     SERVO_ENABLE,
     ControlMode,
     CyclicCommand,
@@ -59,8 +59,9 @@ from .kortex_units import CONTINUOUS, JointUnwrapper, command_position_deg, degp
 LogFn = Callable[[str, str], None]
 
 _logger = logging.getLogger(__name__)
-GEN3_EFFORT = (39.0,) * 4 + (9.0,) * 3  # N m, peak effort (reference/README.md)
-GEN3_VELOCITY = (1.3963,) * 4 + (1.2218,) * 3  # rad/s (reference/README.md)
+_URDF_LIMITS = urdf_limits()  # the model layer's, from urdf/gen3.urdf (Pinocchio)
+GEN3_EFFORT: tuple[float, ...] = tuple(_URDF_LIMITS.effort.tolist())  # N m, peak effort
+GEN3_VELOCITY: tuple[float, ...] = tuple(_URDF_LIMITS.velocity.tolist())  # rad/s
 
 
 def _default_log(level: str, msg: str) -> None:

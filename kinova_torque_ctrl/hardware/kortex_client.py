@@ -20,7 +20,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-NV = 7
+from ..errors import KtcError
+from ..gen3 import NV
+
 SERVO_ENABLE = 1  # ActuatorCommand.flags bit: the actuator follows this command
 DEVICE_IDS: tuple[int, ...] = tuple(range(1, NV + 1))  # actuator device ids start at 1
 FRAME_ID_MODULO = 65536  # frame_id is 16 bits
@@ -58,7 +60,7 @@ class ControlMode(enum.IntEnum):
 
 
 # -- errors ---------------------------------------------------------------------------------
-class KortexError(RuntimeError):
+class KortexError(KtcError, RuntimeError):
     """Anything the arm or its link refused."""
 
 
@@ -297,7 +299,7 @@ class KortexApiArm:
 
     def set_control_mode(self, actuator: int, mode: ControlMode) -> None:
         if actuator not in DEVICE_IDS:
-            raise ValueError(f"actuator device id must be in 1..7, got {actuator}")
+            raise ValueError(f"actuator device id must be in 1..{NV}, got {actuator}")
         info = self._k["ActuatorConfig_pb2"].ControlModeInformation()
         info.control_mode = int(mode)
         self._call(f"SetControlMode({actuator}, {mode.name})",

@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 
-NV = 7
 DEG = math.pi / 180.0  # rad per degree
 TWO_PI = 2.0 * math.pi
 #: Which Gen3 joints are continuous (joint_1, joint_3, joint_5, joint_7).

@@ -1,5 +1,15 @@
 """The robot model: URDF -> Pinocchio dynamics (M, C, g, J, J̇q̇, tool pose)."""
 
-from .robot_model import JOINT_NAMES, NV, TOOL_FRAME, Dynamics, JointLimits, ModelError, RobotModel
+from .robot_model import (
+    JOINT_NAMES,
+    NV,
+    TOOL_FRAME,
+    Dynamics,
+    JointLimits,
+    ModelError,
+    RobotModel,
+    urdf_limits,
+)
 
-__all__ = ["JOINT_NAMES", "NV", "TOOL_FRAME", "Dynamics", "JointLimits", "ModelError", "RobotModel"]
+__all__ = ["JOINT_NAMES", "NV", "TOOL_FRAME", "Dynamics", "JointLimits", "ModelError", "RobotModel",
+           "urdf_limits"]

@@ -7,6 +7,7 @@ conversion happens here and nowhere else.
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,14 +15,17 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from ..errors import KtcError
+from ..gen3 import JOINT_NAMES, NV
 from ..paths import default_urdf
 
-JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 8))
+__all__ = ["JOINT_NAMES", "NV", "TOOL_FRAME", "Dynamics", "JointLimits", "ModelError",
+           "RobotModel", "check_urdf", "urdf_limits"]
+
 TOOL_FRAME = "tool_frame"
-NV = 7
 
 
-class ModelError(ValueError):
+class ModelError(KtcError, ValueError):
     """The URDF cannot serve as the Gen3 model (the message names the file and the field)."""
 
 
@@ -78,6 +82,52 @@ def check_urdf(path: Path) -> ET.Element:
     return root
 
 
+def _joint_limits(model: pin.Model) -> JointLimits:
+    """The limits Pinocchio read from the URDF, in joint coordinates (continuous: ±inf)."""
+    lower = np.full(NV, -np.inf)
+    upper = np.full(NV, np.inf)
+    for k in range(NV):
+        joint = model.joints[k + 1]
+        if joint.nq != 2:  # not continuous (those are (cos, sin) in Pinocchio)
+            lower[k] = model.lowerPositionLimit[joint.idx_q]
+            upper[k] = model.upperPositionLimit[joint.idx_q]
+    return JointLimits(
+        lower=lower,
+        upper=upper,
+        velocity=model.velocityLimit.copy(),
+        effort=model.effortLimit.copy(),
+    )
+
+
+def urdf_limits(urdf: Path | str | None = None) -> JointLimits:
+    """The joint limits of a URDF (default: the package's Gen3), read as `RobotModel` reads
+    them (Pinocchio): the one source of the effort and velocity limits for every layer.
+
+    ModelError (naming the file and the field) if the URDF is not the Gen3's or a joint's
+    effort limit is missing or not > 0.
+    """
+    path = Path(urdf) if urdf is not None else default_urdf()
+    root = check_urdf(path)
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    for name in JOINT_NAMES:
+        lim = joints[name].find("limit")
+        try:
+            effort = float(lim.get("effort"))  # type: ignore[union-attr, arg-type]
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise ModelError(
+                f"{path}: field <joint name={name}> <limit effort>: missing or not a number"
+            ) from exc
+        if not (effort > 0 and math.isfinite(effort)):
+            raise ModelError(
+                f"{path}: field <joint name={name}> <limit effort>: must be > 0, got {effort}"
+            )
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except ValueError as exc:  # Pinocchio's "does not contain a valid URDF model"
+        raise ModelError(f"{path}: Pinocchio cannot load the URDF: {exc}") from exc
+    return _joint_limits(model)
+
+
 class RobotModel:
     """Pinocchio model of the arm, with optional reflected rotor inertia (armature)."""
 
@@ -107,18 +157,7 @@ class RobotModel:
         self._cos_at, self._sin_at = idx[self._cont], idx[self._cont] + 1
         self._rev_at = idx[self._rev]
         self._lower = np.tril_indices(NV, -1)
-        lower = np.full(NV, -np.inf)
-        upper = np.full(NV, np.inf)
-        for k in range(NV):
-            if not self._continuous[k]:
-                lower[k] = self.model.lowerPositionLimit[self._idx_q[k]]
-                upper[k] = self.model.upperPositionLimit[self._idx_q[k]]
-        self.limits = JointLimits(
-            lower=lower,
-            upper=upper,
-            velocity=self.model.velocityLimit.copy(),
-            effort=self.model.effortLimit.copy(),
-        )
+        self.limits = _joint_limits(self.model)
 
     # -- configuration ---------------------------------------------------------------------
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:

@@ -21,7 +21,6 @@ Messages are taken and published as CDR bytes (`wire`): no Python message object
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
@@ -32,43 +31,43 @@ from trajectory_msgs.msg import JointTrajectory
 
 from .. import messages as m
 from .. import wire
-from ..config import STEPPINGS, ConfigError, Fields, InnerLoopConfig, ModelConfig
+from ..config import ConfigError, GraphConfig, InnerLoopConfig, ModelConfig, flatten, unflatten
 from ..control import InnerLoop
 from ..control.inner_loop import PreparedTick
+from ..gen3 import NV
 from ..model import RobotModel
 from .common import (
     STREAM_QOS,
     GraphNode,
     Throttled,
     declare_params,
-    inner_loop_defaults,
+    inner_loop_specs,
+    python_value,
     quiet_logger,
     spin,
 )
 from .graph_guard import GraphGuard
 
 SOURCE = "inner_loop parameters"
-_NO_ACC = np.full(7, np.nan)  # no q̈c yet: the loop gives the safe command
-GAINS = {"pf.k_mass": "k_mass", "pf.k_identity": "k_identity", "et.lambda": "et_lambda"}
-AGES = ("max_state_age", "max_acceleration_age")
-FIXED = ("rate_hz", "switch_blend_time", "fallback_damping", "publish_float64_array",
-         "model.rotor_inertia", "model.armature", "stepping")
+_NO_ACC = np.full(NV, np.nan)  # no q̈c yet: the loop gives the safe command
 
 
 class InnerLoopNode(GraphNode):
     def __init__(self, **node_options: Any) -> None:
         """`node_options` go to rclpy's Node (e.g. `context=`)."""
         super().__init__("inner_loop", **node_options)
-        p = declare_params(self, inner_loop_defaults())
+        p = declare_params(self, inner_loop_specs())
+        self.params = flatten(p)  # what a run-time set is checked against
         # The only torque loop of the domain, fed by one bridge and one QP (else: exit 4).
         self.guard = GraphGuard(self, publishes=(m.EFFORT_COMMAND, m.EFFORT_CONTROLLER_COMMANDS,
                                                  m.EXTERNAL_TORQUES, m.DIAGNOSTICS),
                                 takes=(m.JOINT_STATES, m.COMMANDED_ACCELERATION))
         self.guard.require()
-        self.dt = 1.0 / Fields(p, SOURCE).number("rate_hz", 1000.0, lo=100.0, hi=10000.0)
+        graph = GraphConfig.from_dict(p, SOURCE)
+        self.dt = 1.0 / graph.rate_hz
         config = InnerLoopConfig.from_dict(p, SOURCE, dt=self.dt)
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
-        self.realtime = Fields(p, SOURCE).choice("stepping", "lockstep", STEPPINGS) == "realtime"
+        self.realtime = graph.stepping == "realtime"
         self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt)
         self.max_age_ns = round(config.max_state_age * 1e9)
         self.state: wire.JointStateData | None = None
@@ -97,7 +96,7 @@ class InnerLoopNode(GraphNode):
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
         self.array_pub = (self.create_publisher(Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
                                                 STREAM_QOS)
-                          if p["publish_float64_array"] else None)
+                          if config.publish_float64_array else None)
         self.ext_pub = self.create_publisher(JointState, m.EXTERNAL_TORQUES, STREAM_QOS)
         self.diag_pub = self.create_publisher(Float64MultiArray, m.DIAGNOSTICS, STREAM_QOS)
         self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
@@ -111,38 +110,25 @@ class InnerLoopNode(GraphNode):
 
     # -- parameters ----------------------------------------------------------------------------
     def on_set_parameters(self, params) -> SetParametersResult:
-        """Check every value first; apply only if all are fine (nothing changes otherwise)."""
-        values = {p.name: p.value for p in params}
+        """A run-time set: the node's parameters with the new values are checked as the params
+        file is (`InnerLoopConfig.from_dict`, the gains at this loop's rate); all apply, or
+        nothing changes and the reason goes back. Parameters that may not change while
+        running are read-only (rclpy refuses them before this)."""
+        values = {p.name: python_value(p.value) for p in params}
         try:
-            for name in FIXED:
-                if name in values:
-                    raise ConfigError(f"{name}: cannot be changed while running")
-            comp = (InnerLoop.check_compensator(values["compensator"])
-                    if "compensator" in values else None)
-            ages = {k: values[k] for k in AGES if k in values}
-            for k, v in ages.items():
-                if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 1.0:
-                    raise ConfigError(f"{k}: must be a number of seconds in (0, 1], got {v!r}")
-            gains: dict[str, Any] = {}
-            for name, key in GAINS.items():
-                if name in values:
-                    v = values[name]
-                    gains[key] = list(v) if not isinstance(v, int | float | str | bool) else v
-            if gains:
-                self.loop.set_gains(**gains)  # checks all, changes all or nothing
+            config = InnerLoopConfig.from_dict(unflatten({**self.params, **values}), SOURCE,
+                                               dt=self.dt)
         except (ConfigError, ValueError, TypeError) as exc:
             self.get_logger().warning(f"parameter refused: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
-        if comp is not None and comp != self.loop.active:
-            self.loop.switch(comp)
+        before = self.loop.active
+        switched = self.loop.reconfigure(config)
+        self.params.update(values)
+        self.max_age_ns = round(config.max_state_age * 1e9)
+        if switched is not None:
             t = self.state.stamp_ns * 1e-9 if self.state is not None else 0.0
-            self.get_logger().info(f"switching {self.loop.active} -> {comp} at the next tick "
+            self.get_logger().info(f"switching {before} -> {switched} at the next tick "
                                    f"(t = {t:.3f} s)")
-        if "max_state_age" in ages:
-            self.max_age_ns = round(float(ages["max_state_age"]) * 1e9)
-        if "max_acceleration_age" in ages:
-            self.loop.config = dataclasses.replace(
-                self.loop.config, max_acceleration_age=float(ages["max_acceleration_age"]))
         return SetParametersResult(successful=True)
 
     # -- the tick ------------------------------------------------------------------------------
@@ -227,11 +213,11 @@ class InnerLoopNode(GraphNode):
                           f"({self.too_old} so far){hint}")
             return None
         q, qd, tau_prev = st.arrays()
-        if q.shape != (7,) or qd.shape != (7,):
+        if q.shape != (NV,) or qd.shape != (NV,):
             self.answered_ns = t_ns
-            self.warn_shape("joint state without 7 positions and velocities: ignored")
+            self.warn_shape(f"joint state without {NV} positions and velocities: ignored")
             return None
-        if tau_prev.shape != (7,):
+        if tau_prev.shape != (NV,):
             self.warn_effort("joint state without the applied torque (effort): the residual "
                              "uses our last command")
         return self.loop.prepare(q, qd, tau_prev, self.tick_dt(t_ns))
@@ -239,7 +225,7 @@ class InnerLoopNode(GraphNode):
     def finish(self, t_ns: int, prepared: PreparedTick) -> None:
         self.answered_ns = t_ns
         acc = self.acc
-        if acc is None or acc.shape != (7,):
+        if acc is None or acc.shape != (NV,):
             acc, acc_age = _NO_ACC, 0.0  # -> safe command
         else:
             acc_age = max(t_ns - self.acc_ns, 0) * 1e-9

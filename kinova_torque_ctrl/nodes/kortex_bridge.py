@@ -60,6 +60,7 @@ from sensor_msgs.msg import JointState
 from .. import messages as m
 from .. import wire
 from ..config import Fields, InnerLoopConfig
+from ..gen3 import NV
 from ..hardware.cyclic_process import (
     EXIT_OK,
     CyclicConfig,
@@ -68,7 +69,7 @@ from ..hardware.cyclic_process import (
     summary_text,
 )
 from ..hardware.kortex_bridge import BridgeConfig
-from ..hardware.kortex_client import NV, ConnectionConfig, KortexError
+from ..hardware.kortex_client import ConnectionConfig, KortexError
 from ..process_status import describe_exit
 from ..sim.plant_config import PlantConfig
 from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin

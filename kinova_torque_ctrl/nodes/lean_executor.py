@@ -43,10 +43,12 @@ from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_default_context, timeout_sec_to_nsec
 
+from ..errors import KtcError
+
 RCLPY_VERSION = "7.1.6"  # the rclpy whose low-level API this is written and tested against
 
 
-class LeanExecutorError(RuntimeError):
+class LeanExecutorError(KtcError, RuntimeError):
     """A node has an entity the lean executor does not serve."""
 
 

@@ -20,6 +20,7 @@ from .. import messages as m
 from .. import wire
 from ..config import ModelConfig, ReferenceConfig, TaskConfig
 from ..control import TaskController
+from ..gen3 import NV
 from ..model import RobotModel
 from .common import (
     LATCHED_QOS,
@@ -28,7 +29,7 @@ from .common import (
     Throttled,
     declare_params,
     spin,
-    task_qp_defaults,
+    task_qp_specs,
 )
 from .graph_guard import GraphGuard
 
@@ -38,7 +39,7 @@ SOURCE = "task_qp parameters"
 class TaskQP(GraphNode):
     def __init__(self) -> None:
         super().__init__("task_qp")
-        p = declare_params(self, task_qp_defaults())
+        p = declare_params(self, task_qp_specs())
         # The only QP of the domain, fed by one bridge (else: one line and exit 4).
         self.guard = GraphGuard(self, publishes=(m.COMMANDED_ACCELERATION, m.TASK_REFERENCE,
                                                  m.TASK_STATE, m.TASK_PHASE),
@@ -88,7 +89,7 @@ class TaskQP(GraphNode):
                 self.acc_pub.publish(self.last_msg)
             return
         q, qd, _ = msg.arrays()
-        if q.shape != (7,) or qd.shape != (7,):
+        if q.shape != (NV,) or qd.shape != (NV,):
             self.warn_shape(f"joint state with {q.shape} positions and {qd.shape} velocities: "
                             "ignored")
             return

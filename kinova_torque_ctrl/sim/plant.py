@@ -22,7 +22,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ..model.robot_model import JOINT_NAMES, NV, TOOL_FRAME, ModelError, check_urdf
+from ..errors import KtcError
+from ..gen3 import JOINT_NAMES, NV
+from ..model.robot_model import TOOL_FRAME, ModelError, check_urdf, urdf_limits
 from ..paths import default_urdf
 from .plant_config import PlantConfig
 
@@ -46,7 +48,7 @@ _INTEGRATORS = {
 }
 
 
-class PlantDivergedError(RuntimeError):
+class PlantDivergedError(KtcError, RuntimeError):
     """MuJoCo reported a non-finite or huge state; the plant must be `reset()`."""
 
 
@@ -97,25 +99,14 @@ def _origin(joint: ET.Element) -> tuple[np.ndarray, np.ndarray]:
 
 
 def read_urdf_facts(path: Path, root: ET.Element) -> UrdfFacts:
-    """Effort limits and the tool frame's pose in the last moving link, from the URDF.
+    """Effort limits (the model's: `urdf_limits`) and the tool frame's pose in the last
+    moving link, from the URDF.
 
     MuJoCo fuses the fixed links (end_effector_link, tool_frame) into bracelet_link when it
     compiles, so the tool frame must be re-created as a site from the fixed joints' origins.
     """
     joints = {j.get("name"): j for j in root.iter("joint")}
-    effort = np.empty(NV)
-    for k, name in enumerate(JOINT_NAMES):
-        lim = joints[name].find("limit")
-        try:
-            effort[k] = float(lim.get("effort"))  # type: ignore[union-attr, arg-type]
-        except (AttributeError, TypeError, ValueError) as exc:
-            raise ModelError(
-                f"{path}: field <joint name={name}> <limit effort>: missing or not a number"
-            ) from exc
-        if not (effort[k] > 0 and math.isfinite(effort[k])):
-            raise ModelError(
-                f"{path}: field <joint name={name}> <limit effort>: must be > 0, got {effort[k]}"
-            )
+    effort = urdf_limits(path).effort  # the model layer's limits (ModelError if unusable)
     last_link = joints[JOINT_NAMES[-1]].find("child").get("link")  # type: ignore[union-attr]
     by_child = {j.find("child").get("link"): j for j in root.iter("joint")}  # type: ignore
     # Walk up from the tool frame to the last moving link, through fixed joints only.
@@ -243,7 +234,7 @@ class MujocoPlant:
         m, d = self.model, self.data
         if m.nq != NV or m.nv != NV or m.nu != NV:
             raise ModelError(
-                f"{self.urdf}: expected 7 hinge joints, MuJoCo built nq={m.nq}, nv={m.nv}"
+                f"{self.urdf}: expected {NV} hinge joints, MuJoCo built nq={m.nq}, nv={m.nv}"
             )
         self.effort_limit = facts.effort.copy()  # (7,) N m
         self._lo = -self.effort_limit
@@ -303,7 +294,7 @@ class MujocoPlant:
         qd = np.zeros(NV) if qd is None else np.asarray(qd, dtype=float)
         for name, x in (("q", q), ("qd", qd)):
             if x.shape != (NV,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"reset: {name} must be 7 finite values, got {x}")
+                raise ValueError(f"reset: {name} must be {NV} finite values, got {x}")
         mujoco.mj_resetData(m, d)
         self._qpos[:] = q
         mujoco.mj_forward(m, d)  # at rest: qfrc_bias is the gravity torque at q

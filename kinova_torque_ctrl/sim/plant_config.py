@@ -28,8 +28,7 @@ from ..config import (  # one figure each for plant and controller
     ConfigError,
     Fields,
 )
-
-NV = 7
+from ..gen3 import NV
 
 #: Kinova's (and MuJoCo Menagerie's) "home" pose, rad.
 DEFAULT_COULOMB: tuple[float, ...] = (3.0,) * 4 + (1.25,) * 3  # N m

@@ -31,12 +31,9 @@ import numpy as np
 from ..config import STEPPINGS, BridgeParams
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog, WatchdogEvent
+from ..gen3 import NV
+from ..messages import s_to_ns
 from .plant import MujocoPlant, PlantState
-
-
-def stamp_ns(t: float) -> int:
-    """A plant time (s) as the integer ns stamp every message carries."""
-    return round(t * 1e9)
 
 
 @dataclass
@@ -98,7 +95,7 @@ class Stepper:
         self.duration = duration
         self.stats = StepperStats()
         self.state: PlantState = plant.state()
-        self.stamp = stamp_ns(self.state.t)
+        self.stamp = s_to_ns(self.state.t)
         self.sent_at: float | None = None  # wall time the current state was last published
         self._first_sent_at = 0.0  # ... first published (re-sends do not count)
         self._sent_stamp = -1
@@ -106,7 +103,7 @@ class Stepper:
         self._resend_at = self.RESEND_AFTER  # s after the first send: the next re-send
         self._dead = False  # lockstep: the graph has not answered for dead_graph_timeout
         self._last_poll: float | None = None
-        self._tau = np.zeros(7)  # the latest valid command
+        self._tau = np.zeros(NV)  # the latest valid command
         self._next: float | None = None  # real time: when the next tick is due
         self._sent: dict[int, float] = {}  # real time: stamp -> wall time published
 
@@ -135,7 +132,7 @@ class Stepper:
         if self.done:
             return False  # the run is over: a late answer must not step past its duration
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != (7,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (NV,) or not np.all(np.isfinite(tau)):
             self.stats.invalid_commands += 1
             return False
         if self.mode == "realtime":
@@ -248,7 +245,7 @@ class Stepper:
         self.stats.sim_time += self.dt
         self.stats.wall_end = now
         self.state = self.plant.state()
-        self.stamp = stamp_ns(self.state.t)
+        self.stamp = s_to_ns(self.state.t)
         self.stats.ticks += 1
         self._resend_at = self.RESEND_AFTER
         if held:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from .base import LoopInput
 
 
@@ -16,7 +17,7 @@ class InverseDynamics:
     name = "ID"
 
     def feedback(self, x: LoopInput) -> np.ndarray:
-        return np.zeros(7)
+        return np.zeros(NV)
 
     def advance(self, x: LoopInput) -> None:
         pass

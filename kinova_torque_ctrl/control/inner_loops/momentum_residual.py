@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from .base import LoopInput
 
 
@@ -19,14 +20,14 @@ class MomentumResidual:
 
     def __init__(self, gain: np.ndarray | float) -> None:
         g = np.asarray(gain, dtype=float)
-        self.Lambda = np.diag(np.broadcast_to(g, (7,))) if g.ndim < 2 else g.copy()
+        self.Lambda = np.diag(np.broadcast_to(g, (NV,))) if g.ndim < 2 else g.copy()
         self.reset()
 
     def reset(self) -> None:
         self.p0: np.ndarray | None = None
-        self.p = np.zeros(7)  # the last momentum M q̇, N m s
-        self.integral = np.zeros(7)
-        self.u_r = np.zeros(7)  # N m
+        self.p = np.zeros(NV)  # the last momentum M q̇, N m s
+        self.integral = np.zeros(NV)
+        self.u_r = np.zeros(NV)  # N m
 
     def set_gain(self, gain: np.ndarray) -> None:
         """A new Λ (7, 7) while running, without a jump: the integral is re-seeded so that

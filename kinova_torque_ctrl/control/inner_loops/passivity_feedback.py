@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from .base import LoopInput
 
 
@@ -18,9 +19,9 @@ class PassivityFeedback:
         self.k_mass = k_mass  # a, 1/s
         self.k_identity = k_identity  # b, N m s/rad
         self.qd_c: np.ndarray | None = None  # q̇c (7,) rad/s
-        self.s = np.zeros(7)  # last s (7,) rad/s
-        self._eye = np.eye(7)
-        self.K = np.zeros((7, 7))  # the last K used
+        self.s = np.zeros(NV)  # last s (7,) rad/s
+        self._eye = np.eye(NV)
+        self.K = np.zeros((NV, NV))  # the last K used
 
     def gain(self, M: np.ndarray) -> np.ndarray:
         """K (7, 7) = a M + b I."""

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from ..qp_types import Constraint, QPContext
 
 
 class AccelerationLimit:
-    rows = 7
+    rows = NV
 
     def __init__(self, a_max: np.ndarray) -> None:
         self.a_max = np.asarray(a_max, dtype=float)
-        self._c = Constraint(G=np.eye(7), lower=-self.a_max, upper=self.a_max)
+        self._c = Constraint(G=np.eye(NV), lower=-self.a_max, upper=self.a_max)
 
     def constraint(self, ctx: QPContext) -> Constraint:
         return self._c

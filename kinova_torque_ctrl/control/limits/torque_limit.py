@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from ..qp_types import Constraint, QPContext
 
 
 class TorqueLimit:
-    rows = 7
+    rows = NV
 
     def __init__(self, tau_max: np.ndarray) -> None:
         self.tau_max = np.asarray(tau_max, dtype=float)

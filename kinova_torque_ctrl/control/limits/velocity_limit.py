@@ -8,17 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from ..qp_types import Constraint, QPContext
 
 
 class VelocityLimit:
-    rows = 7
+    rows = NV
 
     def __init__(self, v_max: np.ndarray, horizon: float, a_max: np.ndarray) -> None:
         self.v_max = np.asarray(v_max, dtype=float)
         self.h = horizon
         self.a_max = np.asarray(a_max, dtype=float)
-        self._G = np.eye(7)
+        self._G = np.eye(NV)
 
     def constraint(self, ctx: QPContext) -> Constraint:
         lo = np.clip((-self.v_max - ctx.qd) / self.h, -self.a_max, self.a_max)

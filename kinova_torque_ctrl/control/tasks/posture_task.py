@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...gen3 import NV
 from ..qp_types import Objective, QPContext
 
 
@@ -20,7 +21,7 @@ class PostureTask:
         self.kp = kp
         self.kd = kd
         self.weight = weight
-        self._H = 2 * weight * np.eye(7)
+        self._H = 2 * weight * np.eye(NV)
 
     def desired_acceleration(self, ctx: QPContext) -> np.ndarray:
         return self.kp * wrap_angle(self.home_q - ctx.q) - self.kd * ctx.qd
