@@ -27,8 +27,9 @@ from kinova_torque_ctrl.bag import (
     bag_info,
     read_messages,
 )
+from kinova_torque_ctrl.model import JOINT_NAMES
 
-JOINTS = [f"joint_{i}" for i in range(1, 8)]
+JOINTS = list(JOINT_NAMES)
 T0 = 1_700_000_000_000_000_000  # ns
 TICKS = 300
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import load_setup
+from kinova_torque_ctrl.config import DEFAULT_RATE_HZ, load_setup
 from kinova_torque_ctrl.control import InnerLoop, TaskController
 from kinova_torque_ctrl.control.inner_loops import (
     LoopInput,
@@ -21,7 +21,7 @@ from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
-DT = 1e-3
+DT = 1.0 / DEFAULT_RATE_HZ  # the control and plant step
 U_D = np.array([0.0, 2.0, 0.5, -1.5, 0.3, 0.4, 0.2])  # N m, constant joint disturbance
 
 
