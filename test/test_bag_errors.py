@@ -129,3 +129,39 @@ def test_undecodable_cdr_in_truncated_file(tmp_path):
 def test_directory_is_not_a_bag(tmp_path):
     with pytest.raises(BagError, match="not a regular file"):
         bag_info(tmp_path)
+
+
+def test_a_read_error_after_opening_is_a_bag_error_for_both(tmp_path, monkeypatch):
+    """Both entry points open and check a bag the same way (reader._open_bag): an I/O
+    error while its header is read is one BagError for each, not an OSError for one."""
+    import errno
+
+    from kinova_torque_ctrl.bag import reader
+
+    path = tmp_path / "eio.mcap"
+    BagWriter(path).close()
+
+    def fail(*args, **kwargs):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(reader, "_header", fail)
+    for msg in _both(path):
+        assert str(path) in msg and "cannot read: Input/output error" in msg
+
+
+def test_both_entry_points_find_the_same_damage(tmp_path):
+    from kinova_torque_ctrl.bag import ReadReport
+
+    good = tmp_path / "good.mcap"
+    with BagWriter(good, chunk_size=256) as w:
+        w.add_topic("/x", "std_msgs/msg/Header")
+        for i in range(50):
+            w.write_serialized("/x", b"\x00\x01\x00\x00" + bytes(8), log_time_ns=i)
+    data = good.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    report = ReadReport()
+    n = sum(1 for _ in read_messages(cut, decode=False, report=report))
+    info = bag_info(cut)
+    assert not info.complete and info.message_count == n > 0
+    assert list(info.problems) == report.problems != []

@@ -23,6 +23,7 @@ import os
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -288,24 +289,6 @@ def _deserialize(path: Path, topic: str, type_name: str, data: bytes, log_time: 
 # -- validation ------------------------------------------------------------------------------
 def _os_reason(exc: OSError) -> str:
     return exc.strerror or str(exc)
-
-
-def _open_checked(path: str | os.PathLike[str]) -> Path:
-    p = Path(path)
-    try:
-        if not p.exists():
-            raise BagError(f"{p}: no such file")
-        if not p.is_file():
-            raise BagError(f"{p}: not a regular file")
-        with p.open("rb") as f:
-            magic = f.read(len(MAGIC))
-    except OSError as exc:
-        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
-    if len(magic) == 0:
-        raise BagError(f"{p}: empty file, not an MCAP file")
-    if magic != MAGIC:
-        raise BagError(f"{p}: not an MCAP file (bad magic {magic!r})")
-    return p
 
 
 def _check_header(path: Path, header: Header | None) -> None:
@@ -582,6 +565,54 @@ def _chunk_at(f: IO[bytes], ci: ChunkIndex, size: int) -> list[Any]:
 
 
 @dataclass
+class _Bag:
+    """An open bag whose framing was checked: what reading its messages and its summary
+    both start from."""
+
+    path: Path
+    file: IO[bytes]
+    size: int
+    header: Header
+    data_start: int  # where the record after the header starts
+    summary: _Summary | None  # None when the file has none that checks out
+
+
+@contextmanager
+def _open_bag(path: str | os.PathLike[str], report: ReadReport) -> Iterator[_Bag]:
+    """Open a bag and check it (a regular file, the magic, a ``ros2`` header) and read its
+    summary if it checks out; the one way in for :func:`read_messages` and :func:`bag_info`.
+
+    Raises:
+        BagError: missing or unreadable file, not an MCAP file, a damaged or non-``ros2``
+            header.
+    """
+    p = Path(path)
+    report.path = p
+    try:
+        if not p.exists():
+            raise BagError(f"{p}: no such file")
+        if not p.is_file():
+            raise BagError(f"{p}: not a regular file")
+        f = p.open("rb")
+    except OSError as exc:
+        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
+    with f:
+        try:
+            magic = f.read(len(MAGIC))
+            if len(magic) == 0:
+                raise BagError(f"{p}: empty file, not an MCAP file")
+            if magic != MAGIC:
+                raise BagError(f"{p}: not an MCAP file (bad magic {magic!r})")
+            size = os.fstat(f.fileno()).st_size
+            report.size_bytes = size
+            header, data_start = _header(f, p, size)
+            summary = _read_summary(f, size, report)
+        except OSError as exc:
+            raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
+        yield _Bag(p, f, size, header, data_start, summary)
+
+
+@dataclass
 class _State:
     """What a read found out about the file, for bag_info and the report."""
 
@@ -742,47 +773,39 @@ def _ended_early(report: ReadReport) -> None:
                         f"({note.get('lost_messages', '?')} messages lost)")
 
 
-def _messages(p: Path, wanted_topics: set[str] | None, report: ReadReport, state: _State,
+def _messages(bag: _Bag, wanted_topics: set[str] | None, report: ReadReport, state: _State,
               ) -> Iterator[tuple[Channel, Schema, Message]]:
-    """Every message of the file (the wanted topics), checked, with its channel and schema."""
-    report.path = p
-    try:
-        f = p.open("rb")
-    except OSError as exc:
-        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
-    with f:
-        size = os.fstat(f.fileno()).st_size
-        report.size_bytes = size
-        state.header, data_start = _header(f, p, size)
-        summary = _read_summary(f, size, report)
-        if summary is not None and (summary.chunk_indexes or (
-                summary.statistics is not None and summary.statistics.message_count == 0)):
-            for channel in summary.channels.values():
-                _check_channel(p, channel, summary.schemas)
-            state.schemas, state.channels = summary.schemas, summary.channels
-            report.indexed = True
-            _read_metadata(f, size, summary, report)
-            if summary.statistics is not None:
-                counts: dict[str, int] = {}
-                for cid, ch in summary.channels.items():
-                    n = summary.statistics.channel_message_counts.get(cid, 0)
-                    counts[ch.topic] = counts.get(ch.topic, 0) + n
-                report.summary_counts = counts
-            wanted = None if wanted_topics is None else {
-                cid for cid, ch in summary.channels.items() if ch.topic in wanted_topics}
-            pairs = _indexed(f, p, size, summary, wanted, report)
-        else:
-            pairs = _scanned(f, p, size, data_start, state, wanted_topics, report)
-        for channel, rec in pairs:
-            schema = state.schemas[channel.schema_id]
-            report.read_counts[channel.topic] = report.read_counts.get(channel.topic, 0) + 1
-            yield channel, schema, rec
-        _ended_early(report)
-        if report.indexed and report.summary_counts is not None:
-            lost = sum(report.lost(t) or 0 for t in report.summary_counts
-                       if wanted_topics is None or t in wanted_topics)
-            if lost:
-                report._problem(f"{lost} of the messages the summary lists could not be read")
+    """Every message of the bag (the wanted topics), checked, with its channel and schema."""
+    f, p, size, summary = bag.file, bag.path, bag.size, bag.summary
+    state.header = bag.header
+    if summary is not None and (summary.chunk_indexes or (
+            summary.statistics is not None and summary.statistics.message_count == 0)):
+        for channel in summary.channels.values():
+            _check_channel(p, channel, summary.schemas)
+        state.schemas, state.channels = summary.schemas, summary.channels
+        report.indexed = True
+        _read_metadata(f, size, summary, report)
+        if summary.statistics is not None:
+            counts: dict[str, int] = {}
+            for cid, ch in summary.channels.items():
+                n = summary.statistics.channel_message_counts.get(cid, 0)
+                counts[ch.topic] = counts.get(ch.topic, 0) + n
+            report.summary_counts = counts
+        wanted = None if wanted_topics is None else {
+            cid for cid, ch in summary.channels.items() if ch.topic in wanted_topics}
+        pairs = _indexed(f, p, size, summary, wanted, report)
+    else:
+        pairs = _scanned(f, p, size, bag.data_start, state, wanted_topics, report)
+    for channel, rec in pairs:
+        schema = state.schemas[channel.schema_id]
+        report.read_counts[channel.topic] = report.read_counts.get(channel.topic, 0) + 1
+        yield channel, schema, rec
+    _ended_early(report)
+    if report.indexed and report.summary_counts is not None:
+        lost = sum(report.lost(t) or 0 for t in report.summary_counts
+                   if wanted_topics is None or t in wanted_topics)
+        if lost:
+            report._problem(f"{lost} of the messages the summary lists could not be read")
 
 
 # -- public API ------------------------------------------------------------------------------
@@ -808,11 +831,11 @@ def read_messages(
         BagError: missing or unreadable file, not an MCAP file, a damaged or non-``ros2``
             header, unknown schema or message encoding, or a message that does not decode.
     """
-    p = _open_checked(path)
     wanted = None if topics is None else set(topics)
     report = ReadReport() if report is None else report
-    for channel, schema, rec in _messages(p, wanted, report, _State()):
-        yield _make(p, schema, channel, rec, decode)
+    with _open_bag(path, report) as bag:
+        for channel, schema, rec in _messages(bag, wanted, report, _State()):
+            yield _make(bag.path, schema, channel, rec, decode)
 
 
 def _make(p: Path, schema: Schema, channel: Channel, rec: Message, decode: bool) -> BagMessage:
@@ -830,44 +853,41 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     Raises:
         BagError: as :func:`read_messages`.
     """
-    p = _open_checked(path)
-    report = ReadReport(path=p)
-    try:
-        with p.open("rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            header, _ = _header(f, p, size)
-            summary = _read_summary(f, size, report)
-            if summary is not None:
-                _read_metadata(f, size, summary, report)
-                _ended_early(report)
-    except OSError as exc:
-        raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
-    if summary is not None and summary.statistics is not None:
-        stats = summary.statistics
-        topics = []
-        for cid, ch in summary.channels.items():
-            _check_channel(p, ch, summary.schemas)
-            count = stats.channel_message_counts.get(cid, 0)
-            topics.append(_topic_summary(ch, summary.schemas[ch.schema_id], count))
-        return BagInfo(
-            path=p,
-            topics=tuple(topics),
-            message_count=stats.message_count,
-            start_ns=stats.message_start_time,
-            end_ns=stats.message_end_time,
-            complete=not report.damaged,
-            library=header.library,
-            size_bytes=size,
-            problems=tuple(report.problems),
-        )
-    state = _State()
-    counts: dict[int, int] = {}
-    start, end, n = 0, 0, 0
-    for channel, _, rec in _messages(p, None, report, state):
-        counts[channel.id] = counts.get(channel.id, 0) + 1
-        start = rec.log_time if n == 0 else min(start, rec.log_time)
-        end = max(end, rec.log_time)
-        n += 1
+    report = ReadReport()
+    with _open_bag(path, report) as bag:
+        p, summary = bag.path, bag.summary
+        if summary is not None:
+            try:
+                _read_metadata(bag.file, bag.size, summary, report)
+            except OSError as exc:
+                raise BagError(f"{p}: cannot read: {_os_reason(exc)}") from None
+            _ended_early(report)
+        if summary is not None and summary.statistics is not None:
+            stats = summary.statistics
+            topics = []
+            for cid, ch in summary.channels.items():
+                _check_channel(p, ch, summary.schemas)
+                count = stats.channel_message_counts.get(cid, 0)
+                topics.append(_topic_summary(ch, summary.schemas[ch.schema_id], count))
+            return BagInfo(
+                path=p,
+                topics=tuple(topics),
+                message_count=stats.message_count,
+                start_ns=stats.message_start_time,
+                end_ns=stats.message_end_time,
+                complete=not report.damaged,
+                library=bag.header.library,
+                size_bytes=bag.size,
+                problems=tuple(report.problems),
+            )
+        state = _State()
+        counts: dict[int, int] = {}
+        start, end, n = 0, 0, 0
+        for channel, _, rec in _messages(bag, None, report, state):
+            counts[channel.id] = counts.get(channel.id, 0) + 1
+            start = rec.log_time if n == 0 else min(start, rec.log_time)
+            end = max(end, rec.log_time)
+            n += 1
     topics = [
         _topic_summary(ch, state.schemas[ch.schema_id], counts.get(cid, 0))
         for cid, ch in state.channels.items()
@@ -880,7 +900,7 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
         end_ns=end,
         complete=report.data_complete and not report.damaged,
         library=state.header.library if state.header else "",
-        size_bytes=size,
+        size_bytes=bag.size,
         problems=tuple(report.problems),
     )
 
