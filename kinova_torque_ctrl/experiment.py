@@ -27,8 +27,9 @@ from .sim.plant import MujocoPlant
 from .sim.plant_config import PlantConfig
 
 PROTOCOL_METADATA = "kinova_torque_ctrl"  # the bag's metadata record of the run's protocol
-# /task/phase is published on change only: late joiners need the last value.
-LATCHED_QOS = QosProfile(reliability="reliable", durability="transient_local", depth=1)
+# The latched topics (/task/phase: on change only, late joiners need the last value).
+LATCHED_QOS = QosProfile(reliability=m.LATCHED_QOS.reliability,
+                         durability=m.LATCHED_QOS.durability, depth=m.LATCHED_QOS.depth)
 
 
 @dataclass
@@ -145,7 +146,7 @@ class HeadlessRun:
             for topic, type_name in m.TOPIC_TYPES.items():
                 if topic == m.CLOCK:
                     continue
-                qos = LATCHED_QOS if topic == m.TASK_PHASE else BEST_EFFORT_QOS
+                qos = LATCHED_QOS if topic in m.LATCHED_TOPICS else BEST_EFFORT_QOS
                 writer.add_topic(topic, type_name, qos)
             # What a whole run holds, where a reader of a cut bag finds it (the first bytes):
             # the analysis then tells how many tracking samples a damaged bag lost.

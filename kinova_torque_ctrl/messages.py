@@ -41,6 +41,22 @@ TOPIC_TYPES: dict[str, str] = {
     CLOCK: "rosgraph_msgs/msg/Clock",
     TASK_PHASE: "std_msgs/msg/Header",
 }
+
+
+@dataclass(frozen=True)
+class TopicQos:
+    """A topic's QoS policies, by rosbag2's lower-case names (no rclpy)."""
+
+    reliability: str
+    durability: str
+    depth: int
+
+
+#: The latched-topic rule, for the nodes (their rclpy profiles) and the headless run (its
+#: bag's QoS) alike: these topics are published on change only, reliable, transient-local,
+#: keep-last 1, so that a late joiner gets the last value; every other topic is a stream.
+LATCHED_TOPICS: frozenset[str] = frozenset({TASK_PHASE})
+LATCHED_QOS = TopicQos(reliability="reliable", durability="transient_local", depth=1)
 FRAME = "base_link"
 #: A joint state stamped this much (ns) earlier than the last one is a new run: the plant
 #: (its bridge) restarted, and the nodes downstream start again. Less than that: out of order.

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from kinova_torque_ctrl import bringup
 from kinova_torque_ctrl import messages as m
 from kinova_torque_ctrl.bag import read_messages
 from kinova_torque_ctrl.bringup import Graph, GraphOptions
@@ -37,13 +38,12 @@ def module_domain(block: int) -> int:
 
 
 def ros_env(domain: int, tmp: Path) -> dict[str, str]:
-    env = dict(os.environ)
+    """The package's node environment (`bringup.ros_env`: the wheels' ament index, ...) in
+    `domain`, loopback only whatever the caller's environment says, ROS logs under `tmp`."""
+    env = bringup.ros_env()
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_LOG_DIR"] = str(tmp / "ros_log")
-    prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    if sys.prefix not in prefixes:
-        env["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *prefixes])
     return env
 
 
