@@ -219,6 +219,18 @@ class Fields:
             self.fail(key, f"expected true or false, got {v!r}")
         return bool(v)
 
+    def strings(self, key: str, default: list[str]) -> list[str]:
+        v = self.d.get(key, default)
+        if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
+            self.fail(key, f"expected a list of strings, got {v!r}")
+        return list(v)
+
+    def string(self, key: str, default: str) -> str:
+        v = self.d.get(key, default)
+        if not isinstance(v, str):
+            self.fail(key, f"expected a string, got {v!r}")
+        return v
+
     def choice(self, key: str, default: str, choices: tuple[str, ...]) -> str:
         v = self.d.get(key, default)
         if v not in choices:
@@ -226,21 +238,174 @@ class Fields:
         return str(v)
 
 
+# -- parameters described once -----------------------------------------------------------------
+# Each field of a config class below is a node parameter: `param()` gives it its default, its
+# description, its bounds and whether it may change while running, in that one place. From it
+# `read_fields` reads and checks the params file's value (and a run-time set's), and
+# `param_specs` lists what a node declares as ROS parameters (description, constraints,
+# read-only), so `ros2 param describe` tells the same.
+_CHECKS = ("positive", "nonneg", "lo", "hi", "n", "broadcast", "choices")
+
+
+def param(default: Any = dataclasses.MISSING, *, doc: str, dynamic: bool = False,
+          ros: str | None = None, factory: Any = None, custom: bool = False,
+          **checks: Any) -> Any:
+    """A config field that is a node parameter: `doc` (its unit first), `dynamic` (may be set
+    while the node runs), `ros` (its ROS name within the section when it is not the field's:
+    "pf.k_mass"), `custom` (read by the class itself: a cross-field rule), and the checks
+    `read_fields` applies: positive, nonneg, lo, hi (numbers), n and broadcast (vectors of n),
+    choices (strings)."""
+    unknown = set(checks) - set(_CHECKS)
+    if unknown:
+        raise TypeError(f"param(): unknown checks {sorted(unknown)}")
+    md = {"doc": doc, "dynamic": dynamic, "ros": ros, "custom": custom, "checks": checks}
+    if factory is not None:
+        return field(default_factory=factory, metadata=md)
+    return field(default=default, metadata=md)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter of a node, as declared: its dotted name, default (plain Python:
+    lists, not arrays), description, constraints in words, and whether it may change while
+    the node runs (else it is read-only)."""
+
+    name: str
+    default: Any
+    description: str
+    constraints: str = ""
+    dynamic: bool = False
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return [float(x) for x in v]
+    if isinstance(v, tuple):
+        return list(v)
+    return v
+
+
+def _constraints(checks: Mapping[str, Any]) -> str:
+    def num(x: Any) -> str:
+        return f"{x:g}" if isinstance(x, float) else str(x)
+
+    out = []
+    if "n" in checks:
+        out.append(f"{checks['n']} values" + (" (or one for all)" if checks.get("broadcast")
+                                             else ""))
+    if checks.get("positive"):
+        out.append("> 0")
+    if checks.get("nonneg"):
+        out.append(">= 0")
+    if checks.get("lo") is not None:
+        out.append(f">= {num(checks['lo'])}")
+    if checks.get("hi") is not None:
+        hi = num(checks["hi"])
+        out.append(f"within ±{hi}" if "n" in checks else f"<= {hi}")
+    if "choices" in checks:
+        out.append(f"one of {', '.join(checks['choices'])}")
+    return ", ".join(out)
+
+
+def _param_fields(cls: type) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if "doc" in f.metadata]
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory()  # type: ignore[misc,operator]
+
+
+def param_specs(cls: type, prefix: str = "") -> list[ParamSpec]:
+    """The ROS parameters a config class's fields are (`param`), named `prefix` + name."""
+    return [ParamSpec(prefix + (f.metadata["ros"] or f.name), _plain(_default(f)),
+                      f.metadata["doc"], _constraints(f.metadata["checks"]),
+                      f.metadata["dynamic"])
+            for f in _param_fields(cls)]
+
+
+def param_names(cls: type) -> tuple[str, ...]:
+    """The top-level keys a section of `cls` may hold (`pf` for `pf.k_mass`)."""
+    return tuple(dict.fromkeys((f.metadata["ros"] or f.name).split(".")[0]
+                               for f in _param_fields(cls)))
+
+
+def dynamic_names(cls: type, prefix: str = "") -> tuple[str, ...]:
+    return tuple(p.name for p in param_specs(cls, prefix) if p.dynamic)
+
+
+def read_fields(cls: type, f: Fields) -> dict[str, Any]:
+    """Every non-custom `param` field of `cls` read from `f` with its checks: {field name:
+    value}, for `cls(**...)`."""
+    out: dict[str, Any] = {}
+    for fl in _param_fields(cls):
+        if fl.metadata["custom"]:
+            continue
+        *parents, key = (fl.metadata["ros"] or fl.name).split(".")
+        sub = f
+        for p in parents:
+            sub = sub.sub(p)
+        c = dict(fl.metadata["checks"])
+        dflt = _default(fl)
+        kind = str(fl.type)
+        if "choices" in c:
+            out[fl.name] = sub.choice(key, dflt, tuple(c["choices"]))
+        elif kind == "bool":
+            out[fl.name] = sub.boolean(key, dflt)
+        elif kind == "int":
+            out[fl.name] = sub.integer(key, dflt, **c)
+        elif kind == "float":
+            out[fl.name] = sub.number(key, dflt, **c)
+        elif kind == "np.ndarray":
+            out[fl.name] = sub.vector(key, dflt, c.pop("n"), **c)
+        elif kind == "str":
+            out[fl.name] = sub.string(key, dflt)
+        elif kind == "list":
+            out[fl.name] = sub.strings(key, dflt)
+        else:
+            raise TypeError(f"{cls.__name__}.{fl.name}: no reader for {kind}")
+    return out
+
+
 # -- the configurations -------------------------------------------------------------------------
+#: lockstep: the bridge waits for the command answering each state (deterministic); realtime:
+#: a 1 kHz wall clock, and the inner loop answers each state at once with the latest q̈c.
+STEPPINGS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """What every node of the graph shares: the `/**` section's own fields."""
+
+    rate_hz: float = param(DEFAULT_RATE_HZ, lo=100.0, hi=10000.0,
+                           doc="Hz: the control and plant rate (the plant steps once a tick)")
+    stepping: str = param("lockstep", choices=STEPPINGS,
+                          doc="lockstep: the bridge steps once the command answering its state "
+                              "is there (deterministic); realtime: a wall-clock tick, the "
+                              "inner loop answering each state at once with the latest q̈c")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
+                  prefix: str = "") -> GraphConfig:
+        """The two fields from a node's section (other keys are the node's own)."""
+        return cls(**read_fields(cls, Fields(d, source, prefix)))
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """What the controller's model knows: the reflected rotor inertia, or not."""
 
-    rotor_inertia: bool = True
-    armature: np.ndarray = field(default_factory=lambda: np.array(ROTOR_INERTIA))
+    rotor_inertia: bool = param(True, doc="the controller's model adds the drives' reflected "
+                                          "rotor inertia to M (the plant always has it)")
+    armature: np.ndarray = param(factory=lambda: np.array(ROTOR_INERTIA), n=7, nonneg=True,
+                                 broadcast=True,
+                                 doc="kg m²: the reflected rotor inertia Ir · 100² per joint")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
-        f, dflt = Fields.for_dataclass(cls, d, source, "model.")
-        return cls(
-            rotor_inertia=f.boolean("rotor_inertia", dflt.rotor_inertia),
-            armature=f.vector("armature", dflt.armature, 7, nonneg=True),
-        )
+        f, _ = Fields.for_dataclass(cls, d, source, "model.")
+        return cls(**read_fields(cls, f))
 
     @property
     def model_armature(self) -> np.ndarray | None:
@@ -249,90 +414,78 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """The task-space QP (section V): Dp, Dd, posture task, limits."""
+    """The task-space QP (section V): Dp, Dd, posture task, limits. Gains are bounded by what
+    a 1 ms tick can integrate (Dd dt <= 1, Dp dt² <= 1 at 1 kHz)."""
 
-    dp: float = 60.0
-    dd: float = 15.5
-    posture_weight: float = 1e-4
-    posture_kp: float = 10.0
-    posture_kd: float = 6.3
-    home_q: np.ndarray = field(default_factory=lambda: np.array(HOME_Q))
-    orientation_weight: float = 0.0
-    orientation_kp: float = 60.0
-    orientation_kd: float = 15.5
-    acceleration_limit: np.ndarray = field(
-        default_factory=lambda: np.array([20.0] * 4 + [30.0] * 3)
-    )
-    velocity_horizon: float = 0.05
-    torque_margin: float = 0.95
+    dp: float = param(60.0, positive=True, hi=1e6,
+                      doc="1/s²: the position task's stiffness Dp (eq. 27)")
+    dd: float = param(15.5, positive=True, hi=1e3,
+                      doc="1/s: the position task's damping Dd (eq. 27)")
+    posture_weight: float = param(1e-4, positive=True, hi=1e6,
+                                  doc="the posture task's weight against the position task's 1")
+    posture_kp: float = param(10.0, nonneg=True, hi=1e6,
+                              doc="1/s²: the posture task's stiffness towards home_q")
+    posture_kd: float = param(6.3, nonneg=True, hi=1e3, doc="1/s: the posture task's damping")
+    home_q: np.ndarray = param(factory=lambda: np.array(HOME_Q), n=7, broadcast=False,
+                               hi=100.0, doc="rad: the posture the posture task pulls to")
+    orientation_weight: float = param(0.0, nonneg=True, hi=1e6,
+                                      doc="the orientation task's weight (0: no such task, as "
+                                          "in the paper)")
+    orientation_kp: float = param(60.0, positive=True, hi=1e6,
+                                  doc="1/s²: the orientation task's stiffness")
+    orientation_kd: float = param(15.5, positive=True, hi=1e3,
+                                  doc="1/s: the orientation task's damping")
+    acceleration_limit: np.ndarray = param(
+        factory=lambda: np.array([20.0] * 4 + [30.0] * 3), n=7, positive=True, hi=1e4,
+        broadcast=True, doc="rad/s²: |q̈c| per joint, a QP constraint")
+    velocity_horizon: float = param(0.05, positive=True, hi=1.0,
+                                    doc="s: the QP keeps q̇ + q̈c · this within the velocity "
+                                        "limits")
+    torque_margin: float = param(0.95, positive=True, hi=1.0,
+                                 doc="the share of the effort limits the QP's torques may use")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
-        f, dflt = Fields.for_dataclass(cls, d, source, "task.")
-        # Gains bounded by what a 1 ms tick can integrate (Dd dt <= 1, Dp dt² <= 1 at 1 kHz).
-        return cls(
-            dp=f.number("dp", dflt.dp, positive=True, hi=1e6),
-            dd=f.number("dd", dflt.dd, positive=True, hi=1e3),
-            posture_weight=f.number("posture_weight", dflt.posture_weight, positive=True,
-                                    hi=1e6),
-            posture_kp=f.number("posture_kp", dflt.posture_kp, nonneg=True, hi=1e6),
-            posture_kd=f.number("posture_kd", dflt.posture_kd, nonneg=True, hi=1e3),
-            home_q=f.vector("home_q", dflt.home_q, 7, broadcast=False, hi=100.0),
-            orientation_weight=f.number("orientation_weight", dflt.orientation_weight, nonneg=True,
-                                        hi=1e6),
-            orientation_kp=f.number("orientation_kp", dflt.orientation_kp, positive=True,
-                                    hi=1e6),
-            orientation_kd=f.number("orientation_kd", dflt.orientation_kd, positive=True,
-                                    hi=1e3),
-            acceleration_limit=f.vector("acceleration_limit", dflt.acceleration_limit, 7,
-                                        positive=True, hi=1e4),
-            velocity_horizon=f.number("velocity_horizon", dflt.velocity_horizon, positive=True,
-                                      hi=1.0),
-            torque_margin=f.number("torque_margin", dflt.torque_margin, positive=True, hi=1.0),
-        )
+        f, _ = Fields.for_dataclass(cls, d, source, "task.")
+        return cls(**read_fields(cls, f))
 
 
 @dataclass(frozen=True)
 class ReferenceConfig:
     """Section V's vertical circle in the y–z plane, and how the run reaches it."""
 
-    center: np.ndarray = field(default_factory=lambda: np.array([0.45, 0.0, 0.45]))
-    radius: float = 0.25
-    omega: float = 2.0
-    settle_time: float = 0.5
-    approach_time: float = 2.0
-    ramp_time: float = 1.5
-    periods: int = 2
+    center: np.ndarray = param(factory=lambda: np.array([0.45, 0.0, 0.45]), n=3,
+                               broadcast=False, hi=2.0,
+                               doc="m: the circle's centre in the base frame")
+    radius: float = param(0.25, positive=True, hi=1.0, doc="m: the circle's radius")
+    omega: float = param(2.0, positive=True, hi=50.0, doc="rad/s: the angular rate on it")
+    settle_time: float = param(0.5, nonneg=True, hi=3600.0,
+                               doc="s: holding the start pose before the approach")
+    approach_time: float = param(2.0, positive=True, hi=3600.0,
+                                 doc="s: the minimum-jerk approach to the circle's start")
+    ramp_time: float = param(1.5, positive=True, hi=3600.0,
+                             doc="s: the angular rate ramps up from 0 to omega")
+    periods: int = param(2, lo=1, hi=100_000, doc="turns of the circle at full rate")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
-        f, dflt = Fields.for_dataclass(cls, d, source, "reference.")
-        return cls(
-            center=f.vector("center", dflt.center, 3, broadcast=False, hi=2.0),
-            radius=f.number("radius", dflt.radius, positive=True, hi=1.0),
-            omega=f.number("omega", dflt.omega, positive=True, hi=50.0),
-            settle_time=f.number("settle_time", dflt.settle_time, nonneg=True, hi=3600.0),
-            approach_time=f.number("approach_time", dflt.approach_time, positive=True,
-                                   hi=3600.0),
-            ramp_time=f.number("ramp_time", dflt.ramp_time, positive=True, hi=3600.0),
-            periods=f.integer("periods", dflt.periods, lo=1, hi=100_000),
-        )
+        f, _ = Fields.for_dataclass(cls, d, source, "reference.")
+        return cls(**read_fields(cls, f))
 
 
 @dataclass(frozen=True)
 class RealtimeConfig:
-    """How a 1 kHz node's process is scheduled (`rt_priority`, `cpu_affinity`, `defer_gc`:
-    parameters of every node, README "Real-time priority on a robot PC").
+    """How a 1 kHz node's process is scheduled (parameters of every node, README "Real
+    time: spin path, scheduling, transport")."""
 
-    rt_priority: SCHED_FIFO priority 1..99 of the node's threads, 0 for the normal
-    scheduler; cpu_affinity: the CPUs they may run on, a Linux CPU list ("2", "2,3", "1-3"),
-    "" for any; defer_gc: the garbage collector frozen after start-up and run only between
-    ticks, never inside one.
-    """
-
-    rt_priority: int = 0
-    cpu_affinity: str = ""
-    defer_gc: bool = True
+    rt_priority: int = param(0, custom=True, lo=0, hi=99,
+                             doc="SCHED_FIFO priority 1..99 of the node's threads, 0 for the "
+                                 "normal scheduler")
+    cpu_affinity: str = param("", custom=True,
+                              doc="the CPUs the node's threads may run on, a Linux CPU list "
+                                  "(\"2\", \"2,3\", \"1-3\"); \"\" for any")
+    defer_gc: bool = param(True, doc="the garbage collector frozen after start-up and run "
+                                     "only between ticks, never inside one")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> RealtimeConfig:
@@ -348,8 +501,7 @@ class RealtimeConfig:
             parse_cpu_list(cpus)
         except ValueError as exc:
             f.fail("cpu_affinity", str(exc))
-        return cls(rt_priority=prio, cpu_affinity=cpus.strip(),
-                   defer_gc=f.boolean("defer_gc", dflt.defer_gc))
+        return cls(rt_priority=prio, cpu_affinity=cpus.strip(), **read_fields(cls, f))
 
     @property
     def cpus(self) -> set[int]:
@@ -372,15 +524,9 @@ def parse_cpu_list(text: str) -> set[int]:
     return out
 
 
-REALTIME_KEYS = tuple(f.name for f in dataclasses.fields(RealtimeConfig))
-# What the inner loop's section may hold: its own fields, the wildcard's, and ROS's own.
-COMMON_KEYS = ("use_sim_time", "rate_hz", "model", "stepping", *REALTIME_KEYS)
-INNER_LOOP_KEYS = (*COMMON_KEYS, "compensator", "pf", "et", "switch_blend_time",
-                   "max_state_age", "max_acceleration_age", "fallback_damping",
-                   "publish_float64_array")
-#: lockstep: the bridge waits for the command answering each state (deterministic); realtime:
-#: a 1 kHz wall clock, and the inner loop answers each state at once with the latest q̈c.
-STEPPINGS = ("lockstep", "realtime")
+REALTIME_KEYS = param_names(RealtimeConfig)
+# What every node's section may hold beside its own fields: the wildcard's, and ROS's own.
+COMMON_KEYS = ("use_sim_time", *param_names(GraphConfig), "model", *REALTIME_KEYS)
 TASK_QP_KEYS = (*COMMON_KEYS, "task", "reference")
 
 
@@ -446,16 +592,33 @@ def check_loop_gains(k_mass: Any, k_identity: Any, et_lambda: Any, dt: float | N
 
 @dataclass(frozen=True)
 class InnerLoopConfig:
-    """The inner torque loop: which compensator, and the gains of each (eqs. 4, 6, 36, 37)."""
+    """The inner torque loop: which compensator, and the gains of each (eqs. 4, 6, 36, 37).
+    The `dynamic` fields may be set while the loop runs (`ros2 param set /inner_loop ...`)."""
 
-    compensator: str = "PF"
-    k_mass: float = 15.0
-    k_identity: float = 10.0
-    et_lambda: np.ndarray = field(default_factory=lambda: np.full(7, 15.0))
-    switch_blend_time: float = 0.02
-    max_state_age: float = 0.005  # s: an older joint state is not answered
-    max_acceleration_age: float = 0.020  # s: real time, an older q̈c gives the safe command
-    fallback_damping: float = 5.0
+    compensator: str = param("PF", choices=COMPENSATORS, dynamic=True,
+                             doc="the inner loop: ID (inverse dynamics), PF (+ passivity-based "
+                                 "feedback) or ET (+ external-torque compensation)")
+    k_mass: float = param(15.0, ros="pf.k_mass", custom=True, dynamic=True, nonneg=True,
+                          doc="1/s: PF's K = k_mass M + k_identity I, its M part (eq. 36)")
+    k_identity: float = param(10.0, ros="pf.k_identity", custom=True, dynamic=True,
+                              nonneg=True, doc="N m s/rad: PF's K, its identity part (eq. 36)")
+    et_lambda: np.ndarray = param(factory=lambda: np.full(7, 15.0), ros="et.lambda",
+                                  custom=True, dynamic=True, n=7, positive=True, broadcast=True,
+                                  doc="1/s: ET's residual gain Λ, per joint (eq. 6); Λ dt <= 1")
+    switch_blend_time: float = param(0.02, nonneg=True, hi=10.0,
+                                     doc="s: a switch of compensator fades the old feedback "
+                                         "out over this")
+    max_state_age: float = param(0.005, positive=True, hi=1.0, dynamic=True,
+                                 doc="s: a joint state older than this is not answered")
+    max_acceleration_age: float = param(0.020, nonneg=True, hi=1.0, dynamic=True,
+                                        doc="s: real time, a q̈c older than this gives the "
+                                            "safe command")
+    fallback_damping: float = param(5.0, nonneg=True, hi=1000.0,
+                                    doc="N m s/rad: D of the safe command g − D q̇")
+    publish_float64_array: bool = param(True, doc="also publish the torque on "
+                                                  "/effort_controller/commands "
+                                                  "(std_msgs/Float64MultiArray, as "
+                                                  "ros2_control's effort controller takes it)")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
@@ -464,7 +627,7 @@ class InnerLoopConfig:
         what it can run (`check_loop_gains`)."""
         f = Fields(d, source)
         dflt = cls()
-        f.known(*INNER_LOOP_KEYS)
+        f.known(*COMMON_KEYS, *param_names(cls))
         pf = f.sub("pf")
         pf.known("k_mass", "k_identity")
         et = f.sub("et")
@@ -472,34 +635,26 @@ class InnerLoopConfig:
         k_mass, k_identity, lam = check_loop_gains(
             pf.d.get("k_mass", dflt.k_mass), pf.d.get("k_identity", dflt.k_identity),
             et.d.get("lambda", dflt.et_lambda), dt, source)
-        return cls(
-            compensator=f.choice("compensator", dflt.compensator, COMPENSATORS),
-            k_mass=k_mass,
-            k_identity=k_identity,
-            et_lambda=lam,
-            switch_blend_time=f.number("switch_blend_time", dflt.switch_blend_time, nonneg=True,
-                                       hi=10.0),
-            max_state_age=f.number("max_state_age", dflt.max_state_age, positive=True,
-                                   hi=1.0),
-            max_acceleration_age=f.number("max_acceleration_age", dflt.max_acceleration_age,
-                                          nonneg=True, hi=1.0),
-            fallback_damping=f.number("fallback_damping", dflt.fallback_damping, nonneg=True,
-                                      hi=1000.0),
-        )
+        return cls(k_mass=k_mass, k_identity=k_identity, et_lambda=lam, **read_fields(cls, f))
 
 
 @dataclass(frozen=True)
 class BridgeParams:
     """The sim bridge's own parameters (the `sim_bridge` section), validated."""
 
-    stepping: str = "lockstep"
-    watchdog_timeout: float = 0.010  # s without an answering command -> safe hold
-    dead_graph_timeout: float = 0.5  # s (wall), lockstep: no answer that long -> the graph
-    #   is gone, and the plant steps on unanswered (the watchdog counts those steps)
-    hold_damping: float = InnerLoopConfig.fallback_damping  # N m s/rad, the safe command's
-    duration: float = 0.0  # s of sim time, 0: until stopped
-    wait_for_subscribers: int = 0  # /joint_states subscribers before the first state
-    start_delay: float = 0.0  # s (wall) after that
+    watchdog_timeout: float = param(0.010, positive=True, hi=10.0,
+                                    doc="s without an answering command -> the safe hold")
+    dead_graph_timeout: float = param(0.5, positive=True, hi=60.0,
+                                      doc="s (wall), lockstep: no answer that long -> the "
+                                          "graph is gone, and the plant steps on unanswered "
+                                          "(the watchdog counts those steps)")
+    hold_damping: float = param(InnerLoopConfig.fallback_damping, nonneg=True,
+                                doc="N m s/rad: D of the safe hold g − D q̇")
+    duration: float = param(0.0, nonneg=True, doc="s of sim time, then stop; 0: until stopped")
+    wait_for_subscribers: int = param(0, doc="/joint_states subscribers to wait for before "
+                                             "the first state")
+    start_delay: float = param(0.0, nonneg=True, doc="s (wall) to wait after that")
+    stepping: str = GraphConfig.stepping  # the graph's (`GraphConfig`), not a field of ours
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
@@ -507,18 +662,33 @@ class BridgeParams:
         """The `sim_bridge` section (its `plant` is `sim.PlantConfig`'s); unknown keys are
         refused."""
         f = Fields(d, source, prefix)
-        f.known(*COMMON_KEYS, "plant", *(x.name for x in dataclasses.fields(cls)))
-        return cls(
-            stepping=f.choice("stepping", "lockstep", STEPPINGS),
-            watchdog_timeout=f.number("watchdog_timeout", cls.watchdog_timeout, positive=True,
-                                      hi=10.0),
-            dead_graph_timeout=f.number("dead_graph_timeout", cls.dead_graph_timeout,
-                                        positive=True, hi=60.0),
-            hold_damping=f.number("hold_damping", cls.hold_damping, nonneg=True),
-            duration=f.number("duration", 0.0, nonneg=True),
-            wait_for_subscribers=f.integer("wait_for_subscribers", 0),
-            start_delay=f.number("start_delay", 0.0, nonneg=True),
-        )
+        f.known(*COMMON_KEYS, "plant", *param_names(cls))
+        return cls(stepping=GraphConfig.from_dict(d, source, prefix).stepping,
+                   **read_fields(cls, f))
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The recorder's parameters (the `recorder` section)."""
+
+    name: str = param("graph", doc="the bag's name: <name>_<date>_<time>.mcap in directory "
+                                   "(a plain file name)")
+    directory: str = param("", doc="the bag folder (\"\": the package's bags/)")
+    path: str = param("", doc="the bag's whole path, instead of name and directory (never "
+                              "overwritten)")
+    topics: list = param(factory=list, doc="the topics to record ([]: the graph's own)")
+    chunk_size: int = param(128 * 1024, lo=1, hi=1 << 28,
+                            doc="bytes: an MCAP chunk is written (and readable) at this size")
+    # Well within the recorder's 1000-deep queues (1 s of a 1 kHz topic).
+    batch_period: float = param(0.01, nonneg=True, hi=0.5,
+                                doc="s: the recorder wakes at most this often and writes what "
+                                    "came together (a SIGKILL loses at most this)")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> RecorderConfig:
+        f = Fields(d, source)
+        f.known(*COMMON_KEYS, *param_names(cls))
+        return cls(**read_fields(cls, f))
 
 
 @dataclass(frozen=True)
@@ -553,13 +723,13 @@ def load_setup(path: Path | str | None = None,
     common = Fields(sections["/**"], src, "/**.")
     common.known(*COMMON_KEYS)
     Fields(qp, src, "task_qp.").known(*TASK_QP_KEYS)
-    rate_hz = common.number("rate_hz", DEFAULT_RATE_HZ, lo=100.0, hi=10000.0)
+    rate_hz = GraphConfig.from_dict(sections["/**"], src, "/**.").rate_hz
     # Cross-field rules, before any process starts: one rate for the whole graph, and the
     # plant steps at it.
     for name, sec in sections.items():
         if name in ("/**", "recorder", "kortex_bridge"):
             continue
-        r = Fields(sec, src, f"{name}.").number("rate_hz", rate_hz, lo=100.0, hi=10000.0)
+        r = GraphConfig.from_dict({"rate_hz": rate_hz, **sec}, src, f"{name}.").rate_hz
         if r != rate_hz:
             raise ConfigError(f"{src}: {name}.rate_hz: {r:g} Hz, but /** says {rate_hz:g} Hz: "
                               "the graph runs at one rate")

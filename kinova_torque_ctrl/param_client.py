@@ -12,8 +12,8 @@ import os
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.parameter import Parameter, parameter_value_to_python
 
@@ -76,6 +76,16 @@ class ParamClient:
             raise ParamError(f"/{node.strip('/')}: parameter {name} is not set")
         v = parameter_value_to_python(values[0])
         return list(v) if not isinstance(v, str | bytes | bool | int | float) else v
+
+
+    def describe(self, node: str, name: str, timeout: float = 5.0) -> ParameterDescriptor:
+        """One parameter's descriptor (description, constraints, read-only), as `ros2 param
+        describe` shows it."""
+        req = DescribeParameters.Request(names=[name])
+        out = self._call(DescribeParameters, node, "describe_parameters", req, timeout)
+        if not out.descriptors:
+            raise ParamError(f"/{node.strip('/')}: parameter {name} is not declared")
+        return out.descriptors[0]
 
 
 def _ros_value(value: Any) -> Any:

@@ -143,6 +143,21 @@ class InnerLoop:
         if et_lambda is not None:
             self.residual.set_gain(np.diag(lam))
 
+    def reconfigure(self, config: InnerLoopConfig) -> str | None:
+        """Take a new configuration while running (a run-time parameter set, checked by
+        `InnerLoopConfig.from_dict`): the gains as `set_gains`, a switch of compensator at
+        the next tick, the ages and the rest at once. Returns the compensator switched to,
+        if any."""
+        lam_changed = not np.array_equal(config.et_lambda, np.diag(self.residual.Lambda))
+        self.set_gains(config.k_mass, config.k_identity,
+                       config.et_lambda if lam_changed else None)
+        switched = None
+        if config.compensator != self.config.compensator:
+            self.switch(config.compensator)
+            switched = config.compensator
+        self.config = config
+        return switched
+
     def restart(self) -> None:
         """The plant restarted (its time went back): every integrator starts again from the
         next state (the residual from its momentum, PF's q̇c at q̇); the gains, the active

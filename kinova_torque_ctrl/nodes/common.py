@@ -18,7 +18,6 @@ import os
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -33,19 +32,23 @@ from .. import messages as m
 from ..bag.qos import QosProfile as BagQos
 from ..config import (
     REALTIME_KEYS,
+    BridgeParams,
     ConfigError,
+    GraphConfig,
     InnerLoopConfig,
     ModelConfig,
+    ParamSpec,
     RealtimeConfig,
+    RecorderConfig,
     ReferenceConfig,
     TaskConfig,
     flatten,
+    param_specs,
     unflatten,
 )
 from ..dds import choose_transport
 from ..realtime import DeferredGC, apply_scheduling
 from ..sim.plant_config import PlantConfig
-from ..sim.stepper import BridgeParams
 from . import EXECUTORS
 from .lean_executor import LeanExecutor
 
@@ -131,52 +134,54 @@ def bag_qos(qos: QoSProfile) -> BagQos:
     )
 
 
-# -- parameter defaults: the config dataclasses, under the params-file names ------------------
+# -- parameters: declared from the config classes, where each is described once --------------
+def common_specs() -> list[ParamSpec]:
+    """The `/**` section, every node's: rate and stepping, the controller's model, real-time
+    scheduling."""
+    return [*param_specs(GraphConfig), *param_specs(ModelConfig, "model."),
+            *param_specs(RealtimeConfig)]
+
+
+def inner_loop_specs() -> list[ParamSpec]:
+    return [*common_specs(), *param_specs(InnerLoopConfig)]
+
+
+def task_qp_specs() -> list[ParamSpec]:
+    return [*common_specs(), *param_specs(TaskConfig, "task."),
+            *param_specs(ReferenceConfig, "reference.")]
+
+
+def plant_specs() -> list[ParamSpec]:
+    """The simulated plant's parameters (`plant.*`: sim/plant_config.py defines and checks
+    them; its dataclasses describe each field)."""
+    return [ParamSpec(f"plant.{k}", _plain(v), "the MuJoCo plant: sim/plant_config.py, "
+                      f"PlantConfig.{k}")
+            for k, v in flatten(PlantConfig().to_dict()).items()]
+
+
+def sim_bridge_specs() -> list[ParamSpec]:
+    return [*common_specs(), *param_specs(BridgeParams), *plant_specs()]
+
+
+def recorder_specs() -> list[ParamSpec]:
+    return [*common_specs(), *param_specs(RecorderConfig)]
+
+
+def specs_of(defaults: Mapping[str, Any], description: str) -> list[ParamSpec]:
+    """Specs for a section whose dataclass does not describe its fields one by one yet:
+    read-only, each with `description`."""
+    return [ParamSpec(k, _plain(v), description) for k, v in flatten(defaults).items()]
+
+
+def defaults_of(specs: list[ParamSpec]) -> dict[str, Any]:
+    """The specs' defaults, nested (`pf.k_mass` -> {"pf": {"k_mass": ...}})."""
+    return unflatten({p.name: p.default for p in specs})
+
+
 def _plain(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, np.ndarray | tuple | list):
-        return [_plain(v) for v in np.asarray(x).tolist()] if isinstance(x, np.ndarray) \
-            else [_plain(v) for v in x]
-    return x
-
-
-def common_defaults() -> dict[str, Any]:
-    """The `/**` section: rate, the controller model, real-time scheduling."""
-    mc = ModelConfig()
-    return {
-        "rate_hz": 1.0 / PlantConfig().timestep,
-        "model": {"rotor_inertia": mc.rotor_inertia, "armature": _plain(mc.armature)},
-        "stepping": BridgeParams.stepping,
-        **asdict(RealtimeConfig()),
-    }
-
-
-def inner_loop_defaults() -> dict[str, Any]:
-    c = InnerLoopConfig()
-    return {
-        **common_defaults(),
-        "compensator": c.compensator,
-        "pf": {"k_mass": c.k_mass, "k_identity": c.k_identity},
-        "et": {"lambda": _plain(c.et_lambda)},
-        "switch_blend_time": c.switch_blend_time,
-        "max_state_age": c.max_state_age,
-        "max_acceleration_age": c.max_acceleration_age,
-        "fallback_damping": c.fallback_damping,
-        "publish_float64_array": True,
-    }
-
-
-def task_qp_defaults() -> dict[str, Any]:
-    return {
-        **common_defaults(),
-        "task": _plain(asdict(TaskConfig())),
-        "reference": _plain(asdict(ReferenceConfig())),
-    }
-
-
-def sim_bridge_defaults() -> dict[str, Any]:
-    return {**common_defaults(), **asdict(BridgeParams()), "plant": PlantConfig().to_dict()}
+    if isinstance(x, np.ndarray):
+        return [float(v) for v in x]
+    return list(x) if isinstance(x, tuple) else x
 
 
 def _distance(a: str, b: str) -> int:
@@ -190,30 +195,36 @@ def _distance(a: str, b: str) -> int:
     return prev[-1]
 
 
-def _python(v: Any) -> Any:
+def python_value(v: Any) -> Any:
     return list(v) if isinstance(v, array.array | tuple) else v
 
 
-def declare_params(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
-    """Declare `defaults` (nested; ROS names are dotted: `pf.k_mass`) and every parameter the
-    params file or `-p` gave this node; return all their values, nested again.
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """What `ros2 param describe` shows: the description, the constraints, read-only unless
+    it may change while running (rclpy then refuses a set with the reason). Typing is
+    dynamic: the config classes check the values (an integer 20 is a fine gain)."""
+    return ParameterDescriptor(description=spec.description,
+                               additional_constraints=spec.constraints,
+                               read_only=not spec.dynamic, dynamic_typing=True)
 
-    Typing is dynamic: the config classes validate (an integer 20 is a fine gain).
-    """
-    flat = flatten(defaults)
+
+def declare_params(node: Node, specs: list[ParamSpec]) -> dict[str, Any]:
+    """Declare `specs` (and the `/**` section's, `common_specs`) with their descriptors, the
+    params file's and `-p`'s values over the defaults; return the values, nested by their
+    dotted names (`pf.k_mass` -> {"pf": {"k_mass": ...}}) for the config classes to read.
+    A name the node does not have is refused (`watchdog_timout`: did you mean ...?)."""
+    by_name = {p.name: p for p in [*common_specs(), *specs]}
     overrides = getattr(node, "_parameter_overrides", {})  # what --params-file / -p gave
-    # A name this node does not have is a typo (`watchdog_timout`, `plant.friction.coloumb`):
-    # refused, not declared and ignored. The wildcard section's names every node may get.
-    known = set(flat) | set(flatten(common_defaults())) | {"use_sim_time"}
-    unknown = sorted(n for n in overrides if n not in known)
+    unknown = sorted(n for n in overrides if n not in by_name and n != "use_sim_time")
     if unknown:
-        near = sorted(known, key=lambda k: _distance(k, unknown[0]))[:3]
+        near = sorted(by_name, key=lambda k: _distance(k, unknown[0]))[:3]
         raise ConfigError(f"{node.get_name()} parameters: {unknown[0]}: not a parameter of "
                           f"this node (did you mean {' or '.join(near)}?)")
-    names = list(flat) + [n for n in overrides if n not in flat and n != "use_sim_time"]
-    dyn = ParameterDescriptor(dynamic_typing=True)
-    node.declare_parameters("", [(n, flat.get(n), dyn) for n in names])
-    return unflatten({n: _python(node.get_parameter(n).value) for n in names})
+    # An empty list has no ROS type: declared unset, the config class's default applies.
+    node.declare_parameters("", [(p.name, p.default if p.default != [] else None,
+                                  descriptor(p)) for p in by_name.values()])
+    values = {n: python_value(node.get_parameter(n).value) for n in by_name}
+    return unflatten({n: v for n, v in values.items() if v is not None})
 
 
 # -- executors and spinning -------------------------------------------------------------------

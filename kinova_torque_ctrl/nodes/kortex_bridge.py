@@ -59,7 +59,7 @@ from sensor_msgs.msg import JointState
 
 from .. import messages as m
 from .. import wire
-from ..config import Fields, InnerLoopConfig
+from ..config import Fields, InnerLoopConfig, ParamSpec
 from ..gen3 import NV
 from ..hardware.cyclic_process import (
     EXIT_OK,
@@ -72,7 +72,15 @@ from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import ConnectionConfig, KortexError
 from ..process_status import describe_exit
 from ..sim.plant_config import PlantConfig
-from .common import STREAM_QOS, GraphNode, common_defaults, declare_params, spin
+from .common import (
+    STREAM_QOS,
+    GraphNode,
+    common_specs,
+    declare_params,
+    defaults_of,
+    specs_of,
+    spin,
+)
 from .graph_guard import GraphGuard
 
 NODE = "kortex_bridge"
@@ -87,7 +95,7 @@ def kortex_bridge_defaults() -> dict:
     c = ConnectionConfig()
     b = BridgeConfig()
     return {
-        **common_defaults(),
+        **defaults_of(common_specs()),
         "emulated": False,
         "ip": c.ip,
         "username": c.username,
@@ -112,6 +120,13 @@ def kortex_bridge_defaults() -> dict:
     }
 
 
+def kortex_bridge_specs() -> list[ParamSpec]:
+    own = {k: v for k, v in kortex_bridge_defaults().items() if k not in defaults_of(
+        common_specs())}
+    return specs_of(own, "the Kortex bridge: config/gen3_kortex.yaml describes each; "
+                         "hardware/kortex_bridge.py checks them")
+
+
 def _stall_spec() -> tuple[float, float] | None:
     spec = os.environ.get(STALL_ENV, "")
     if not spec:
@@ -129,7 +144,7 @@ class KortexBridgeNode(GraphNode):
     def __init__(self, emulated: bool = False) -> None:
         super().__init__(NODE)
         self.guard = GraphGuard(self, publishes=(m.JOINT_STATES,), takes=(m.EFFORT_COMMAND,))
-        p = declare_params(self, kortex_bridge_defaults())
+        p = declare_params(self, kortex_bridge_specs())
         # After the context is shut down, /rosout is gone: log through a logger not bound to it.
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
         if emulated:

@@ -28,7 +28,7 @@ import rclpy
 
 from .. import messages as m
 from ..bag import BagError, BagWriter, check_bag_dir, check_bag_name, message_class
-from ..bag.writer import DEFAULT_CHUNK_SIZE
+from ..config import RecorderConfig
 from ..paths import bags_dir
 from ..process_status import EXIT_WRITE_FAILED
 from .common import (
@@ -38,64 +38,52 @@ from .common import (
     bag_qos,
     declare_params,
     quiet_logger,
+    recorder_specs,
     spin,
     topic_qos,
 )
 from .graph_guard import GraphGuard
 
-BATCH_PERIOD = 0.01  # s: well within the 1000-deep queues (1 s of a 1 kHz topic)
-
 
 class Recorder(GraphNode):
     def __init__(self) -> None:
         super().__init__("recorder")
-        p = declare_params(self, {"name": "graph", "directory": str(bags_dir()), "path": "",
-                                  "topics": list(m.TOPIC_TYPES),
-                                  "chunk_size": DEFAULT_CHUNK_SIZE,
-                                  "batch_period": BATCH_PERIOD})
+        cfg = RecorderConfig.from_dict(declare_params(self, recorder_specs()),
+                                       "recorder parameters")
         self.guard = GraphGuard(self)  # one recorder of this name in the domain
         self.guard.require()  # before the bag file and any endpoint exist
-        period = p["batch_period"]
-        if isinstance(period, bool) or not isinstance(period, int | float) \
-                or not 0 <= period <= 0.5:
-            raise ValueError(f"recorder: batch_period: must be 0 to 0.5 s, got {period!r}")
-        chunk = p["chunk_size"]
-        if isinstance(chunk, bool) or not isinstance(chunk, int) or not 0 < chunk <= 1 << 28:
-            raise ValueError(f"recorder: chunk_size: must be 1 to {1 << 28} bytes, got {chunk!r}")
         # Woken at most once a batch_period (spin() sleeps the rest): the messages wait in
         # the deep queues and are written together. One wake-up per message, at ~9 messages
         # a tick, cost more CPU than the writing and slowed the whole graph on two cores.
-        self.spin_period = float(period)
-        if not isinstance(p["topics"], list) or not all(isinstance(t, str) for t in p["topics"]):
-            raise ValueError(f"recorder: topics: a list of topic names, got {p['topics']!r}")
-        unknown = [t for t in p["topics"] if t not in m.TOPIC_TYPES]
+        self.spin_period = cfg.batch_period
+        topics = cfg.topics or list(m.TOPIC_TYPES)
+        unknown = [t for t in topics if t not in m.TOPIC_TYPES]
         if unknown:
             raise ValueError(f"recorder: topics: not graph topics: {unknown} "
                              f"(known: {list(m.TOPIC_TYPES)})")
-        for key in ("name", "directory", "path"):
-            if not isinstance(p[key], str):
-                raise ValueError(f"recorder: {key}: a string, got {p[key]!r}")
+        directory = cfg.directory or str(bags_dir())
+        chunk = cfg.chunk_size
         self.exit_code = 0
         self.failure: str | None = None
         what = "path"
         try:
-            if p["path"]:
-                self.writer = BagWriter(p["path"], chunk_size=chunk)
+            if cfg.path:
+                self.writer = BagWriter(cfg.path, chunk_size=chunk)
             else:
                 what = "name"
-                check_bag_name(p["name"])
+                check_bag_name(cfg.name)
                 what = "directory"
-                check_bag_dir(p["directory"])
+                check_bag_dir(directory)
                 what = "bag"
-                self.writer = BagWriter.new_in(p["directory"], p["name"], chunk_size=chunk)
+                self.writer = BagWriter.new_in(directory, cfg.name, chunk_size=chunk)
             what = "bag"
-            for topic in p["topics"]:
+            for topic in topics:
                 self.writer.add_topic(topic, m.TOPIC_TYPES[topic], bag_qos(topic_qos(topic)))
         except BagError as exc:
             raise BagError(f"recorder: {what}: {exc}") from None
         self.path = self.writer.path
         self.subs = []
-        for topic in p["topics"]:
+        for topic in topics:
             qos = LATCHED_QOS if topic == m.TASK_PHASE else RECORD_STREAM_QOS
             self.subs.append(self.create_subscription(
                 message_class(m.TOPIC_TYPES[topic]), topic, self._writer_for(topic), qos,

@@ -39,7 +39,7 @@ from .common import (
     Throttled,
     declare_params,
     quiet_logger,
-    sim_bridge_defaults,
+    sim_bridge_specs,
     spin,
 )
 from .graph_guard import GraphGuard
@@ -59,7 +59,7 @@ class SimBridge(GraphNode):
                                    "runs on wall time")
         self.guard = GraphGuard(self, publishes=(m.JOINT_STATES, m.CLOCK),
                                 takes=(m.EFFORT_COMMAND,))
-        p = declare_params(self, sim_bridge_defaults())
+        p = declare_params(self, sim_bridge_specs())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         bp = BridgeParams.from_dict(p, SOURCE)

@@ -1,0 +1,100 @@
+"""Each node parameter is described once, in its config class (`config.param`): the specs the
+nodes declare, the params file the package ships and the config classes' readers agree."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kinova_torque_ctrl.config import (
+    BridgeParams,
+    ConfigError,
+    GraphConfig,
+    InnerLoopConfig,
+    ModelConfig,
+    RealtimeConfig,
+    RecorderConfig,
+    ReferenceConfig,
+    TaskConfig,
+    flatten,
+    load_params_file,
+)
+from kinova_torque_ctrl.nodes.common import (
+    defaults_of,
+    inner_loop_specs,
+    recorder_specs,
+    sim_bridge_specs,
+    task_qp_specs,
+)
+
+NODES = {"inner_loop": inner_loop_specs, "task_qp": task_qp_specs,
+         "sim_bridge": sim_bridge_specs, "recorder": recorder_specs}
+CLASSES = (GraphConfig, ModelConfig, TaskConfig, ReferenceConfig, RealtimeConfig,
+           InnerLoopConfig, BridgeParams, RecorderConfig)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    return a == b
+
+
+@pytest.mark.parametrize("node", list(NODES))
+def test_every_parameter_is_described_once(node):
+    specs = NODES[node]()
+    names = [p.name for p in specs]
+    assert len(names) == len(set(names)), "a parameter declared twice"
+    assert all(p.description for p in specs)
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+def test_every_field_of_a_config_class_is_a_described_parameter(cls):
+    plain = [f.name for f in dataclasses.fields(cls) if "doc" not in f.metadata]
+    # BridgeParams.stepping is the graph's (GraphConfig.stepping), carried, not declared.
+    assert plain == (["stepping"] if cls is BridgeParams else [])
+
+
+def _equal_configs(a, b) -> bool:
+    return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+
+
+def test_the_declared_defaults_read_back_as_the_class_defaults():
+    """What a node declares, read by its config class, is the class's default: one default."""
+    p = defaults_of(inner_loop_specs())
+    assert _equal_configs(InnerLoopConfig.from_dict(p, "specs", dt=0.001), InnerLoopConfig())
+    assert _equal_configs(ModelConfig.from_dict(p["model"], "specs"), ModelConfig())
+    assert GraphConfig.from_dict(p, "specs") == GraphConfig()
+    q = defaults_of(task_qp_specs())
+    for cls, section in ((TaskConfig, "task"), (ReferenceConfig, "reference")):
+        assert _equal_configs(cls.from_dict(q[section], "specs"), cls())
+    assert BridgeParams.from_dict(defaults_of(sim_bridge_specs()), "specs") == BridgeParams()
+    assert RecorderConfig.from_dict(defaults_of(recorder_specs()), "specs") == RecorderConfig()
+
+
+@pytest.mark.parametrize("node", ["inner_loop", "task_qp", "sim_bridge"])
+def test_the_shipped_params_file_names_only_declared_parameters(node):
+    declared = {p.name for p in NODES[node]()} | {"use_sim_time"}  # rclpy's own
+    given = set(flatten(load_params_file()[node]))
+    assert given <= declared, sorted(given - declared)
+
+
+def test_only_the_inner_loops_gains_ages_and_compensator_change_while_running():
+    dynamic = {p.name for specs in NODES.values() for p in specs() if p.dynamic}
+    assert dynamic == {"compensator", "pf.k_mass", "pf.k_identity", "et.lambda",
+                       "max_state_age", "max_acceleration_age"}
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("max_state_age", float("inf"), "must be finite"),
+    ("max_state_age", 0.0, "must be > 0"),
+    ("switch_blend_time", 11.0, "must be <= 10"),
+    ("compensator", "XY", "must be one of"),
+    ("publish_float64_array", 1, "expected true or false"),
+])
+def test_the_reader_applies_the_described_bounds(field, value, words):
+    spec = next(p for p in inner_loop_specs() if p.name == field)
+    with pytest.raises(ConfigError, match=words):
+        InnerLoopConfig.from_dict({field: value}, "test", dt=0.001)
+    assert spec.constraints or field == "publish_float64_array"
