@@ -214,3 +214,77 @@ def test_bad_arguments(tmp_path):
         BagWriter(tmp_path / "e.mcap", compression="gzip")
     with pytest.raises(ValueError, match="chunk_size"):
         BagWriter(tmp_path / "f.mcap", chunk_size=0)
+
+
+# -- a failed write: mcap's private state (writer._McapWriterState) ---------------------------
+def test_mcap_writer_internals_are_the_checked_ones():
+    """BagWriter sets back mcap's private writer state to finish a bag after a failed write
+    (no public API does it). This fails when mcap changes: re-read mcap/writer.py (its
+    ``__init__``, ``add_message``, ``__finalize_chunk``, ``finish``) against
+    ``_McapWriterState.set_back``, then update CHECKED_VERSION and the pin."""
+    import io
+
+    from mcap._chunk_builder import ChunkBuilder
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Statistics
+    from mcap.writer import Writer
+    from mcap.writer import __version__ as mcap_version
+
+    from kinova_torque_ctrl.bag.writer import _McapWriterState
+
+    checked = _McapWriterState.CHECKED_VERSION
+    assert mcap_version == checked, (
+        f"mcap {mcap_version} installed, its private writer state was checked against {checked}")
+    pins = (Path(__file__).parents[1] / "requirements.txt").read_text().split()
+    assert f"mcap=={checked}" in pins
+    state = _McapWriterState.of(Writer(io.BytesIO()))
+    assert state is not None, f"mcap.writer.Writer lacks one of {_McapWriterState.ATTRIBUTES}"
+    assert isinstance(state.chunk_builder, ChunkBuilder)
+    assert isinstance(state.statistics, Statistics)
+    assert isinstance(state.record_builder, RecordBuilder)
+    assert state.chunk_indices == state.metadata_indexes == state.summary_offsets == []
+
+
+def test_a_failed_write_is_finished_with_a_summary_that_agrees(tmp_path):
+    """A write that fails half-way (disk full), then room again: the file is cut back to its
+    last complete chunk and finished through mcap's writer, set back to what is on disk; the
+    summary (statistics, chunk indexes) agrees with the file, for us and for mcap's reader."""
+    import errno
+
+    from kinova_torque_ctrl.bag import BagWriteError, ReadReport
+
+    path = tmp_path / "failed.mcap"
+    w = BagWriter(path, chunk_size=2048, compression="none")
+    w.add_topic("/j", "sensor_msgs/msg/JointState")
+    for i in range(100):
+        w.write("/j", JointState(position=[float(i)] * 7), log_time_ns=1000 + i)
+    write = w._sink.write
+    failed = []
+
+    def half_then_full(data):
+        if failed:
+            return write(data)
+        failed.append(len(data))
+        write(bytes(data)[: len(data) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    w._sink.write = half_then_full
+    with pytest.raises(BagWriteError) as exc:
+        for i in range(100, 1000):
+            w.write("/j", JointState(position=[float(i)] * 7), log_time_ns=1000 + i)
+    assert "is finished (summary and footer)" in str(exc.value) and w.finished
+    kept = w.message_count
+    assert 0 < kept < 1000 and w.lost_count > 0
+    report = ReadReport()
+    got = [r.message.position[0] for r in read_messages(path, report=report)]
+    assert got == [float(i) for i in range(kept)]
+    assert report.indexed and report.summary_counts == report.read_counts == {"/j": kept}
+    info = bag_info(path)
+    assert info.message_count == kept and (info.start_ns, info.end_ns) == (1000, 999 + kept)
+    assert any("ended early: no space left on device" in p for p in info.problems)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == kept
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes)
+        assert sum(1 for _ in reader.iter_messages()) == kept

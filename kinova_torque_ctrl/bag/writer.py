@@ -26,7 +26,8 @@ A failed write (the disk is full, an I/O error) ends the recording at once, keep
 whole: the file is cut back to the end of the last complete chunk, then finished with the
 rosbag2 metadata, the summary and the footer if they fit, else with a bare footer, else left
 as a truncated bag that the reader recovers up to that chunk. :class:`BagWriteError` says
-which, and how many messages the file holds.
+which, and how many messages the file holds. Finishing with a summary sets mcap's writer back
+to what is on disk: :class:`_McapWriterState`, the only use of mcap's private state.
 """
 
 from __future__ import annotations
@@ -43,8 +44,18 @@ from typing import Any
 
 import yaml
 from mcap.data_stream import RecordBuilder
-from mcap.records import Channel, DataEnd, Footer, Metadata, Schema
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 from mcap.writer import CompressionType, Writer
+from mcap.writer import __version__ as mcap_version
 
 from .cdr import serialize
 from .qos import RELIABLE_QOS, QosProfile, profiles_to_yaml
@@ -223,6 +234,70 @@ class _DirectSink:
     @property
     def closed(self) -> bool:
         return self._fd < 0
+
+
+class _McapWriterState:
+    """The private state of ``mcap.writer.Writer`` that finishing a bag after a failed write
+    has to set back: the one place that touches mcap's internals.
+
+    Why: when a write fails (disk full, an I/O error), mcap's writer has already counted the
+    messages that did not reach the disk (its statistics are updated in ``add_message``), still
+    holds them in its chunk builder, and may hold a half-written record in its record builder
+    and indexes or summary offsets of records past the end of what is on disk. BagWriter cuts
+    the file back to its last complete write; for ``Writer.finish()`` to write a summary that
+    agrees with that file (chunk indexes, statistics, metadata indexes), this state must be set
+    back. mcap has no public API for it: ``Writer`` offers only ``start``, ``register_*``,
+    ``add_*``, ``flush`` and ``finish``; its state is in name-mangled ``__`` attributes; and a
+    fresh ``Writer`` cannot be told the chunk indexes or the counts of what is on disk. (The
+    rest of BagWriter, crash safety included, uses the public API only: ``flush()`` ends a
+    chunk, :class:`_DirectSink` hands every write to the OS.)
+
+    Checked against mcap :data:`CHECKED_VERSION`, the version ``requirements.txt`` pins;
+    ``test/test_bag_writer.py`` fails if the version or these attributes change. With
+    another version, or if an attribute is missing, :meth:`of` gives None and BagWriter
+    finishes the file with a bare footer instead (no summary: readers scan it).
+    """
+
+    CHECKED_VERSION = "1.6.0"
+    ATTRIBUTES = ("chunk_builder", "statistics", "chunk_indices", "record_builder",
+                  "metadata_indexes", "summary_offsets")
+
+    def __init__(self, writer: Writer) -> None:
+        private = {a: getattr(writer, f"_Writer__{a}") for a in self.ATTRIBUTES}
+        self.chunk_builder: Any = private["chunk_builder"]  # ChunkBuilder | None
+        self.statistics: Statistics = private["statistics"]
+        self.chunk_indices: list[ChunkIndex] = private["chunk_indices"]
+        self.record_builder: RecordBuilder = private["record_builder"]
+        self.metadata_indexes: list[MetadataIndex] = private["metadata_indexes"]
+        self.summary_offsets: list[Any] = private["summary_offsets"]
+
+    @classmethod
+    def of(cls, writer: Writer) -> _McapWriterState | None:
+        """The state of ``writer``, or None with an mcap other than the one checked."""
+        if mcap_version != cls.CHECKED_VERSION:
+            return None
+        try:
+            return cls(writer)
+        except AttributeError:
+            return None
+
+    def set_back(self, good_pos: int, channel_counts: dict[int, int], start_ns: int,
+                 end_ns: int) -> None:
+        """Forget what is not on disk before ``good_pos`` (the chunk in progress, the bytes
+        not written, indexes past the cut); count the messages the file holds."""
+        if self.chunk_builder is not None:
+            self.chunk_builder.reset()
+        self.record_builder.end()
+        self.chunk_indices[:] = [c for c in self.chunk_indices if c.chunk_start_offset < good_pos]
+        self.metadata_indexes[:] = [m for m in self.metadata_indexes if m.offset < good_pos]
+        self.summary_offsets.clear()
+        stats = self.statistics
+        stats.metadata_count = len(self.metadata_indexes)
+        stats.message_count = sum(channel_counts.values())
+        stats.channel_message_counts = defaultdict(int, channel_counts)
+        stats.message_start_time = start_ns
+        stats.message_end_time = end_ns
+        stats.chunk_count = len(self.chunk_indices)
 
 
 def rosbag2_metadata_yaml(
@@ -683,38 +758,22 @@ class BagWriter:
                 "chunk, all of those messages")
 
     def _finish_repaired(self) -> bool:
-        """Finish through mcap's writer, its state set back to what is on disk: the chunk
-        that failed is dropped, the statistics count what the file holds. Private attributes
-        of mcap 1.6 (pinned): if they are not there, False (the bare footer is next)."""
-        w = self._writer
-        try:
-            builder = w._Writer__chunk_builder  # type: ignore[attr-defined]
-            stats = w._Writer__statistics  # type: ignore[attr-defined]
-            chunks = w._Writer__chunk_indices  # type: ignore[attr-defined]
-            record_builder = w._Writer__record_builder  # type: ignore[attr-defined]
-            metadata = w._Writer__metadata_indexes  # type: ignore[attr-defined]
-            offsets = w._Writer__summary_offsets  # type: ignore[attr-defined]
-        except AttributeError:
+        """Finish through mcap's writer, its state set back to what is on disk (see
+        :class:`_McapWriterState`): False when that cannot be done (the bare footer is next)."""
+        state = _McapWriterState.of(self._writer)
+        if state is None:
             return False
+        ids = {t: i.channel_id for t, i in self._topics.items()}
         try:
-            if builder is not None:
-                builder.reset()
-            record_builder.end()
-            # Forget whatever a failed attempt left behind past the cut.
-            chunks[:] = [c for c in chunks if c.chunk_start_offset < self._good_pos]
-            metadata[:] = [m for m in metadata if m.offset < self._good_pos]
-            offsets.clear()
-            stats.metadata_count = len(metadata)
-            ids = {t: i.channel_id for t, i in self._topics.items()}
-            stats.message_count = self._count
-            stats.channel_message_counts = defaultdict(
-                int, {ids[t]: i.message_count for t, i in self._topics.items()})
-            stats.message_start_time = self._start_ns or 0
-            stats.message_end_time = self._end_ns
-            stats.chunk_count = len(chunks)
-            w.add_metadata(ENDED_METADATA, self._ended)
-            w.add_metadata("rosbag2", {"serialized_metadata": self._metadata_yaml()})
-            w.finish()
+            state.set_back(
+                self._good_pos,
+                {ids[t]: i.message_count for t, i in self._topics.items()},
+                self._start_ns or 0,
+                self._end_ns,
+            )
+            self._writer.add_metadata(ENDED_METADATA, self._ended)
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": self._metadata_yaml()})
+            self._writer.finish()
             return True
         except OSError:
             return False
