@@ -102,6 +102,37 @@ def test_type_hash_and_unknown_types():
         type_hash("sensor_msgs/msg/Nope")
 
 
+def _rosbags_store():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def test_rosbags_msgdef_is_not_rosbag2s_text():
+    """Why schema.py writes the text itself (its docstring): rosbags' generated definition
+    drops the .msg comments and orders the MSG: blocks by first use, not sorted."""
+    t = "geometry_msgs/msg/PoseStamped"
+    theirs, _ = _rosbags_store().generate_msgdef(t, ros_version=2)
+    ours = schema_text(t)
+    assert ours != theirs
+    assert ours.startswith(_msg("geometry_msgs/PoseStamped"))  # the .msg file as installed
+    assert "#" in ours and "#" not in theirs  # the comments
+    blocks = [line[5:] for line in theirs.splitlines() if line.startswith("MSG: ")]
+    assert blocks == ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/Pose",
+                      "geometry_msgs/Point", "geometry_msgs/Quaternion"]
+    assert "\n\n" + DELIMITER in ours and "\n\n" + DELIMITER not in theirs
+
+
+def test_rosbags_rihs01_agrees_with_the_installed_hash():
+    """type_hash reads the installed type description; rosbags recomputes the same hash from
+    its own copy of the definitions, for every type the graph records."""
+    from kinova_torque_ctrl.messages import TOPIC_TYPES
+
+    store = _rosbags_store()
+    for t in sorted(set(TOPIC_TYPES.values())):
+        assert store.hash_rihs01(t) == type_hash(t), t
+
+
 def test_ament_prefix_is_added_when_missing(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "AMENT_PREFIX_PATH"}
     code = (

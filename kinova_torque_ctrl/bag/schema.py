@@ -11,6 +11,26 @@ are found through the ament index (``share/<pkg>/msg/``). When running from a vi
 with the PyPI wheels, the index lives under ``sys.prefix``; :func:`ensure_ament_prefix` adds
 it to ``AMENT_PREFIX_PATH`` when missing.
 
+Why not ``rosbags.typesys`` (``Typestore.generate_msgdef``, ``Typestore.hash_rihs01``):
+
+- Its definition text is not rosbag2's. ``generate_msgdef(t, ros_version=2)`` writes each type
+  back from its parsed fields: the ``.msg`` comments and blank lines are gone, constants come
+  first as ``type NAME=value``, default values are dropped, no blank line precedes the
+  ``=`` line, and the ``MSG:`` blocks come in the order the fields first refer to them (for
+  ``geometry_msgs/msg/PoseStamped``: Header, Time, Pose, Point, Quaternion) where rosbag2
+  sorts each type's dependencies (Pose, Point, Quaternion, Header, Time). rosbag2 writes
+  the ``.msg`` files as installed, which is what :func:`schema_text` gives
+  (``test/test_bag_writer.py``, ``test_rosbags_msgdef_is_not_rosbag2s_text``).
+- The type hash is not computed here: :func:`type_hash` reads the ``RIHS01_`` hash that
+  rosidl computed when the message package was built (its ``.json`` type description), the
+  one a publisher of the type announces and rosbag2 records. ``hash_rihs01`` recomputes it
+  from rosbags' own copy of the definitions (a snapshot bundled with rosbags, or types
+  registered by hand): it agrees for every type the graph records
+  (``test_rosbags_rihs01_agrees_with_the_installed_hash``), but it is a second source of the
+  same fact, and could drift from the installed packages.
+- rosbags is a development dependency only (``requirements-dev.txt``, for the tests that
+  check our bags with a second reader); the bag layer runs with ``requirements.txt``.
+
 No rclpy here.
 """
 
