@@ -317,3 +317,16 @@ def test_restart_starts_every_integrator_again(model):
     out = loop.step(HOME, np.zeros(7), np.zeros(7), model.gravity(HOME), 1e-3)
     assert np.all(out.u_r == 0) and np.all(out.s == 0) and np.all(out.u_fb == 0)
     assert loop.active == "PF" and (loop.pf.k_mass, loop.pf.k_identity) == (15.0, 10.0)
+
+
+def test_a_tick_integrates_over_the_time_since_the_last_state_within_bounds(model):
+    """InnerLoop.elapsed: one period at the first state, the gap since the last state when
+    states were dropped (real time), never below one period nor above MAX_STEP_TICKS; a
+    restart starts again at one period."""
+    loop = InnerLoop(InnerLoopConfig(), model.limits.effort, model, dt=1e-3)
+    assert loop.elapsed(5_000_000) == pytest.approx(1e-3)
+    assert loop.elapsed(8_000_000) == pytest.approx(3e-3)  # two states dropped
+    assert loop.elapsed(8_100_000) == pytest.approx(1e-3)  # early: at least one period
+    assert loop.elapsed(1_000_000_000) == pytest.approx(loop.MAX_STEP_TICKS * 1e-3)
+    loop.restart()
+    assert loop.elapsed(2_000_000) == pytest.approx(1e-3)

@@ -89,6 +89,8 @@ def _finite(*arrays: np.ndarray) -> bool:
 class InnerLoop:
     """ID / PF / ET behind one `step`, switchable while running."""
 
+    MAX_STEP_TICKS = 20  # the most periods one tick integrates over (`elapsed`)
+
     def __init__(self, config: InnerLoopConfig, tau_max: np.ndarray,
                  model: RobotModel | None = None, dt: float = 0.001) -> None:
         """`dt` (s): the loop's period, for what its gains may be (`check_loop_gains`)."""
@@ -114,6 +116,7 @@ class InnerLoop:
         self.ticks = 0
         self.recoveries = 0  # the loop's own state restarted because it was not sane
         self.last_recovery = ""
+        self._last_stamp_ns = -1  # the last tick's state's stamp (`elapsed`)
 
     # -- commands ------------------------------------------------------------------------------
     @staticmethod
@@ -143,6 +146,17 @@ class InnerLoop:
         if et_lambda is not None:
             self.residual.set_gain(np.diag(lam))
 
+    def elapsed(self, stamp_ns: int) -> float:
+        """dt (s) of the tick of the state stamped `stamp_ns` (ns): the time since the last
+        tick's state, so that q̇c (PF) and the residual (ET) integrate over what really went
+        by when states were dropped or late (real time), within 1 to MAX_STEP_TICKS
+        periods; one period at the first tick and after a restart. In lockstep, and in the
+        headless run, that is always one period."""
+        prev, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
+        if prev < 0:
+            return self.dt
+        return min(max((stamp_ns - prev) / 1e9, self.dt), self.MAX_STEP_TICKS * self.dt)
+
     def reconfigure(self, config: InnerLoopConfig) -> str | None:
         """Take a new configuration while running (a run-time parameter set, checked by
         `InnerLoopConfig.from_dict`): the gains as `set_gains`, a switch of compensator at
@@ -164,6 +178,7 @@ class InnerLoop:
         compensator and a switch asked for stay."""
         self.residual.reset()
         self.pf.qd_c = None
+        self._last_stamp_ns = -1
         self.u_fb = np.zeros(NV)
         self.tau = np.zeros(NV)
         self._blend_left = 0.0

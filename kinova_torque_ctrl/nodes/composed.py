@@ -11,9 +11,9 @@ import sys
 
 from .common import spin
 from .inner_loop import InnerLoopNode
-from .recorder import Recorder
-from .sim_bridge import SimBridge
-from .task_qp import TaskQP
+from .recorder import RecorderNode
+from .sim_bridge import SimBridgeNode
+from .task_qp import TaskQPNode
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,8 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = [a for a in argv if a != "--record"]
 
     def make():
-        nodes = [Recorder()] if record else []
-        return [*nodes, InnerLoopNode(), TaskQP(), SimBridge()]
+        nodes = [RecorderNode()] if record else []
+        return [*nodes, InnerLoopNode(), TaskQPNode(), SimBridgeNode()]
 
     return spin(make, argv)
 

@@ -74,7 +74,6 @@ class InnerLoopNode(GraphNode):
         self.acc: np.ndarray | None = None
         self.acc_ns = -1
         self.answered_ns = -1
-        self.prev_answered_ns = -1
         self.last_cmd: bytes | None = None
         self.too_old = 0
         self.invalid = 0
@@ -188,7 +187,7 @@ class InnerLoopNode(GraphNode):
             f"{t_ns * 1e-9:.3f} s: the plant restarted; the loop starts again (residual, PF, "
             "q̈c)")
         self.loop.restart()
-        self.answered_ns = self.prev_answered_ns = self.acc_ns = -1
+        self.answered_ns = self.acc_ns = -1
         self.prepared = None
         self.acc = None
         self.last_cmd = None
@@ -220,7 +219,7 @@ class InnerLoopNode(GraphNode):
         if tau_prev.shape != (NV,):
             self.warn_effort("joint state without the applied torque (effort): the residual "
                              "uses our last command")
-        return self.loop.prepare(q, qd, tau_prev, self.tick_dt(t_ns))
+        return self.loop.prepare(q, qd, tau_prev, self.loop.elapsed(t_ns))
 
     def finish(self, t_ns: int, prepared: PreparedTick) -> None:
         self.answered_ns = t_ns
@@ -243,15 +242,6 @@ class InnerLoopNode(GraphNode):
         self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
         self.diag_pub.publish(self.diag_enc.encode(
             m.diagnostics_data(out, bool(np.all(np.isfinite(acc))))))
-
-    def tick_dt(self, t_ns: int) -> float:
-        """The time since the last answered state (s): q̇c and the residual integrate over
-        what really went by when states were dropped or late (real time), within 1 to 20
-        nominal periods."""
-        prev, self.prev_answered_ns = self.prev_answered_ns, t_ns
-        if prev < 0:
-            return self.dt
-        return min(max((t_ns - prev) / 1e9, self.dt), 20 * self.dt)
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "

@@ -45,7 +45,7 @@ from .common import (
 from .graph_guard import GraphGuard
 
 
-class Recorder(GraphNode):
+class RecorderNode(GraphNode):
     def __init__(self) -> None:
         super().__init__("recorder")
         cfg = RecorderConfig.from_dict(declare_params(self, recorder_specs()),
@@ -132,7 +132,7 @@ class Recorder(GraphNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return spin(Recorder, argv)
+    return spin(RecorderNode, argv)
 
 
 if __name__ == "__main__":

@@ -48,7 +48,7 @@ SOURCE = "sim_bridge parameters"
 WAIT_WARNING = 10.0  # s waiting for the graph's subscribers before saying so
 
 
-class SimBridge(GraphNode):
+class SimBridgeNode(GraphNode):
     def __init__(self) -> None:
         super().__init__("sim_bridge")
         if self.get_parameter("use_sim_time").value:
@@ -149,7 +149,7 @@ class SimBridge(GraphNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return spin(SimBridge, argv)
+    return spin(SimBridgeNode, argv)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from .graph_guard import GraphGuard
 SOURCE = "task_qp parameters"
 
 
-class TaskQP(GraphNode):
+class TaskQPNode(GraphNode):
     def __init__(self) -> None:
         super().__init__("task_qp")
         p = declare_params(self, task_qp_specs())
@@ -109,7 +109,7 @@ class TaskQP(GraphNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return spin(TaskQP, argv)
+    return spin(TaskQPNode, argv)
 
 
 if __name__ == "__main__":
