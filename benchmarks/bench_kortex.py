@@ -39,6 +39,7 @@ from kinova_torque_ctrl.control.safety import SafeHold
 from kinova_torque_ctrl.hardware.emulated_arm import EmulatedKortexArm
 from kinova_torque_ctrl.hardware.kortex_bridge import BridgeConfig, KortexBridge
 from kinova_torque_ctrl.model import RobotModel
+from kinova_torque_ctrl.realtime import Deadlines
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
@@ -142,7 +143,8 @@ def old_node_main(argv: list[str]) -> int:
 
         def run(self) -> None:
             b, period = self.bridge, self.bridge.config.period
-            next_t = prev = time.monotonic()
+            prev = time.monotonic()
+            deadlines = Deadlines(period, prev)
             first = True
             while not self.stop.is_set() and b.active and rclpy.ok():
                 now = time.monotonic()
@@ -164,14 +166,9 @@ def old_node_main(argv: list[str]) -> int:
                 prev = now
                 self.pub.publish(self.enc.encode(self.get_clock().now().nanoseconds, fb.q,
                                                  fb.qd, fb.tau_command))
-                next_t += period
-                delay = next_t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                else:
+                deadlines.advance()
+                if not deadlines.sleep():
                     self.overruns += 1
-                    if delay < -5 * period:
-                        next_t = time.monotonic()
 
         def on_shutdown(self) -> None:
             self.stop.set()

@@ -77,6 +77,37 @@ class DeferredGC:
                 f"{s.max_pause * 1e6:.0f} µs")
 
 
+class Deadlines:
+    """A loop's absolute deadlines, one every `period` s on `time.monotonic()` from `start`.
+
+    A late wake-up shortens the next sleep, so the mean rate stays at 1/period; a stall of
+    more than `SKIP_AFTER` periods skips ahead instead of bursting to catch up. Per cycle:
+    `advance()` (the slack left to the next deadline, e.g. for work that fits before it),
+    then `sleep()`.
+    """
+
+    SKIP_AFTER = 5  # periods late: the deadlines start again from now
+
+    def __init__(self, period: float, start: float | None = None) -> None:
+        self.period = period
+        self.next_t = time.monotonic() if start is None else start
+
+    def advance(self) -> float:
+        """Move to the next deadline; its slack from now, s (negative: already late)."""
+        self.next_t += self.period
+        return self.next_t - time.monotonic()
+
+    def sleep(self) -> bool:
+        """Sleep until the deadline; False (without sleeping) if it has already passed."""
+        delay = self.next_t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+            return True
+        if delay < -self.SKIP_AFTER * self.period:
+            self.next_t = time.monotonic()
+        return False
+
+
 def thread_ids() -> list[int]:
     """The process's threads (Linux: /proc/self/task)."""
     try:

@@ -10,12 +10,13 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 import weakref
 
 import pytest
 
 from kinova_torque_ctrl.config import ConfigError, RealtimeConfig, parse_cpu_list
-from kinova_torque_ctrl.realtime import DeferredGC
+from kinova_torque_ctrl.realtime import Deadlines, DeferredGC
 
 
 class Node:
@@ -110,3 +111,18 @@ def test_refused_settings_say_so_once_and_run_on():
     assert "cpu_affinity '999' refused" in r["warnings"][0]
     assert "rt_priority 7 refused" in r["warnings"][1] and "ulimit -r" in r["warnings"][1]
     assert all(pol == os.SCHED_OTHER for pol, _ in r["threads"])
+
+
+def test_deadlines_are_absolute_and_a_long_stall_skips_ahead():
+    period = 0.002
+    d = Deadlines(period, time.monotonic())
+    first = d.next_t
+    for _ in range(3):
+        d.advance()
+        assert d.sleep()  # on time: it sleeps to the deadline
+        assert time.monotonic() >= d.next_t
+    assert d.next_t == pytest.approx(first + 3 * period)  # no drift: absolute deadlines
+    time.sleep(10 * period)  # a stall of more than SKIP_AFTER periods
+    assert d.advance() < 0
+    assert not d.sleep()  # late: no sleep...
+    assert d.next_t > first + 9 * period  # ...and the deadlines start again from now

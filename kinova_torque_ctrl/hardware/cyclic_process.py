@@ -549,10 +549,13 @@ class CyclicLoop:
         return self._cycle()
 
     def _cycle(self) -> int:
+        from ..realtime import Deadlines
+
         b, cfg = self.bridge, self.cfg
         period = cfg.bridge.period
         gc = self.gc
-        t0 = next_t = prev = self.t_first = self.t_last = time.monotonic()
+        t0 = prev = self.t_first = self.t_last = time.monotonic()
+        deadlines = Deadlines(period, t0)
         seq = 0
         while True:
             now = time.monotonic()
@@ -583,18 +586,11 @@ class CyclicLoop:
                 log("info", self.stop_reason)
                 b.shutdown(self.stop_reason)
                 return EXIT_OK
-            # Absolute deadlines: a late wake-up shortens the next sleep, so the mean rate
-            # stays at rate_hz; a long stall (> 5 periods) skips ahead instead of bursting.
-            next_t += period
-            if next_t - time.monotonic() > 0.5 * period:
+            # Absolute deadlines (realtime.Deadlines): the mean rate stays at rate_hz.
+            if deadlines.advance() > 0.5 * period:
                 gc.collect()  # the slack after the exchange, never before it
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
+            if not deadlines.sleep():
                 self.overruns += 1
-                if delay < -5 * period:
-                    next_t = time.monotonic()
 
     def summary(self, code: int) -> dict[str, Any]:
         b = self.bridge
