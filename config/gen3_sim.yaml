@@ -25,7 +25,7 @@ sim_bridge:
     plant:
       timestep: 0.001
       integrator: implicitfast
-      friction:                       # mc_kinova figures (reference/README.md); unknown to the model
+      friction:                       # mc_kinova figures (README.md, "The plant"); unknown to the model
         enabled: true
         coulomb: [3.0, 3.0, 3.0, 3.0, 1.25, 1.25, 1.25]     # N m
         viscous: [2.416, 2.416, 2.416, 2.416, 1.1, 1.1, 1.1]  # N m s/rad

@@ -1,7 +1,7 @@
 """The graph's ROS messages, built from and read back into numpy (message packages only,
 no rclpy: the headless run writes the same messages into its bags as the nodes publish).
 
-Topics and types follow DESIGN.md ("The ROS graph").
+Topics and types: README.md, "The ROS graph".
 """
 
 from __future__ import annotations

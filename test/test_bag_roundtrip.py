@@ -1,4 +1,5 @@
-"""A bag of the DESIGN.md topics, read back by three independent readers.
+"""A bag of the graph's topics (README.md, "The ROS graph"), read back by three independent
+readers.
 
 (a) ``mcap_ros2`` decodes with our schema text only, (b) ``rosbags`` parses the schema text
 and the QoS metadata on its own, (c) our reader decodes through rclpy. All three must give

@@ -9,7 +9,9 @@ import pytest
 
 from kinova_torque_ctrl.model import JOINT_NAMES, NV, ModelError, RobotModel
 
-# Kinova's reference figures live in shared/ beside the checkout (CI lays it there).
+# Kinova's reference figures (their Gen3 URDF, kinova_gen3_7dof_vision.urdf) are not part of
+# this repository: KTC_REFERENCE_DIR names their folder (default: reference/ in a folder
+# beside the checkout, where CI puts it); without them these comparisons skip, on CI they fail.
 REFERENCE = Path(os.environ.get("KTC_REFERENCE_DIR",
                                 Path(__file__).resolve().parents[2] / "shared" / "reference"))
 REF_URDF = REFERENCE / "kinova_gen3_7dof_vision.urdf"

@@ -7,9 +7,9 @@ It speaks Kortex's units and semantics, so that the bridge meets what the real a
   `send` (BaseCyclic.Refresh) is refused outside LOW_LEVEL_SERVOING;
 - a commanded torque takes effect only for an actuator in TORQUE mode under
   LOW_LEVEL_SERVOING; TORQUE mode is refused before LOW_LEVEL_SERVOING and before the first
-  Refresh in it (kortex.md, the safe sequence); an actuator in POSITION mode holds the
-  commanded position with a stiff PD on top of the plant's own bias forces (the real
-  actuators' position loop holds against gravity);
+  Refresh in it (the Kortex API's safe sequence, as `KortexBridge.start` follows it); an
+  actuator in POSITION mode holds the commanded position with a stiff PD on top of the
+  plant's own bias forces (the real actuators' position loop holds against gravity);
 - the following-error safety: a command position more than 3° from the measured one sets a
   warning bit, more than 5° a fault bit; a fault never clears by itself (`clear_faults`),
   and while one is set every actuator brakes (holds where it was) and ignores torques;

@@ -2,8 +2,9 @@
 
 `KortexBridge` drives any `KortexArm` (the real one or the emulated one):
 
-- `start()`: the safe sequence of kortex.md, step by step: single-level servoing; one
-  RefreshFeedback (refused if a fault bank is set or the arm is moving); the first command
+- `start()`: the safe sequence of Kinova's Kortex API docs and its torque-control example,
+  step by step: single-level servoing; one RefreshFeedback (refused if a fault bank is set
+  or the arm is moving); the first command
   built from that feedback (position = measured, SERVO_ENABLE, torque = measured);
   LOW_LEVEL_SERVOING; one Refresh with it; only then TORQUE mode for device ids 1..7;
 - `step(tau_cmd | None, now)`: one cycle. A finite (7,) command (N m) feeds the

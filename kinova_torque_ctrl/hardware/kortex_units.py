@@ -1,7 +1,8 @@
 """Kortex feedback units <-> the ROS units of /joint_states, and the continuous-joint unwrap.
 
 Kortex reports actuator positions in degrees in [0, 360), velocities in deg/s and torques in
-N m (kortex.md). The graph speaks rad, rad/s and N m (DESIGN.md). Two traps:
+N m (Kinova's Kortex API docs, BaseCyclic.Feedback). The graph speaks rad, rad/s and N m
+(README.md, "The ROS graph"). Two traps:
 
 - a position of 359.9° is −0.1° to the controller: every angle is wrapped to (−π, π] rad;
 - joints 1, 3, 5, 7 are continuous: a wrapped angle jumps by 2π when the joint turns past

@@ -10,7 +10,7 @@ All values are SI: s, N m, N m s/rad, kg m², kg, m, rad, rad/s.
 
 The default drive-train figures (friction, reflected rotor inertia) are those of the paper's
 authors' mc_rtc Kinova integration (`mc_kinova`/`mc_kortex`); Kinova publishes none.
-See /work/shared/reference/README.md.
+README.md ("The plant, and what the controller's model knows") lists them.
 """
 
 from __future__ import annotations
