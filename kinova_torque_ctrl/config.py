@@ -359,6 +359,8 @@ def read_fields(cls: type, f: Fields) -> dict[str, Any]:
             out[fl.name] = sub.number(key, dflt, **c)
         elif kind == "np.ndarray":
             out[fl.name] = sub.vector(key, dflt, c.pop("n"), **c)
+        elif kind.startswith("tuple["):
+            out[fl.name] = tuple(float(x) for x in sub.vector(key, dflt, c.pop("n"), **c))
         elif kind == "str":
             out[fl.name] = sub.string(key, dflt)
         elif kind == "list":

@@ -28,11 +28,12 @@ from kinova_torque_ctrl.nodes.common import (
     sim_bridge_specs,
     task_qp_specs,
 )
+from kinova_torque_ctrl.sim.plant_config import SECTIONS, PlantConfig
 
 NODES = {"inner_loop": inner_loop_specs, "task_qp": task_qp_specs,
          "sim_bridge": sim_bridge_specs, "recorder": recorder_specs}
 CLASSES = (GraphConfig, ModelConfig, TaskConfig, ReferenceConfig, RealtimeConfig,
-           InnerLoopConfig, BridgeParams, RecorderConfig)
+           InnerLoopConfig, BridgeParams, RecorderConfig, PlantConfig, *SECTIONS.values())
 
 
 def _same(a, b) -> bool:
@@ -52,8 +53,10 @@ def test_every_parameter_is_described_once(node):
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 def test_every_field_of_a_config_class_is_a_described_parameter(cls):
     plain = [f.name for f in dataclasses.fields(cls) if "doc" not in f.metadata]
-    # BridgeParams.stepping is the graph's (GraphConfig.stepping), carried, not declared.
-    assert plain == (["stepping"] if cls is BridgeParams else [])
+    # BridgeParams.stepping is the graph's (GraphConfig.stepping), carried, not declared;
+    # PlantConfig's sections are dataclasses of their own, each field described there.
+    expected = {BridgeParams: ["stepping"], PlantConfig: list(SECTIONS)}.get(cls, [])
+    assert plain == expected
 
 
 def _equal_configs(a, b) -> bool:
@@ -69,7 +72,9 @@ def test_the_declared_defaults_read_back_as_the_class_defaults():
     q = defaults_of(task_qp_specs())
     for cls, section in ((TaskConfig, "task"), (ReferenceConfig, "reference")):
         assert _equal_configs(cls.from_dict(q[section], "specs"), cls())
-    assert BridgeParams.from_dict(defaults_of(sim_bridge_specs()), "specs") == BridgeParams()
+    b = defaults_of(sim_bridge_specs())
+    assert BridgeParams.from_dict(b, "specs") == BridgeParams()
+    assert PlantConfig.from_dict(b["plant"], "specs") == PlantConfig()
     assert RecorderConfig.from_dict(defaults_of(recorder_specs()), "specs") == RecorderConfig()
 
 

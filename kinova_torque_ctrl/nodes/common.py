@@ -48,7 +48,7 @@ from ..config import (
 )
 from ..dds import choose_transport
 from ..realtime import DeferredGC, apply_scheduling
-from ..sim.plant_config import PlantConfig
+from ..sim.plant_config import plant_param_specs
 from . import EXECUTORS
 from .lean_executor import LeanExecutor
 
@@ -151,16 +151,8 @@ def task_qp_specs() -> list[ParamSpec]:
             *param_specs(ReferenceConfig, "reference.")]
 
 
-def plant_specs() -> list[ParamSpec]:
-    """The simulated plant's parameters (`plant.*`: sim/plant_config.py defines and checks
-    them; its dataclasses describe each field)."""
-    return [ParamSpec(f"plant.{k}", _plain(v), "the MuJoCo plant: sim/plant_config.py, "
-                      f"PlantConfig.{k}")
-            for k, v in flatten(PlantConfig().to_dict()).items()]
-
-
 def sim_bridge_specs() -> list[ParamSpec]:
-    return [*common_specs(), *param_specs(BridgeParams), *plant_specs()]
+    return [*common_specs(), *param_specs(BridgeParams), *plant_param_specs()]
 
 
 def recorder_specs() -> list[ParamSpec]:

@@ -71,7 +71,7 @@ from ..hardware.cyclic_process import (
 from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import ConnectionConfig, KortexError
 from ..process_status import describe_exit
-from ..sim.plant_config import PlantConfig
+from ..sim.plant_config import PlantConfig, plant_param_specs
 from .common import (
     STREAM_QOS,
     GraphNode,
@@ -121,10 +121,10 @@ def kortex_bridge_defaults() -> dict:
 
 
 def kortex_bridge_specs() -> list[ParamSpec]:
-    own = {k: v for k, v in kortex_bridge_defaults().items() if k not in defaults_of(
-        common_specs())}
-    return specs_of(own, "the Kortex bridge: config/gen3_kortex.yaml describes each; "
-                         "hardware/kortex_bridge.py checks them")
+    skip = {*defaults_of(common_specs()), "plant"}  # described by their config classes
+    own = {k: v for k, v in kortex_bridge_defaults().items() if k not in skip}
+    return [*specs_of(own, "the Kortex bridge: config/gen3_kortex.yaml describes each; "
+                           "hardware/kortex_bridge.py checks them"), *plant_param_specs()]
 
 
 def _stall_spec() -> tuple[float, float] | None:

@@ -27,6 +27,10 @@ from ..config import (  # one figure each for plant and controller
     ROTOR_INERTIA,
     ConfigError,
     Fields,
+    ParamSpec,
+    param,
+    param_specs,
+    read_fields,
 )
 from ..gen3 import NV
 
@@ -40,6 +44,7 @@ ZEROS7: tuple[float, ...] = (0.0,) * NV
 #: apply the tool wrench at the current tool position, and MuJoCo's RK4 does not support it.
 INTEGRATORS: tuple[str, ...] = ("implicitfast", "implicit", "euler")
 PREFILLS: tuple[str, ...] = ("gravity", "zero")
+MAX_PAYLOAD = 20.0  # kg: a Gen3 carries 4 (2 at full speed); more is allowed in simulation only
 
 
 #: A refused plant value: the package's one configuration error (the message names the
@@ -52,17 +57,22 @@ PlantConfigError = ConfigError
 class FrictionConfig:
     """Joint friction: Coulomb (MuJoCo `frictionloss`) and viscous (joint `damping`)."""
 
-    enabled: bool = True
-    coulomb: tuple[float, ...] = DEFAULT_COULOMB  # (7,) N m
-    viscous: tuple[float, ...] = DEFAULT_VISCOUS  # (7,) N m s/rad
+    enabled: bool = param(True, doc="joint friction in the plant (the controller's model "
+                                    "has none)")
+    coulomb: tuple[float, ...] = param(DEFAULT_COULOMB, n=NV, broadcast=True, nonneg=True,
+                                       hi=100.0, doc="N m: Coulomb friction per joint")
+    viscous: tuple[float, ...] = param(DEFAULT_VISCOUS, n=NV, broadcast=True, nonneg=True,
+                                       hi=1000.0, doc="N m s/rad: viscous friction per joint")
 
 
 @dataclass(frozen=True)
 class ArmatureConfig:
     """Reflected rotor inertia added to each joint's diagonal of M (MuJoCo `armature`)."""
 
-    enabled: bool = True
-    values: tuple[float, ...] = DEFAULT_ARMATURE  # (7,) kg m²
+    enabled: bool = param(True, doc="the drives' reflected rotor inertia in the plant")
+    values: tuple[float, ...] = param(DEFAULT_ARMATURE, n=NV, broadcast=True, nonneg=True,
+                                      hi=100.0, doc="kg m²: the reflected rotor inertia per "
+                                                    "joint")
 
 
 @dataclass(frozen=True)
@@ -72,8 +82,10 @@ class PayloadConfig:
     `offset` is where its centre of mass sits, in the tool frame (m). mass = 0: no payload.
     """
 
-    mass: float = 0.0  # kg
-    offset: tuple[float, ...] = (0.0, 0.0, 0.0)  # (3,) m, tool frame
+    mass: float = param(0.0, nonneg=True, hi=MAX_PAYLOAD,
+                        doc="kg: a mass held by the tool, unknown to the controller (0: none)")
+    offset: tuple[float, ...] = param((0.0, 0.0, 0.0), n=3, broadcast=False, hi=1.0,
+                                      doc="m: its centre of mass in the tool frame")
 
     @property
     def enabled(self) -> bool:
@@ -88,8 +100,11 @@ class DisturbanceConfig:
     in world axes acts at the tool point (so it enters the joints as Jᵀ w).
     """
 
-    joint_torque: tuple[float, ...] = ZEROS7
-    tool_wrench: tuple[float, ...] = (0.0,) * 6
+    joint_torque: tuple[float, ...] = param(ZEROS7, n=NV, broadcast=True, hi=1000.0,
+                                            doc="N m: a constant torque added at each joint")
+    tool_wrench: tuple[float, ...] = param((0.0,) * 6, n=6, broadcast=False, hi=1e4,
+                                           doc="[N; N m]: a constant wrench at the tool point, "
+                                               "world axes")
 
     @property
     def enabled(self) -> bool:
@@ -100,9 +115,11 @@ class DisturbanceConfig:
 class NoiseConfig:
     """Gaussian noise on the measured state only (the physics never sees it)."""
 
-    position_std: tuple[float, ...] = ZEROS7  # (7,) rad
-    velocity_std: tuple[float, ...] = ZEROS7  # (7,) rad/s
-    seed: int = 0
+    position_std: tuple[float, ...] = param(ZEROS7, n=NV, broadcast=True, nonneg=True,
+                                            hi=1.0, doc="rad: noise on the measured q")
+    velocity_std: tuple[float, ...] = param(ZEROS7, n=NV, broadcast=True, nonneg=True,
+                                            hi=10.0, doc="rad/s: noise on the measured q̇")
+    seed: int = param(0, doc="the noise generator's seed")
 
     @property
     def enabled(self) -> bool:
@@ -118,8 +135,9 @@ class DelayConfig:
     took over) or "zero".
     """
 
-    ticks: int = 0
-    prefill: str = "gravity"
+    ticks: int = param(0, hi=1000, doc="plant steps between a command and its torque")
+    prefill: str = param("gravity", choices=PREFILLS,
+                         doc="what the delay line holds after a reset: gravity or zero")
 
 
 @dataclass(frozen=True)
@@ -129,15 +147,19 @@ class PlantConfig:
     Use `dataclasses.replace` (nested) or `from_dict` to derive variants.
     """
 
-    timestep: float = 1.0 / DEFAULT_RATE_HZ  # s
-    integrator: str = "implicitfast"  # viscous damping is then integrated implicitly
+    timestep: float = param(1.0 / DEFAULT_RATE_HZ, positive=True, hi=0.1,
+                            doc="s: the plant's step (1 / rate_hz)")
+    # implicitfast: viscous damping is then integrated implicitly
+    integrator: str = param("implicitfast", choices=INTEGRATORS,
+                            doc="MuJoCo's integrator")
     friction: FrictionConfig = field(default_factory=FrictionConfig)
     armature: ArmatureConfig = field(default_factory=ArmatureConfig)
     payload: PayloadConfig = field(default_factory=PayloadConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     delay: DelayConfig = field(default_factory=DelayConfig)
-    initial_q: tuple[float, ...] = HOME_Q  # (7,) rad
+    initial_q: tuple[float, ...] = param(HOME_Q, n=NV, broadcast=False, hi=100.0,
+                                         doc="rad: the pose the plant starts (and resets) at")
 
     # -- constructors ----------------------------------------------------------------------
     @classmethod
@@ -172,36 +194,13 @@ class PlantConfig:
         fr, ar = section("friction", FrictionConfig), section("armature", ArmatureConfig)
         pl, di = section("payload", PayloadConfig), section("disturbance", DisturbanceConfig)
         no, de = section("noise", NoiseConfig), section("delay", DelayConfig)
-        vec = _vector
-        return cls(
-            timestep=f.number("timestep", dflt.timestep, positive=True, hi=0.1),
-            integrator=f.choice("integrator", dflt.integrator, INTEGRATORS),
-            friction=FrictionConfig(
-                enabled=fr.boolean("enabled", dflt.friction.enabled),
-                coulomb=vec(fr, "coulomb", dflt.friction.coulomb, nonneg=True, hi=100.0),
-                viscous=vec(fr, "viscous", dflt.friction.viscous, nonneg=True, hi=1000.0)),
-            armature=ArmatureConfig(
-                enabled=ar.boolean("enabled", dflt.armature.enabled),
-                values=vec(ar, "values", dflt.armature.values, nonneg=True, hi=100.0)),
-            payload=PayloadConfig(
-                mass=pl.number("mass", dflt.payload.mass, nonneg=True, hi=MAX_PAYLOAD),
-                offset=vec(pl, "offset", dflt.payload.offset, n=3, broadcast=False, hi=1.0)),
-            disturbance=DisturbanceConfig(
-                joint_torque=vec(di, "joint_torque", dflt.disturbance.joint_torque,
-                                 hi=1000.0),
-                tool_wrench=vec(di, "tool_wrench", dflt.disturbance.tool_wrench, n=6,
-                                broadcast=False, hi=1e4)),
-            noise=NoiseConfig(
-                position_std=vec(no, "position_std", dflt.noise.position_std, nonneg=True,
-                                 hi=1.0),
-                velocity_std=vec(no, "velocity_std", dflt.noise.velocity_std, nonneg=True,
-                                 hi=10.0),
-                seed=no.integer("seed", dflt.noise.seed)),
-            delay=DelayConfig(
-                ticks=de.integer("ticks", dflt.delay.ticks, hi=1000),
-                prefill=de.choice("prefill", dflt.delay.prefill, PREFILLS)),
-            initial_q=vec(f, "initial_q", dflt.initial_q, broadcast=False, hi=100.0),
-        )
+        def read(dc: type, sub: Fields) -> Any:
+            return dc(**read_fields(dc, sub))
+
+        return cls(friction=read(FrictionConfig, fr), armature=read(ArmatureConfig, ar),
+                   payload=read(PayloadConfig, pl), disturbance=read(DisturbanceConfig, di),
+                   noise=read(NoiseConfig, no), delay=read(DelayConfig, de),
+                   **read_fields(cls, f))
 
     @classmethod
     def from_yaml(cls, path: Path | str, section: str = "plant") -> PlantConfig:
@@ -257,9 +256,20 @@ def replace_config(cfg: PlantConfig, **overrides: Any) -> PlantConfig:
 
 
 # -- validation: the package's one field reader (config.Fields), with physical bounds ------------
-MAX_PAYLOAD = 20.0  # kg: a Gen3 carries 4 (2 at full speed); more is allowed in simulation only
 
 
-def _vector(f: Fields, key: str, default: tuple[float, ...], n: int = NV,
-            **bounds: Any) -> tuple[float, ...]:
-    return tuple(float(x) for x in f.vector(key, default, n, **bounds))
+
+
+#: The nested sections of `plant`, by their key.
+SECTIONS: dict[str, type] = {"friction": FrictionConfig, "armature": ArmatureConfig,
+                             "payload": PayloadConfig, "disturbance": DisturbanceConfig,
+                             "noise": NoiseConfig, "delay": DelayConfig}
+
+
+def plant_param_specs(prefix: str = "plant.") -> list[ParamSpec]:
+    """The `plant` section as ROS parameters (`plant.friction.coulomb`, ...), each described
+    by its dataclass field."""
+    out = param_specs(PlantConfig, prefix)
+    for key, dc in SECTIONS.items():
+        out += param_specs(dc, f"{prefix}{key}.")
+    return out
