@@ -617,19 +617,14 @@ class BagWriter:
             self._start_ns = log_time_ns
         if log_time_ns > self._end_ns:
             self._end_ns = log_time_ns
-        pos = self._sink.tell()
-        try:
-            self._writer.add_message(
-                channel_id=info.channel_id,
-                log_time=log_time_ns,
-                data=bytes(cdr),
-                publish_time=publish_time_ns,
-                sequence=info.message_count - 1,
-            )
-        except OSError as exc:
-            self._salvage(exc)
-        if self._sink.tell() != pos:
-            self._commit()
+        self._call(
+            self._writer.add_message,
+            channel_id=info.channel_id,
+            log_time=log_time_ns,
+            data=bytes(cdr),
+            publish_time=publish_time_ns,
+            sequence=info.message_count - 1,
+        )
 
     def write(
         self,
