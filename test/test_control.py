@@ -330,3 +330,34 @@ def test_a_tick_integrates_over_the_time_since_the_last_state_within_bounds(mode
     assert loop.elapsed(1_000_000_000) == pytest.approx(loop.MAX_STEP_TICKS * 1e-3)
     loop.restart()
     assert loop.elapsed(2_000_000) == pytest.approx(1e-3)
+
+
+def test_each_task_objective_is_its_weighted_squared_residual(model, rng):
+    """The Task base (mink's manner): ½ q̈ᵀ H q̈ + cᵀ q̈ + w eᵀe = w ‖J q̈ + e‖² for any q̈,
+    for every task, from the task's own Jacobian and error."""
+    from kinova_torque_ctrl.control.qp_types import QPContext
+    from kinova_torque_ctrl.control.tasks import OrientationTask, PositionTask, PostureTask
+
+    q, qd = rng.uniform(-2, 2, NV), rng.uniform(-1, 1, NV)
+    ctx = QPContext(q=q, qd=qd, dyn=model.dynamics(q, qd))
+    position = PositionTask(60.0, 15.5, weight=2.0)
+    position.set_target(rng.normal(size=3), rng.normal(size=3), rng.normal(size=3))
+    for task in (position, PostureTask(np.zeros(NV), 10.0, 6.3, 1e-2),
+                 OrientationTask(60.0, 15.5, 0.5)):
+        obj = task.objective(ctx)
+        J, e = task.jacobian(ctx), task.error(ctx)
+        for _ in range(5):
+            qdd = rng.normal(size=NV) * 10
+            quad = 0.5 * qdd @ obj.H @ qdd + obj.c @ qdd + task.weight * e @ e
+            assert quad == pytest.approx(task.weight * np.sum((J @ qdd + e) ** 2), rel=1e-9)
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda: __import__("kinova_torque_ctrl.control.tasks", fromlist=["x"]).PositionTask(
+        -1.0, 15.5), "dp: must be > 0"),
+    (lambda: __import__("kinova_torque_ctrl.control.tasks", fromlist=["x"]).PostureTask(
+        np.zeros(NV), 1.0, 1.0, float("nan")), "weight: must be >= 0"),
+])
+def test_a_task_checks_its_own_gains(make, words):
+    with pytest.raises(ConfigError, match=words):
+        make()

@@ -41,10 +41,6 @@ class Constraint:
     upper: np.ndarray
 
 
-class Task(Protocol):
-    def objective(self, ctx: QPContext) -> Objective: ...
-
-
 class Limit(Protocol):
     rows: int  # a fixed row count keeps the constraint matrix's pattern fixed
 

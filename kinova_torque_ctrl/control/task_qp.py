@@ -21,8 +21,8 @@ from ..config import TaskConfig
 from ..gen3 import NV
 from ..model import Dynamics, JointLimits
 from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
-from .qp_types import Limit, QPContext, Task
-from .tasks import OrientationTask, PositionTask, PostureTask
+from .qp_types import Limit, QPContext
+from .tasks import OrientationTask, PositionTask, PostureTask, Task
 
 
 @dataclass

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..qp_types import Objective, QPContext
+from ..qp_types import QPContext
+from .task import Task, check_gain
 
 
-class PositionTask:
+class PositionTask(Task):
     """‖J q̈ + J̇q̇ − x̃̈‖², J the (3, 7) linear tool Jacobian; Dp (1/s²), Dd (1/s) scalars."""
 
     def __init__(self, dp: float, dd: float, weight: float = 1.0) -> None:
-        self.dp = dp
-        self.dd = dd
-        self.weight = weight
+        super().__init__(weight)
+        self.dp = check_gain("PositionTask", "dp", dp, positive=True)
+        self.dd = check_gain("PositionTask", "dd", dd, positive=True)
         self.target = np.zeros(3)  # xd, m
         self.target_velocity = np.zeros(3)  # ẋd, m/s
         self.target_acceleration = np.zeros(3)  # ẍd, m/s²
@@ -32,9 +33,9 @@ class PositionTask:
         return (self.target_acceleration + self.dd * (self.target_velocity - xd_dot)
                 + self.dp * (self.target - x))
 
-    def objective(self, ctx: QPContext) -> Objective:
-        J = ctx.dyn.J[:3]
-        r0 = ctx.dyn.dJdq[:3] - self.desired_acceleration(ctx)
-        w = self.weight
-        # ‖J q̈ + r0‖² = q̈ᵀ JᵀJ q̈ + 2 r0ᵀ J q̈ + const; the ½ of the QP form takes the 2.
-        return Objective(H=2 * w * J.T @ J, c=2 * w * J.T @ r0)
+    def jacobian(self, ctx: QPContext) -> np.ndarray:
+        return ctx.dyn.J[:3]
+
+    def error(self, ctx: QPContext) -> np.ndarray:
+        """J̇q̇ − x̃̈ (3,) m/s²."""
+        return ctx.dyn.dJdq[:3] - self.desired_acceleration(ctx)

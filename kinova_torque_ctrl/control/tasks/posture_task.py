@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ...gen3 import NV
-from ..qp_types import Objective, QPContext
+from ..qp_types import QPContext
+from .task import Task, check_gain
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -13,18 +14,22 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
-class PostureTask:
+class PostureTask(Task):
     """w ‖q̈ − q̈p‖², q̈p = kp (q_home − q) − kd q̇ (7,) rad/s²; w relative to the main task."""
 
     def __init__(self, home_q: np.ndarray, kp: float, kd: float, weight: float) -> None:
+        super().__init__(weight)
         self.home_q = np.asarray(home_q, dtype=float)
-        self.kp = kp
-        self.kd = kd
-        self.weight = weight
-        self._H = 2 * weight * np.eye(NV)
+        self.kp = check_gain("PostureTask", "kp", kp)
+        self.kd = check_gain("PostureTask", "kd", kd)
+        self._identity = np.eye(NV)
 
     def desired_acceleration(self, ctx: QPContext) -> np.ndarray:
         return self.kp * wrap_angle(self.home_q - ctx.q) - self.kd * ctx.qd
 
-    def objective(self, ctx: QPContext) -> Objective:
-        return Objective(H=self._H, c=-2 * self.weight * self.desired_acceleration(ctx))
+    def jacobian(self, ctx: QPContext) -> np.ndarray:
+        return self._identity
+
+    def error(self, ctx: QPContext) -> np.ndarray:
+        """−q̈p (7,) rad/s²."""
+        return -self.desired_acceleration(ctx)
