@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 import numpy as np
 import yaml
 
+from .errors import KtcError
 from .params_yaml import load_yaml
 from .paths import config_file
 
@@ -31,7 +32,7 @@ HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
 ROTOR_INERTIA = (0.40,) * 4 + (0.22,) * 3
 
 
-class ConfigError(ValueError):
+class ConfigError(KtcError, ValueError):
     """A configuration value is refused; the message names the source, field and reason."""
 
 

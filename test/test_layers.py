@@ -82,3 +82,29 @@ def test_imports_run_down_the_layers_and_rclpy_stays_in_the_ros_layer(path):
         if other in RANK and RANK[other] > RANK[me]:
             wrong.append(f"line {line}: {name} ({me} may not import the higher {other})")
     assert wrong == []
+
+
+def test_every_error_of_the_package_is_a_ktc_error():
+    """One root exception type (pink's manner): every exception class the package defines
+    derives from errors.KtcError, so `except KtcError` catches any refusal of ours."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import kinova_torque_ctrl
+    from kinova_torque_ctrl.errors import KtcError
+
+    loose = []
+    for mod in pkgutil.walk_packages(kinova_torque_ctrl.__path__, "kinova_torque_ctrl."):
+        if ".nodes" in mod.name or mod.name.endswith("__main__"):
+            continue  # the nodes need rclpy's message packages; their errors are checked below
+        module = importlib.import_module(mod.name)
+        for name, obj in vars(module).items():
+            if inspect.isclass(obj) and issubclass(obj, Exception) \
+                    and obj.__module__ == module.__name__ and not name.startswith("_") \
+                    and not issubclass(obj, KtcError):
+                loose.append(f"{mod.name}.{name}")
+    from kinova_torque_ctrl.nodes.lean_executor import LeanExecutorError
+
+    assert issubclass(LeanExecutorError, KtcError)
+    assert not loose, loose

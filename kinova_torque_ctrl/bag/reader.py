@@ -42,6 +42,7 @@ from mcap.records import (
     Statistics,
 )
 
+from ..errors import KtcError
 from .schema import ensure_ament_prefix, normalize_type_name
 
 __all__ = [
@@ -68,7 +69,7 @@ _LAST_OPCODE = 0x10
 ENDED_METADATA = "kinova_torque_ctrl.recording_ended"
 
 
-class BagError(ValueError):
+class BagError(KtcError, ValueError):
     """A bag cannot be read; the message names the file and the problem."""
 
 

@@ -44,6 +44,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..errors import KtcError
+
 __all__ = [
     "PRIMITIVE_TYPES",
     "MsgField",
@@ -71,7 +73,7 @@ _FIELD_TYPE_RE = re.compile(
 )
 
 
-class SchemaError(LookupError):
+class SchemaError(KtcError, LookupError):
     """A message type name is malformed or its definition cannot be found."""
 
 
