@@ -40,8 +40,29 @@ def switch_main(argv: list[str] | None = None) -> int:
     try:
         return _report(set_parameter(a.node, "compensator", a.compensator, a.timeout))
     except ParamError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"ktc: error: {exc}", file=sys.stderr)
         return 2
+
+
+PARAM_NODES = ("inner_loop", "task_qp", "sim_bridge", "recorder", "kortex_bridge")
+
+
+def list_parameters(node: str | None) -> int:
+    """`ktc param list [NODE]`: name, default, constraints, whether it may change while
+    running, and the description: what `ros2 param describe` tells of a running node."""
+    from .nodes import common
+    from .nodes.kortex_bridge import kortex_bridge_specs
+
+    tables = {"inner_loop": common.inner_loop_specs, "task_qp": common.task_qp_specs,
+              "sim_bridge": common.sim_bridge_specs, "recorder": common.recorder_specs,
+              "kortex_bridge": kortex_bridge_specs}
+    for name in [node] if node else PARAM_NODES:
+        print(f"{name}:")
+        for spec in tables[name]():
+            when = "run time" if spec.dynamic else "start"
+            limits = f" [{spec.constraints}]" if spec.constraints else ""
+            print(f"  {spec.name} = {spec.default!r}{limits} ({when}): {spec.description}")
+    return 0
 
 
 def param_main(argv: list[str] | None = None) -> int:
@@ -50,6 +71,9 @@ def param_main(argv: list[str] | None = None) -> int:
     g = sub.add_parser("get")
     g.add_argument("node")
     g.add_argument("name")
+    ls = sub.add_parser("list", help="every parameter of a node, as its config class "
+                                     "describes it (no graph needed)")
+    ls.add_argument("node", nargs="?", choices=PARAM_NODES)
     s = sub.add_parser("set")
     s.add_argument("node")
     s.add_argument("name")
@@ -57,11 +81,13 @@ def param_main(argv: list[str] | None = None) -> int:
     for q in (g, s):
         q.add_argument("--timeout", type=float, default=5.0)
     a = p.parse_args(argv)
+    if a.cmd == "list":
+        return list_parameters(a.node)
     try:
         if a.cmd == "get":
             print(get_parameter(a.node, a.name, a.timeout))
             return 0
         return _report(set_parameter(a.node, a.name, yaml.safe_load(a.value), a.timeout))
     except ParamError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"ktc: error: {exc}", file=sys.stderr)
         return 2

@@ -103,3 +103,19 @@ def test_the_reader_applies_the_described_bounds(field, value, words):
     with pytest.raises(ConfigError, match=words):
         InnerLoopConfig.from_dict({field: value}, "test", dt=0.001)
     assert spec.constraints or field == "publish_float64_array"
+
+
+def test_ktc_param_list_shows_each_parameter_as_declared():
+    """`ktc param list NODE` (no graph needed) prints every declared parameter with its
+    description and when it may change."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "kinova_torque_ctrl.cli", "param", "list",
+                          "inner_loop"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    for spec in inner_loop_specs():
+        line = next(x for x in lines if x.strip().startswith(f"{spec.name} = "))
+        assert line.endswith(spec.description)
+        assert ("(run time)" in line) is spec.dynamic
