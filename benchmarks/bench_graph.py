@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kinova_torque_ctrl.analysis import analyse_bag
-from kinova_torque_ctrl.bringup import Graph, GraphOptions
+from kinova_torque_ctrl.apps.analysis import analyse_bag
+from kinova_torque_ctrl.apps.bringup import Graph, GraphOptions
 
 SUMMARY = re.compile(
     r"(?P<ticks>\d+) ticks \((?P<commanded>\d+) commanded, (?P<held>\d+) held, "

@@ -36,12 +36,12 @@ import time
 import numpy as np
 
 from kinova_torque_ctrl.control.safety import SafeHold
+from kinova_torque_ctrl.hardware.bridge_core import BridgeConfig, KortexBridge
 from kinova_torque_ctrl.hardware.emulated_arm import EmulatedKortexArm
-from kinova_torque_ctrl.hardware.kortex_bridge import BridgeConfig, KortexBridge
 from kinova_torque_ctrl.model import RobotModel
-from kinova_torque_ctrl.realtime import Deadlines
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
+from kinova_torque_ctrl.system.realtime import Deadlines
 
 DOMAIN = 119
 STALL = "2.0,0.2"  # 2 s after the first command, the ROS thread holds the GIL for 200 ms
@@ -98,9 +98,9 @@ def old_node_main(argv: list[str]) -> int:
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from kinova_torque_ctrl import messages as m
-    from kinova_torque_ctrl import wire
     from kinova_torque_ctrl.hardware.cyclic_process import CycleStats
+    from kinova_torque_ctrl.interfaces import messages as m
+    from kinova_torque_ctrl.interfaces import wire
     from kinova_torque_ctrl.nodes.common import STREAM_QOS, GraphNode, spin
 
     stall_spec = os.environ.get("KTC_KORTEX_TEST_STALL", "")
@@ -190,8 +190,8 @@ class Controller:
         import rclpy
         from sensor_msgs.msg import JointState
 
-        from kinova_torque_ctrl import messages as m
-        from kinova_torque_ctrl import wire
+        from kinova_torque_ctrl.interfaces import messages as m
+        from kinova_torque_ctrl.interfaces import wire
         from kinova_torque_ctrl.nodes.common import STREAM_QOS, GraphNode
         from kinova_torque_ctrl.nodes.lean_executor import LeanExecutor
 

@@ -19,7 +19,7 @@ if _prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
     )
 
 # In-process contexts (parameter clients, probes) use the nodes' transport: UDP on loopback.
-from kinova_torque_ctrl.dds import choose_transport  # noqa: E402
+from kinova_torque_ctrl.system.dds import choose_transport  # noqa: E402
 
 choose_transport(os.environ)
 

@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from kinova_torque_ctrl import bringup
-from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.apps import bringup
+from kinova_torque_ctrl.apps.bringup import Graph, GraphOptions
 from kinova_torque_ctrl.bag import read_messages
-from kinova_torque_ctrl.bringup import Graph, GraphOptions
-from kinova_torque_ctrl.config import default_config_path
+from kinova_torque_ctrl.core.config import default_config_path
+from kinova_torque_ctrl.interfaces import messages as m
 
 # A shorter protocol than section V's, so that 2 s of sim time include a tracking phase:
 # settle 0.1 s, approach 0.6 s, ramp 0.5 s, tracking from t = 1.2 s.

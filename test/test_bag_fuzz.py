@@ -24,7 +24,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from kinova_torque_ctrl.analysis import analyse_bag
+from kinova_torque_ctrl.apps.analysis import analyse_bag
 from kinova_torque_ctrl.bag import BagError, bag_info, read_messages
 
 EXAMPLES = int(os.environ.get("KTC_FUZZ_EXAMPLES", "25"))
@@ -76,9 +76,9 @@ def pristine(tmp_path_factory) -> Pristine:
     given_bag = os.environ.get("KTC_FUZZ_BAG")  # fuzz another bag instead
     if given_bag:
         return Pristine(Path(given_bag))
+    from kinova_torque_ctrl.apps.experiment import HeadlessRun
     from kinova_torque_ctrl.bag import BagWriter
-    from kinova_torque_ctrl.config import load_setup
-    from kinova_torque_ctrl.experiment import HeadlessRun
+    from kinova_torque_ctrl.core.config import load_setup
 
     path = tmp_path_factory.mktemp("fuzz") / "run.mcap"
     setup = load_setup(None, {"task_qp": {"reference": FAST_PROTOCOL},

@@ -126,7 +126,7 @@ def test_rosbags_msgdef_is_not_rosbag2s_text():
 def test_rosbags_rihs01_agrees_with_the_installed_hash():
     """type_hash reads the installed type description; rosbags recomputes the same hash from
     its own copy of the definitions, for every type the graph records."""
-    from kinova_torque_ctrl.messages import TOPIC_TYPES
+    from kinova_torque_ctrl.interfaces.messages import TOPIC_TYPES
 
     store = _rosbags_store()
     for t in sorted(set(TOPIC_TYPES.values())):

@@ -64,7 +64,7 @@ def test_installed_package_runs_from_its_share_folder(install):
     env = {**os.environ,
            "PYTHONPATH": str(site),
            "AMENT_PREFIX_PATH": f"{install}{os.pathsep}{sys.prefix}"}
-    code = ("from kinova_torque_ctrl.paths import share_dir; print(share_dir())")
+    code = ("from kinova_torque_ctrl.core.paths import share_dir; print(share_dir())")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, cwd=install, timeout=60)
     assert out.returncode == 0, out.stderr

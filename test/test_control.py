@@ -7,7 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import (
+from kinova_torque_ctrl.apps.experiment import RunOptions, run_experiment
+from kinova_torque_ctrl.control import CircleReference, InnerLoop, TaskQP, check_reachable
+from kinova_torque_ctrl.control.safety import SafeHold
+from kinova_torque_ctrl.core.config import (
     HOME_Q,
     ROTOR_INERTIA,
     ConfigError,
@@ -16,9 +19,6 @@ from kinova_torque_ctrl.config import (
     TaskConfig,
     load_setup,
 )
-from kinova_torque_ctrl.control import CircleReference, InnerLoop, TaskQP, check_reachable
-from kinova_torque_ctrl.control.safety import SafeHold
-from kinova_torque_ctrl.experiment import RunOptions, run_experiment
 from kinova_torque_ctrl.model import NV, RobotModel
 
 HOME = np.array(HOME_Q)
@@ -221,7 +221,7 @@ def test_unreachable_centre_refuses_the_run_before_it_starts(tmp_path):
 
 
 def _config_with(tmp_path, old, new):
-    from kinova_torque_ctrl.config import default_config_path
+    from kinova_torque_ctrl.core.config import default_config_path
 
     text = default_config_path().read_text()
     assert old in text
@@ -245,7 +245,7 @@ def test_set_gains_refuses_and_changes_nothing(model):
 
 
 def test_joint_states_in_another_order_are_read_in_ours():
-    from kinova_torque_ctrl import messages as m
+    from kinova_torque_ctrl.interfaces import messages as m
 
     q = np.arange(7) * 0.1
     msg = m.joint_state(0, q, q + 1, q + 2)

@@ -37,9 +37,9 @@ from rclpy.context import Context
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.apps.bringup import EXIT_GRAPH_CONFLICT, Graph
 from kinova_torque_ctrl.bag import read_messages
-from kinova_torque_ctrl.bringup import EXIT_GRAPH_CONFLICT, Graph
+from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
 DOMAIN = module_domain(14)

@@ -34,15 +34,15 @@ from graph_helpers import (
 from rclpy.context import Context
 from sensor_msgs.msg import JointState
 
-from kinova_torque_ctrl import messages as m
-from kinova_torque_ctrl.bringup import (
+from kinova_torque_ctrl.apps.bringup import (
     EXIT_DOMAIN_BUSY,
     EXIT_GRAPH_CONFLICT,
     DomainLock,
     rtps_participants,
 )
-from kinova_torque_ctrl.config import load_setup
-from kinova_torque_ctrl.experiment import HeadlessRun, rmse_mm
+from kinova_torque_ctrl.apps.experiment import HeadlessRun, rmse_mm
+from kinova_torque_ctrl.core.config import load_setup
+from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
 DOMAIN = module_domain(15)

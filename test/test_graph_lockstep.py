@@ -17,9 +17,9 @@ from graph_helpers import (
     stamped,
 )
 
-from kinova_torque_ctrl import messages as m
-from kinova_torque_ctrl.config import load_setup
-from kinova_torque_ctrl.experiment import HeadlessRun, rmse_mm
+from kinova_torque_ctrl.apps.experiment import HeadlessRun, rmse_mm
+from kinova_torque_ctrl.core.config import load_setup
+from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.model import RobotModel
 
 DOMAIN = module_domain(0)
@@ -70,7 +70,7 @@ def test_graph_rmse_matches_headless(runs, comp):
 def test_bag_analysis_agrees_between_graph_and_headless_bags(runs, comp, tmp_path):
     """`ktc analyse` reads the tracking window from /task/phase stamps: the graph's bag (log
     times on the wall clock) and the headless bag (log times = sim time) give one answer."""
-    from kinova_torque_ctrl.analysis import analyse_bag
+    from kinova_torque_ctrl.apps.analysis import analyse_bag
 
     graph = runs[comp]
     setup = load_setup(graph.config, fast_overrides(comp))

@@ -8,7 +8,7 @@ from contextlib import closing
 import pytest
 from graph_helpers import module_domain, read_log, running_nodes, wait_for
 
-from kinova_torque_ctrl.param_client import ParamClient, ParamError
+from kinova_torque_ctrl.apps.param_client import ParamClient, ParamError
 
 DOMAIN = module_domain(3)
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from graph_helpers import make_graph, module_domain, read_log, stamped, wait_for
 
-from kinova_torque_ctrl import messages as m
 from kinova_torque_ctrl.bag import read_messages
+from kinova_torque_ctrl.interfaces import messages as m
 
 DOMAIN = module_domain(10)
 MAX_AGE = 0.020

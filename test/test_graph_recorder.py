@@ -12,8 +12,8 @@ from graph_helpers import make_graph, module_domain, read_log, wait_for
 from rclpy.context import Context
 from sensor_msgs.msg import JointState
 
-from kinova_torque_ctrl import messages as m
 from kinova_torque_ctrl.bag import bag_info, read_messages
+from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
 DOMAIN = module_domain(4)

@@ -14,10 +14,10 @@ import numpy as np
 from graph_helpers import make_graph, module_domain, read_log, stamped, wait_for
 from rosgraph_msgs.msg import Clock
 
-from kinova_torque_ctrl import messages as m
+from kinova_torque_ctrl.apps.param_client import ParamClient
 from kinova_torque_ctrl.bag import read_messages
+from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
-from kinova_torque_ctrl.param_client import ParamClient
 
 DOMAIN = module_domain(1)
 SWITCH_AT = 1.0  # s of sim time (the ramp phase of the short protocol)

@@ -12,7 +12,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from kinova_torque_ctrl.config import (
+from kinova_torque_ctrl.apps.experiment import HeadlessRun
+from kinova_torque_ctrl.core.config import (
     NODE_SECTIONS,
     default_config_path,
     flatten,
@@ -20,7 +21,6 @@ from kinova_torque_ctrl.config import (
     load_setup,
     unflatten,
 )
-from kinova_torque_ctrl.experiment import HeadlessRun
 from kinova_torque_ctrl.model import RobotModel
 
 EXAMPLES = int(os.environ.get("KTC_HOSTILE_EXAMPLES", "25"))

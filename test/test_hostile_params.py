@@ -20,8 +20,8 @@ from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 
-from kinova_torque_ctrl.config import default_config_path, load_setup
 from kinova_torque_ctrl.control import TaskController
+from kinova_torque_ctrl.core.config import default_config_path, load_setup
 from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.nodes.inner_loop import InnerLoopNode
 from kinova_torque_ctrl.sim.plant import MujocoPlant

@@ -5,15 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import DEFAULT_RATE_HZ
 from kinova_torque_ctrl.control.safety import SafeHold
-from kinova_torque_ctrl.hardware.emulated_arm import FOLLOWING_ERROR_BIT, EmulatedKortexArm
-from kinova_torque_ctrl.hardware.kortex_bridge import (
+from kinova_torque_ctrl.core.config import DEFAULT_RATE_HZ
+from kinova_torque_ctrl.hardware.bridge_core import (
     BridgeConfig,
     BridgeState,
     KortexBridge,
     KortexBridgeError,
 )
+from kinova_torque_ctrl.hardware.emulated_arm import FOLLOWING_ERROR_BIT, EmulatedKortexArm
 from kinova_torque_ctrl.hardware.kortex_client import (
     ControlMode,
     CyclicCommand,
@@ -388,7 +388,7 @@ def test_close_during_a_shutdown_in_another_thread_waits_for_it(model, make):
 
 def test_bridge_default_limits_are_the_urdf_limits(model):
     """The bridge's defaults must not drift from the model's (one set of Gen3 limits)."""
-    from kinova_torque_ctrl.hardware.kortex_bridge import GEN3_EFFORT, GEN3_VELOCITY
+    from kinova_torque_ctrl.hardware.bridge_core import GEN3_EFFORT, GEN3_VELOCITY
 
     assert np.allclose(GEN3_EFFORT, model.limits.effort)
     assert np.allclose(GEN3_VELOCITY, model.limits.velocity)

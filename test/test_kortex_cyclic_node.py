@@ -97,7 +97,7 @@ class Peer:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from kinova_torque_ctrl import messages as m
+        from kinova_torque_ctrl.interfaces import messages as m
         from kinova_torque_ctrl.model import RobotModel
         from kinova_torque_ctrl.nodes.common import STREAM_QOS
 

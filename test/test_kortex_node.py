@@ -62,7 +62,7 @@ def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from kinova_torque_ctrl import messages as m
+    from kinova_torque_ctrl.interfaces import messages as m
     from kinova_torque_ctrl.model import RobotModel
     from kinova_torque_ctrl.nodes.common import STREAM_QOS
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import HOME_Q
+from kinova_torque_ctrl.core.config import HOME_Q
 from kinova_torque_ctrl.hardware.kortex_units import (
     CONTINUOUS,
     JointUnwrapper,

@@ -1,11 +1,11 @@
 """The layers stay apart (read from the source, every module's imports):
 
-- control, model, sim, hardware, bag and the base modules never import rclpy (bag may use
-  `rclpy.serialization`); only the nodes and the ROS clients do;
-- a module imports only its own layer or lower ones: base (paths, params_yaml,
-  process_status, gen3, errors) < config < model, realtime, dds < control, messages, wire < sim <
-  hardware < bag < the headless applications (experiment, study, analysis) < nodes < the
-  entry points (bringup, demo, cli, ros_cli, param_client).
+- control, model, sim, hardware, bag, interfaces, system and core never import rclpy (bag
+  may use `rclpy.serialization`); only the nodes and the ROS clients do;
+- a module imports only its own layer or lower ones: core (gen3, errors, paths, params_yaml,
+  process_status) < core.config < model, system < control, interfaces < sim < hardware < bag <
+  the headless applications (apps: experiment, study, analysis) < nodes < the entry points
+  (apps: bringup, demo, param_client; cli).
 """
 
 from __future__ import annotations
@@ -16,19 +16,19 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "kinova_torque_ctrl"
+#: Rank of a folder or module (the longest name that prefixes a module's gives its rank).
 RANK = {
-    "paths": 0, "params_yaml": 0, "process_status": 0, "gen3": 0, "errors": 0,
-    "config": 1,
-    "model": 2, "realtime": 2, "dds": 2,
-    "control": 3, "messages": 3, "wire": 3,
+    "core": 0, "core.config": 1,
+    "model": 2, "system": 2,
+    "control": 3, "interfaces": 3,
     "sim": 4,
     "hardware": 5,
     "bag": 6,
-    "experiment": 7, "study": 7, "analysis": 7,
+    "apps": 7,
     "nodes": 8,
-    "bringup": 9, "demo": 9, "cli": 9, "ros_cli": 9, "param_client": 9,
+    "apps.bringup": 9, "apps.demo": 9, "apps.param_client": 9, "cli": 9,
 }
-MAY_USE_RCLPY = {"nodes", "param_client", "ros_cli"}
+MAY_USE_RCLPY = ("nodes", "apps.param_client", "cli.ros_commands")
 
 
 def modules() -> list[Path]:
@@ -36,9 +36,20 @@ def modules() -> list[Path]:
                   or p.parent != PACKAGE)
 
 
-def layer_of(path: Path) -> str:
-    rel = path.relative_to(PACKAGE).parts
-    return rel[0][:-3] if len(rel) == 1 else rel[0]
+def dotted(path: Path) -> str:
+    """The module's name under the package: "core.config", "control.tasks.task"."""
+    parts = list(path.relative_to(PACKAGE).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def layer(name: str) -> str | None:
+    """The RANK key a module name (under the package) belongs to."""
+    keys = [k for k in RANK if name == k or name.startswith(k + ".")]
+    return max(keys, key=len) if keys else None
+
+
+def layer_of(path: Path) -> str | None:
+    return layer(dotted(path))
 
 
 def imports(path: Path) -> list[tuple[int, str]]:
@@ -61,25 +72,27 @@ def imports(path: Path) -> list[tuple[int, str]]:
 
 
 def test_every_module_has_a_layer():
-    missing = sorted({layer_of(p) for p in modules()} - set(RANK))
+    missing = sorted(dotted(p) for p in modules() if layer_of(p) is None)
     assert missing == [], f"give these a rank in RANK: {missing}"
 
 
 @pytest.mark.parametrize("path", modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_imports_run_down_the_layers_and_rclpy_stays_in_the_ros_layer(path):
     me = layer_of(path)
+    assert me is not None
+    name_of_me = dotted(path)
     wrong = []
     for line, name in imports(path):
         parts = name.split(".")
         if parts[0] == "rclpy":
-            if me not in MAY_USE_RCLPY and not (me == "bag" and name.startswith(
-                    "rclpy.serialization")):
+            ros = any(name_of_me == k or name_of_me.startswith(k + ".") for k in MAY_USE_RCLPY)
+            if not ros and not (me == "bag" and name.startswith("rclpy.serialization")):
                 wrong.append(f"line {line}: {name} (no rclpy in the {me} layer)")
             continue
         if parts[0] != PACKAGE.name or len(parts) < 2:
             continue
-        other = parts[1]
-        if other in RANK and RANK[other] > RANK[me]:
+        other = layer(".".join(parts[1:]))
+        if other is not None and RANK[other] > RANK[me]:
             wrong.append(f"line {line}: {name} ({me} may not import the higher {other})")
     assert wrong == []
 
@@ -92,7 +105,7 @@ def test_every_error_of_the_package_is_a_ktc_error():
     import pkgutil
 
     import kinova_torque_ctrl
-    from kinova_torque_ctrl.errors import KtcError
+    from kinova_torque_ctrl.core.errors import KtcError
 
     loose = []
     for mod in pkgutil.walk_packages(kinova_torque_ctrl.__path__, "kinova_torque_ctrl."):

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import (
+from kinova_torque_ctrl.core.config import (
     BridgeParams,
     ConfigError,
     GraphConfig,

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.context import Context
 
-from kinova_torque_ctrl.config import ConfigError, load_setup
-from kinova_torque_ctrl.params_yaml import load_yaml
+from kinova_torque_ctrl.core.config import ConfigError, load_setup
+from kinova_torque_ctrl.core.params_yaml import load_yaml
 
 DOMAIN = module_domain(12)
 TOKENS = ["1.0e9", "1e9", "010", "0x10", "0X1f", "yes", "No", "on", "OFF", "y", "~", ".inf",

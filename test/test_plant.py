@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from kinova_torque_ctrl.core.paths import default_urdf
 from kinova_torque_ctrl.model.robot_model import ModelError, RobotModel
-from kinova_torque_ctrl.paths import default_urdf
 from kinova_torque_ctrl.sim.plant import MujocoPlant, PlantDivergedError, PlantState
 from kinova_torque_ctrl.sim.plant_config import (
     DEFAULT_ARMATURE,

@@ -15,8 +15,8 @@ import weakref
 
 import pytest
 
-from kinova_torque_ctrl.config import ConfigError, RealtimeConfig, parse_cpu_list
-from kinova_torque_ctrl.realtime import Deadlines, DeferredGC
+from kinova_torque_ctrl.core.config import ConfigError, RealtimeConfig, parse_cpu_list
+from kinova_torque_ctrl.system.realtime import Deadlines, DeferredGC
 
 
 class Node:
@@ -66,8 +66,8 @@ def test_deferred_gc_collects_only_when_asked():
 
 CHILD = textwrap.dedent("""
     import json, os, sys, threading, time
-    from kinova_torque_ctrl.config import RealtimeConfig
-    from kinova_torque_ctrl.realtime import apply_scheduling
+    from kinova_torque_ctrl.core.config import RealtimeConfig
+    from kinova_torque_ctrl.system.realtime import apply_scheduling
     if len(sys.argv) > 2:
         os.setgid(65534); os.setuid(65534)  # nobody: no CAP_SYS_NICE, RLIMIT_RTPRIO 0
     t = threading.Thread(target=time.sleep, args=(1.0,), daemon=True)

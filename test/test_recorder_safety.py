@@ -21,7 +21,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 
-from kinova_torque_ctrl import messages as m
 from kinova_torque_ctrl.bag import (
     BagError,
     BagExistsError,
@@ -31,6 +30,7 @@ from kinova_torque_ctrl.bag import (
     check_bag_name,
     read_messages,
 )
+from kinova_torque_ctrl.interfaces import messages as m
 
 DOMAIN = module_domain(12)
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import DEFAULT_RATE_HZ
 from kinova_torque_ctrl.control.safety import SafeHold
+from kinova_torque_ctrl.core.config import DEFAULT_RATE_HZ
 from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.study import format_table, load_study, run_study
+from kinova_torque_ctrl.apps.study import format_table, load_study, run_study
 
 
 @pytest.fixture(scope="module")

@@ -9,14 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinova_torque_ctrl.config import DEFAULT_RATE_HZ, load_setup
 from kinova_torque_ctrl.control import InnerLoop, TaskController
-from kinova_torque_ctrl.control.inner_loops import (
+from kinova_torque_ctrl.control.compensators import (
     LoopInput,
     MomentumResidual,
     PassivityFeedback,
     inverse_dynamics,
 )
+from kinova_torque_ctrl.core.config import DEFAULT_RATE_HZ, load_setup
 from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig

@@ -17,9 +17,9 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from kinova_torque_ctrl import messages as m
-from kinova_torque_ctrl import wire
 from kinova_torque_ctrl.bag.cdr import serialize
+from kinova_torque_ctrl.interfaces import messages as m
+from kinova_torque_ctrl.interfaces import wire
 from kinova_torque_ctrl.model import JOINT_NAMES
 
 STORE = get_typestore(Stores.ROS2_JAZZY)

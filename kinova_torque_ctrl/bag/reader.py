@@ -42,7 +42,7 @@ from mcap.records import (
     Statistics,
 )
 
-from ..errors import KtcError
+from ..core.errors import KtcError
 from .schema import ensure_ament_prefix, normalize_type_name
 
 __all__ = [

@@ -44,7 +44,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import KtcError
+from ..core.errors import KtcError
 
 __all__ = [
     "PRIMITIVE_TYPES",

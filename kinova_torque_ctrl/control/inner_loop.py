@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import COMPENSATORS, ConfigError, InnerLoopConfig, check_loop_gains
-from ..gen3 import NV
+from ..core.config import COMPENSATORS, ConfigError, InnerLoopConfig, check_loop_gains
+from ..core.gen3 import NV
 from ..model import Dynamics, RobotModel
-from .inner_loops import (
+from .compensators import (
     Compensator,
     InverseDynamics,
     LoopInput,

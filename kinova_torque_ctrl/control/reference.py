@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ConfigError, ReferenceConfig
-from ..gen3 import NV
+from ..core.config import ConfigError, ReferenceConfig
+from ..core.gen3 import NV
 
 PHASES = ("settle", "approach", "ramp", "track", "done")
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ReferenceConfig, TaskConfig
-from ..gen3 import NV
+from ..core.config import ReferenceConfig, TaskConfig
+from ..core.gen3 import NV
 from ..model import Dynamics, RobotModel
 from .reference import CircleReference, ReferenceSample, check_reachable
 from .task_qp import QPResult, TaskQP

@@ -17,8 +17,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from ..config import TaskConfig
-from ..gen3 import NV
+from ..core.config import TaskConfig
+from ..core.gen3 import NV
 from ..model import Dynamics, JointLimits
 from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
 from .qp_types import Limit, QPContext

@@ -67,9 +67,9 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ModelConfig, RealtimeConfig
-from ..gen3 import NV
-from ..process_status import describe_exit
+from ..core.config import ModelConfig, RealtimeConfig
+from ..core.gen3 import NV
+from ..core.process_status import describe_exit
 from .kortex_client import ConnectionConfig, KortexError
 
 # -- the records ------------------------------------------------------------------------------
@@ -139,9 +139,9 @@ class CyclicConfig:
     @classmethod
     def from_params(cls, p: Mapping[str, Any], source: str = SOURCE) -> CyclicConfig:
         """ConfigError (a ValueError) on anything refused."""
-        from ..config import REALTIME_KEYS, ConfigError, Fields
+        from ..core.config import REALTIME_KEYS, ConfigError, Fields
         from ..sim.plant_config import PlantConfig
-        from .kortex_bridge import BridgeConfig
+        from .bridge_core import BridgeConfig
 
         f = Fields(p, source)
         plant = p.get("plant", {})
@@ -499,7 +499,7 @@ class CyclicLoop:
         """Start torque control, cycle until a stop, a fault or the orphan timeout, shut
         down; returns the exit code. The bridge is shut down and the arm closed on every
         path."""
-        from ..realtime import DeferredGC
+        from ..system.realtime import DeferredGC
 
         b, log = self.bridge, self.events.log
         self.gc = DeferredGC()
@@ -525,7 +525,7 @@ class CyclicLoop:
         return code
 
     def _start_and_cycle(self, where: str) -> int:
-        from ..realtime import apply_scheduling
+        from ..system.realtime import apply_scheduling
 
         b, cfg, log = self.bridge, self.cfg, self.events.log
         applied = apply_scheduling(cfg.child_realtime(), warn=lambda m: log("warning", m))
@@ -549,7 +549,7 @@ class CyclicLoop:
         return self._cycle()
 
     def _cycle(self) -> int:
-        from ..realtime import Deadlines
+        from ..system.realtime import Deadlines
 
         b, cfg = self.bridge, self.cfg
         period = cfg.bridge.period
@@ -641,7 +641,7 @@ def child_main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     from ..control.safety import SafeHold
     from ..model import RobotModel
-    from .kortex_bridge import KortexBridge
+    from .bridge_core import KortexBridge
 
     try:
         hold = SafeHold(RobotModel(armature=cfg.model.model_armature), cfg.hold_damping)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..gen3 import NV
+from ..core.gen3 import NV
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
 from .kortex_client import (

@@ -20,8 +20,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..errors import KtcError
-from ..gen3 import NV
+from ..core.errors import KtcError
+from ..core.gen3 import NV
 
 SERVO_ENABLE = 1  # ActuatorCommand.flags bit: the actuator follows this command
 DEVICE_IDS: tuple[int, ...] = tuple(range(1, NV + 1))  # actuator device ids start at 1

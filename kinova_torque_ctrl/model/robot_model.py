@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ..errors import KtcError
-from ..gen3 import JOINT_NAMES, NV
-from ..paths import default_urdf
+from ..core.errors import KtcError
+from ..core.gen3 import JOINT_NAMES, NV
+from ..core.paths import default_urdf
 
 __all__ = ["JOINT_NAMES", "NV", "TOOL_FRAME", "Dynamics", "JointLimits", "ModelError",
            "RobotModel", "check_urdf", "urdf_limits"]

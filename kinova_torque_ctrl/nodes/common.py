@@ -28,9 +28,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .. import messages as m
 from ..bag.qos import QosProfile as BagQos
-from ..config import (
+from ..core.config import (
     REALTIME_KEYS,
     BridgeParams,
     ConfigError,
@@ -46,9 +45,10 @@ from ..config import (
     param_specs,
     unflatten,
 )
-from ..dds import choose_transport
-from ..realtime import DeferredGC, apply_scheduling
+from ..interfaces import messages as m
 from ..sim.plant_config import plant_param_specs
+from ..system.dds import choose_transport
+from ..system.realtime import DeferredGC, apply_scheduling
 from . import EXECUTORS
 from .lean_executor import LeanExecutor
 

@@ -20,8 +20,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from ..dds import rtps_participants
-from ..process_status import EXIT_GRAPH_CONFLICT
+from ..core.process_status import EXIT_GRAPH_CONFLICT
+from ..system.dds import rtps_participants
 
 SETTLE_TIMEOUT = 4.0  # s: discovery has found every participant by then (SPDP: 3 s period)
 SETTLE_QUIET = 0.25  # s with no new participant, all found: their endpoints have come too

@@ -29,12 +29,19 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from .. import messages as m
-from .. import wire
-from ..config import ConfigError, GraphConfig, InnerLoopConfig, ModelConfig, flatten, unflatten
 from ..control import InnerLoop
 from ..control.inner_loop import PreparedTick
-from ..gen3 import NV
+from ..core.config import (
+    ConfigError,
+    GraphConfig,
+    InnerLoopConfig,
+    ModelConfig,
+    flatten,
+    unflatten,
+)
+from ..core.gen3 import NV
+from ..interfaces import messages as m
+from ..interfaces import wire
 from ..model import RobotModel
 from .common import (
     STREAM_QOS,

@@ -57,10 +57,10 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from .. import messages as m
-from .. import wire
-from ..config import Fields, InnerLoopConfig, ParamSpec
-from ..gen3 import NV
+from ..core.config import Fields, InnerLoopConfig, ParamSpec
+from ..core.gen3 import NV
+from ..core.process_status import describe_exit
+from ..hardware.bridge_core import BridgeConfig
 from ..hardware.cyclic_process import (
     EXIT_OK,
     CyclicConfig,
@@ -68,9 +68,9 @@ from ..hardware.cyclic_process import (
     CyclicProcessError,
     summary_text,
 )
-from ..hardware.kortex_bridge import BridgeConfig
 from ..hardware.kortex_client import ConnectionConfig, KortexError
-from ..process_status import describe_exit
+from ..interfaces import messages as m
+from ..interfaces import wire
 from ..sim.plant_config import PlantConfig, plant_param_specs
 from .common import (
     STREAM_QOS,

@@ -43,7 +43,7 @@ from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_default_context, timeout_sec_to_nsec
 
-from ..errors import KtcError
+from ..core.errors import KtcError
 
 RCLPY_VERSION = "7.1.6"  # the rclpy whose low-level API this is written and tested against
 

@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import rclpy
 
-from .. import messages as m
 from ..bag import BagError, BagWriter, check_bag_dir, check_bag_name, message_class
-from ..config import RecorderConfig
-from ..paths import bags_dir
-from ..process_status import EXIT_WRITE_FAILED
+from ..core.config import RecorderConfig
+from ..core.paths import bags_dir
+from ..core.process_status import EXIT_WRITE_FAILED
+from ..interfaces import messages as m
 from .common import (
     LATCHED_QOS,
     RECORD_STREAM_QOS,

@@ -25,10 +25,10 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from .. import messages as m
-from .. import wire
-from ..config import ModelConfig
 from ..control.safety import SafeHold
+from ..core.config import ModelConfig
+from ..interfaces import messages as m
+from ..interfaces import wire
 from ..model import RobotModel
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig

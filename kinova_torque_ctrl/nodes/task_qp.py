@@ -16,11 +16,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
 
-from .. import messages as m
-from .. import wire
-from ..config import ModelConfig, ReferenceConfig, TaskConfig
 from ..control import TaskController
-from ..gen3 import NV
+from ..core.config import ModelConfig, ReferenceConfig, TaskConfig
+from ..core.gen3 import NV
+from ..interfaces import messages as m
+from ..interfaces import wire
 from ..model import RobotModel
 from .common import (
     LATCHED_QOS,

@@ -22,10 +22,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ..errors import KtcError
-from ..gen3 import JOINT_NAMES, NV
+from ..core.errors import KtcError
+from ..core.gen3 import JOINT_NAMES, NV
+from ..core.paths import default_urdf
 from ..model.robot_model import TOOL_FRAME, ModelError, check_urdf, urdf_limits
-from ..paths import default_urdf
 from .plant_config import PlantConfig
 
 TOOL_SITE = "tool_frame"

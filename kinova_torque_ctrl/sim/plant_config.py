@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import (  # one figure each for plant and controller
+from ..core.config import (
     DEFAULT_RATE_HZ,
     HOME_Q,
     ROTOR_INERTIA,
@@ -32,7 +32,7 @@ from ..config import (  # one figure each for plant and controller
     param_specs,
     read_fields,
 )
-from ..gen3 import NV
+from ..core.gen3 import NV
 
 #: Kinova's (and MuJoCo Menagerie's) "home" pose, rad.
 DEFAULT_COULOMB: tuple[float, ...] = (3.0,) * 4 + (1.25,) * 3  # N m
@@ -208,7 +208,7 @@ class PlantConfig:
         (`<node>: ros__parameters: plant: ...`)."""
         import yaml  # lazy: only file loading needs it
 
-        from ..params_yaml import load_yaml
+        from ..core.params_yaml import load_yaml
 
         path = Path(path)
         try:

@@ -28,11 +28,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import STEPPINGS, BridgeParams
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog, WatchdogEvent
-from ..gen3 import NV
-from ..messages import s_to_ns
+from ..core.config import STEPPINGS, BridgeParams
+from ..core.gen3 import NV
+from ..interfaces.messages import s_to_ns
 from .plant import MujocoPlant, PlantState
 
 

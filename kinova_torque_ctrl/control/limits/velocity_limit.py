@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...gen3 import NV
+from ...core.gen3 import NV
 from ..qp_types import Constraint, QPContext
 
 

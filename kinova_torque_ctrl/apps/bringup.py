@@ -40,14 +40,14 @@ from typing import Any
 
 import yaml
 
-from .bag import check_bag_dir, check_bag_name
-from .config import ConfigError, deep_merge, default_config_path, load_setup
-from .dds import MAX_DOMAIN, rtps_participants
-from .errors import KtcError
-from .nodes import EXECUTORS
-from .paths import bags_dir
-from .process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
-from .sim.plant_config import PlantConfig
+from ..bag import check_bag_dir, check_bag_name
+from ..core.config import ConfigError, deep_merge, default_config_path, load_setup
+from ..core.errors import KtcError
+from ..core.paths import bags_dir
+from ..core.process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
+from ..nodes import EXECUTORS
+from ..sim.plant_config import PlantConfig
+from ..system.dds import MAX_DOMAIN, rtps_participants
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
 STOP_ORDER = ("sim_bridge", "task_qp", "inner_loop", "recorder")
@@ -318,9 +318,9 @@ class Graph:
 
     def _survey(self, domain: int) -> tuple[list[str], list[str]]:
         """`nodes.graph_guard.survey_domain` from this process, on the nodes' transport."""
-        from . import messages as m
-        from .dds import PROFILE_VARS, choose_transport
-        from .nodes.graph_guard import survey_domain
+        from ..interfaces import messages as m
+        from ..nodes.graph_guard import survey_domain
+        from ..system.dds import PROFILE_VARS, choose_transport
 
         for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "KTC_DDS_PROFILE",
                   *PROFILE_VARS):
@@ -434,7 +434,7 @@ class Graph:
         """The bag, if it was written and reads back: "path (N messages)"; else None."""
         if self.bag is None or not self.bag.is_file():
             return None
-        from .bag import bag_info
+        from ..bag import bag_info
 
         try:
             info = bag_info(self.bag)

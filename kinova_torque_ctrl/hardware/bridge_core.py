@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Fields
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog
-from ..gen3 import JOINT_NAMES, NV
+from ..core.config import Fields
+from ..core.gen3 import JOINT_NAMES, NV
 from ..model import urdf_limits
 from .kortex_client import (
     DEVICE_IDS,

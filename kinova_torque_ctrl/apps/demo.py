@@ -20,10 +20,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..bag import bag_info, check_bag_dir
+from ..core.config import load_setup
 from .analysis import analyse_bag
-from .bag import bag_info, check_bag_dir
 from .bringup import Graph, GraphOptions
-from .config import load_setup
 from .study import format_table, load_study
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...gen3 import NV
+from ...core.gen3 import NV
 from .base import LoopInput
 
 

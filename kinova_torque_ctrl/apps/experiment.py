@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from . import messages as m
-from .bag import BEST_EFFORT_QOS, BagWriter, QosProfile, check_bag_dir, check_bag_name
-from .config import ConfigError, SetupConfig, deep_merge, load_setup
-from .control import InnerLoop, TaskController
-from .model import RobotModel
-from .sim.plant import MujocoPlant
-from .sim.plant_config import PlantConfig
+from ..bag import BEST_EFFORT_QOS, BagWriter, QosProfile, check_bag_dir, check_bag_name
+from ..control import InnerLoop, TaskController
+from ..core.config import ConfigError, SetupConfig, deep_merge, load_setup
+from ..interfaces import messages as m
+from ..model import RobotModel
+from ..sim.plant import MujocoPlant
+from ..sim.plant_config import PlantConfig
 
 PROTOCOL_METADATA = "kinova_torque_ctrl"  # the bag's metadata record of the run's protocol
 # The latched topics (/task/phase: on change only, late joiners need the last value).

@@ -16,8 +16,8 @@ import sys
 
 import yaml
 
-from .bringup import bringup_main
-from .param_client import ParamError, get_parameter, set_parameter
+from ..apps.bringup import bringup_main
+from ..apps.param_client import ParamError, get_parameter, set_parameter
 
 __all__ = ["bringup_main", "param_main", "switch_main"]
 
@@ -50,8 +50,8 @@ PARAM_NODES = ("inner_loop", "task_qp", "sim_bridge", "recorder", "kortex_bridge
 def list_parameters(node: str | None) -> int:
     """`ktc param list [NODE]`: name, default, constraints, whether it may change while
     running, and the description: what `ros2 param describe` tells of a running node."""
-    from .nodes import common
-    from .nodes.kortex_bridge import kortex_bridge_specs
+    from ..nodes import common
+    from ..nodes.kortex_bridge import kortex_bridge_specs
 
     tables = {"inner_loop": common.inner_loop_specs, "task_qp": common.task_qp_specs,
               "sim_bridge": common.sim_bridge_specs, "recorder": common.recorder_specs,

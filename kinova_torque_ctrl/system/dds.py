@@ -23,8 +23,8 @@ from __future__ import annotations
 from collections.abc import MutableMapping
 from pathlib import Path
 
-from .config import ConfigError
-from .paths import config_file
+from ..core.config import ConfigError
+from ..core.paths import config_file
 
 PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 DEFAULT_PROFILE = "fastdds_loopback_udp.xml"

@@ -20,8 +20,8 @@ import sys
 
 import numpy as np
 
-from .config import COMPENSATORS
-from .gen3 import NV
+from ..core.config import COMPENSATORS
+from ..core.gen3 import NV
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_experiment(a: argparse.Namespace) -> int:
-    from .experiment import RunOptions, run_experiment
+    from ..apps.experiment import RunOptions, run_experiment
 
     res = run_experiment(RunOptions(compensator=a.compensator, payload_kg=a.payload,
                                     periods=a.periods), config=a.config, out_dir=a.out)
@@ -49,7 +49,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
 
 
 def cmd_study(a: argparse.Namespace) -> int:
-    from .study import format_table, run_study
+    from ..apps.study import format_table, run_study
 
     rows = run_study(config=a.config, out_dir=a.out, periods=a.periods, jobs=a.jobs)
     if a.json:
@@ -65,10 +65,10 @@ def cmd_study(a: argparse.Namespace) -> int:
 
 def cmd_check(a: argparse.Namespace) -> int:
     """The model and plant cross-check, for a person to read."""
-    from .config import HOME_Q
-    from .model import RobotModel
-    from .sim.plant import MujocoPlant
-    from .sim.plant_config import PlantConfig
+    from ..core.config import HOME_Q
+    from ..model import RobotModel
+    from ..sim.plant import MujocoPlant
+    from ..sim.plant_config import PlantConfig
 
     model = RobotModel()
     plant = MujocoPlant(PlantConfig.ideal())
@@ -94,7 +94,7 @@ def cmd_check(a: argparse.Namespace) -> int:
 
 
 def cmd_bag_info(a: argparse.Namespace) -> int:
-    from .bag import bag_info
+    from ..bag import bag_info
 
     print(bag_info(a.bag))
     return 0
@@ -103,8 +103,8 @@ def cmd_bag_info(a: argparse.Namespace) -> int:
 def cmd_analyse(a: argparse.Namespace) -> int:
     """Each bag in turn: a bag that cannot be analysed is one error line, the others go on.
     Exit 2 if any could not be analysed, else 1 if any was damaged (warned), else 0."""
-    from .analysis import analyse_bag
-    from .bag import BagError
+    from ..apps.analysis import analyse_bag
+    from ..bag import BagError
 
     out = []
     failed = False
@@ -129,7 +129,7 @@ def cmd_analyse(a: argparse.Namespace) -> int:
 
 def cmd_plot(a: argparse.Namespace) -> int:
     """A PNG beside each bag; an existing one is replaced only with --force."""
-    from .analysis import analyse_bag, plot_bag
+    from ..apps.analysis import analyse_bag, plot_bag
 
     warned = False
     for path in a.bags:
@@ -145,10 +145,10 @@ def _ros(name: str):
     """The subcommands that start or talk to a ROS graph (rclpy imported only for them)."""
     def run(a: argparse.Namespace) -> int:
         if name == "demo_main":
-            from .demo import demo_main
+            from ..apps.demo import demo_main
 
             return demo_main(a.rest)
-        from . import ros_cli
+        from . import ros_commands as ros_cli
 
         return int(getattr(ros_cli, name)(a.rest) or 0)
     return run
@@ -221,10 +221,10 @@ def os_error_text(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .bag import BagError
-    from .config import ConfigError
-    from .model import ModelError
-    from .sim.plant_config import PlantConfigError
+    from ..bag import BagError
+    from ..core.config import ConfigError
+    from ..model import ModelError
+    from ..sim.plant_config import PlantConfigError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ROS_COMMANDS:

@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from .gen3 import JOINT_NAMES
+from ..core.gen3 import JOINT_NAMES
 
 JOINT_STATES = "/joint_states"
 COMMANDED_ACCELERATION = "/commanded_acceleration"

@@ -13,8 +13,8 @@ from typing import Any
 
 import yaml
 
-from .config import ConfigError
-from .paths import config_file
+from ..core.config import ConfigError
+from ..core.paths import config_file
 
 
 @dataclass
@@ -68,7 +68,7 @@ def run_study(config: str | None = None, out_dir: str | None = "bags",
               runner: Callable[..., Any] | None = None) -> list[tuple[StudyRun, dict[str, Any]]]:
     runs = load_study(study)
     if out_dir is not None:  # a bad folder or run name is refused before anything runs
-        from .bag import check_bag_dir, check_bag_name
+        from ..bag import check_bag_dir, check_bag_name
 
         check_bag_dir(out_dir)
         for r in runs:

@@ -17,8 +17,8 @@ from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.parameter import Parameter, parameter_value_to_python
 
-from .dds import choose_transport
-from .errors import KtcError
+from ..core.errors import KtcError
+from ..system.dds import choose_transport
 
 
 class ParamError(KtcError, RuntimeError):

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import KtcError
-from .gen3 import JOINT_NAMES
+from ..core.errors import KtcError
+from ..core.gen3 import JOINT_NAMES
 
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian, no options
 _U32 = struct.Struct("<I")

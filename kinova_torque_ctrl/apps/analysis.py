@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import messages as m
-from .bag import BagError, ReadReport, read_messages
+from ..bag import BagError, ReadReport, read_messages
+from ..interfaces import messages as m
 from .experiment import PROTOCOL_METADATA, rmse_mm
 
 

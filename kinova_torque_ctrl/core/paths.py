@@ -17,7 +17,7 @@ def share_dir() -> Path:
     """The folder holding `urdf/` and `config/`."""
     env = os.environ.get("KTC_SHARE_DIR")
     candidates = [Path(env)] if env else []
-    candidates.append(Path(__file__).resolve().parent.parent)  # source checkout
+    candidates.append(Path(__file__).resolve().parents[2])  # source checkout
     try:
         from ament_index_python.packages import get_package_share_directory
 
