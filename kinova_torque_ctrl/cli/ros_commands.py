@@ -1,4 +1,4 @@
-"""The `ktc` subcommands that talk to a running graph (wired into cli.py):
+"""The `ktc` subcommands that talk to a running graph (wired into cli/main.py):
 
     ktc bringup [--compensator X] [--payload KG] [--lockstep|--realtime] [--duration S]
                 [--record] [--composed]

@@ -27,8 +27,10 @@ from .paths import config_file
 T = TypeVar("T")
 COMPENSATORS = ("ID", "PF", "ET")
 HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
-# Reflected rotor inertia Ir · 100² (kg m²) of the Gen3's drives (reference/README.md): the
-# plant's armature and what the controller's model knows, one figure for both.
+# Reflected rotor inertia Ir · 100² (kg m²) of the Gen3's drives, from the paper's authors'
+# mc_kinova/mc_kortex integration (Kinova publishes none; README.md, "The plant, and what the
+# controller's model knows"): the plant's armature and what the controller's model knows, one
+# figure for both.
 ROTOR_INERTIA = (0.40,) * 4 + (0.22,) * 3
 
 

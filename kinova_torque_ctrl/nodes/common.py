@@ -58,10 +58,12 @@ STREAM_QOS = QoSProfile(
 )
 if os.environ.get("KTC_STREAM_QOS") == "reliable":  # the benchmark's QoS lever only
     STREAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# messages.LATCHED_QOS, as rclpy's profile (one rule: the bag's offered QoS is the same).
 LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
+    history=HistoryPolicy.KEEP_LAST, depth=m.LATCHED_QOS.depth,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+assert (m.LATCHED_QOS.reliability, m.LATCHED_QOS.durability) == ("reliable", "transient_local")
 RECORD_STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1000,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
@@ -120,7 +122,7 @@ class Throttled:
 
 def topic_qos(topic: str) -> QoSProfile:
     """The QoS a graph topic is published with."""
-    return LATCHED_QOS if topic == m.TASK_PHASE else STREAM_QOS
+    return LATCHED_QOS if topic in m.LATCHED_TOPICS else STREAM_QOS
 
 
 def bag_qos(qos: QoSProfile) -> BagQos:

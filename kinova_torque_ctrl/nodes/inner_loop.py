@@ -97,7 +97,7 @@ class InnerLoopNode(GraphNode):
         self.warn_recovery = Throttled(log, "warning")
         self.prepared: tuple[int, PreparedTick] | None = None  # lockstep: awaits its q̈c
         self.effort_enc = wire.JointStateEncoder(("effort",))
-        self.array_enc = wire.Float64ArrayEncoder(7)
+        self.array_enc = wire.Float64ArrayEncoder(NV)
         self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
         self.array_pub = (self.create_publisher(Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,

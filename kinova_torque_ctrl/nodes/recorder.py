@@ -84,7 +84,7 @@ class RecorderNode(GraphNode):
         self.path = self.writer.path
         self.subs = []
         for topic in topics:
-            qos = LATCHED_QOS if topic == m.TASK_PHASE else RECORD_STREAM_QOS
+            qos = LATCHED_QOS if topic in m.LATCHED_TOPICS else RECORD_STREAM_QOS
             self.subs.append(self.create_subscription(
                 message_class(m.TOPIC_TYPES[topic]), topic, self._writer_for(topic), qos,
                 raw=True))
