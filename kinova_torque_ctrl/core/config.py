@@ -164,6 +164,19 @@ class Fields:
         v = float(v)
         if not math.isfinite(v):
             self.fail(key, f"must be finite, got {v}")
+        self._bounds(key, v, positive=positive, nonneg=nonneg, lo=lo, hi=hi)
+        return v
+
+    def integer(self, key: str, default: int, *, nonneg: bool = True,
+                lo: int | None = None, hi: int | None = None) -> int:
+        v = self.d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"expected an integer, got {v!r}")
+        self._bounds(key, v, nonneg=nonneg, lo=lo, hi=hi)
+        return int(v)
+
+    def _bounds(self, key: str, v: float, *, positive: bool = False, nonneg: bool = False,
+                lo: float | None = None, hi: float | None = None) -> None:
         if positive and v <= 0:
             self.fail(key, f"must be > 0, got {v}")
         if nonneg and v < 0:
@@ -172,20 +185,6 @@ class Fields:
             self.fail(key, f"must be >= {lo}, got {v}")
         if hi is not None and v > hi:
             self.fail(key, f"must be <= {hi}, got {v}")
-        return v
-
-    def integer(self, key: str, default: int, *, nonneg: bool = True,
-                lo: int | None = None, hi: int | None = None) -> int:
-        v = self.d.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(key, f"expected an integer, got {v!r}")
-        if nonneg and v < 0:
-            self.fail(key, f"must be >= 0, got {v}")
-        if lo is not None and v < lo:
-            self.fail(key, f"must be >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            self.fail(key, f"must be <= {hi}, got {v}")
-        return int(v)
 
     def vector(self, key: str, default: Any, n: int, *, positive: bool = False,
                nonneg: bool = False, broadcast: bool = True,
@@ -373,6 +372,13 @@ def read_fields(cls: type, f: Fields) -> dict[str, Any]:
     return out
 
 
+def read_section(cls: type[T], d: Mapping[str, Any], source: str, prefix: str = "") -> T:
+    """A section that holds exactly `cls`'s fields (any other key refused), each read and
+    checked as its `param` says."""
+    f, _ = Fields.for_dataclass(cls, d, source, prefix)
+    return cls(**read_fields(cls, f))
+
+
 # -- the configurations -------------------------------------------------------------------------
 #: lockstep: the bridge waits for the command answering each state (deterministic); realtime:
 #: a 1 kHz wall clock, and the inner loop answers each state at once with the latest q̈c.
@@ -409,8 +415,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
-        f, _ = Fields.for_dataclass(cls, d, source, "model.")
-        return cls(**read_fields(cls, f))
+        return read_section(cls, d, source, "model.")
 
     @property
     def model_armature(self) -> np.ndarray | None:
@@ -451,8 +456,7 @@ class TaskConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> TaskConfig:
-        f, _ = Fields.for_dataclass(cls, d, source, "task.")
-        return cls(**read_fields(cls, f))
+        return read_section(cls, d, source, "task.")
 
 
 @dataclass(frozen=True)
@@ -474,8 +478,7 @@ class ReferenceConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:
-        f, _ = Fields.for_dataclass(cls, d, source, "reference.")
-        return cls(**read_fields(cls, f))
+        return read_section(cls, d, source, "reference.")
 
 
 @dataclass(frozen=True)
