@@ -26,8 +26,7 @@ TRIP = re.compile(r"watchdog tripped at t = [\d.]+ s: no command for ([\d.]+) ms
 
 def test_sigkilled_inner_loop_trips_holds_and_recovers_every_time(tmp_path):
     graph = make_graph(tmp_path, DOMAIN, stepping="realtime", duration=0.0)
-    graph.start()
-    client = ParamClient(domain_id=DOMAIN)
+    client = ParamClient(domain_id=DOMAIN)  # before the graph: nothing to leak if it fails
     clock = {"t": -1, "wall": time.monotonic(), "gap": 0.0}
 
     def on_clock(msg):
@@ -58,6 +57,7 @@ def test_sigkilled_inner_loop_trips_holds_and_recovers_every_time(tmp_path):
 
     silences, restart_s, stall = [], [], 0.0
     try:
+        graph.start()  # inside: the finally stops it however the test ends
         def commanding():  # the graph is up and commanding, and our probe hears the clock
             client.executor.spin_once(timeout_sec=0.01)
             return commands[0] > 200 and clock["t"] > 200e6

@@ -213,7 +213,9 @@ def test_a_namesake_that_stays_stops_the_bridge_after_the_grace(tmp_path):
     try:
         assert wait_for(lambda: "alone in its role" in log(), 60), log()
         gone = Peer(DOMAIN, "sim_bridge")  # comes and goes within the grace: a warning
+        peers.append(gone)
         assert wait_for(lambda: "another node named /sim_bridge" in log(), 10), log()
+        peers.remove(gone)
         gone.close()
         assert wait_for(lambda: "has gone" in log(), 10), log()
         stays = Peer(DOMAIN, "sim_bridge")

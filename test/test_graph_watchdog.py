@@ -18,8 +18,7 @@ DOMAIN = module_domain(2)
 def test_killed_inner_loop_trips_watchdog_and_recovers(tmp_path):
     # The default 10 ms watchdog; duration 0: the bridge runs until stopped.
     graph = make_graph(tmp_path, DOMAIN, config=fast_config(tmp_path, None), duration=0.0)
-    graph.start()
-    client = ParamClient(domain_id=DOMAIN)
+    client = ParamClient(domain_id=DOMAIN)  # before the graph: nothing to leak if it fails
     now = {"t": -1}
 
     def on_clock(msg):
@@ -41,6 +40,7 @@ def test_killed_inner_loop_trips_watchdog_and_recovers(tmp_path):
                          for n in ("sim_bridge", "task_qp", "inner_loop"))
 
     try:
+        graph.start()  # inside: the finally stops it however the test ends
         assert wait_for(sim_time_beyond(300e6), 120, step=0), log()
         trips_before = log().count("watchdog tripped")
         # SIGTERM, not SIGKILL: after a SIGKILLed peer, Fast DDS's shared-memory transport
