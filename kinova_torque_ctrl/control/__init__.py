@@ -1,4 +1,6 @@
-"""ROS-free control: the task-space QP, references, and the ID / PF / ET inner loops."""
+"""ROS-free control (layer 3): the task-space QP, references, the ID / PF / ET compensators,
+the switchable inner loop, the hold law and the command watchdog. Imports `core`, `model`
+and `system` only; never rclpy."""
 
 from .inner_loop import InnerLoop, InnerLoopOutput
 from .reference import CircleReference, ReferenceSample, check_reachable

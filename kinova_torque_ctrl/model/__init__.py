@@ -1,4 +1,5 @@
-"""The robot model: URDF -> Pinocchio dynamics (M, C, g, J, J̇q̇, tool pose)."""
+"""The robot model (layer 2): URDF -> Pinocchio dynamics (M, C, g, J, J̇q̇, tool pose) and the
+joint limits. Imports `core` only; never rclpy."""
 
 from .robot_model import (
     JOINT_NAMES,

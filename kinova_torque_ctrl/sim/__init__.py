@@ -1,6 +1,7 @@
 """The MuJoCo plant: the Gen3 built from the controller's URDF plus what the model leaves out.
 
-Never imports rclpy (layer rule): the ROS sim bridge wraps `MujocoPlant`.
+Layer 4: imports `core`, `model`, `system`, `control` and `interfaces`; never rclpy (the ROS
+sim bridge wraps `MujocoPlant`).
 """
 
 from .plant import MujocoPlant, PlantDivergedError, PlantState
