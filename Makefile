@@ -13,7 +13,7 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export AMENT_PREFIX_PATH := $(abspath $(VENV)):$(AMENT_PREFIX_PATH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: demo test lint typecheck bench bench-graph faults venv clean
+.PHONY: demo test test-stock lint typecheck bench bench-graph faults venv clean
 
 venv: $(STAMP)
 
@@ -33,10 +33,14 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
-# The whole suite on the default spin path, then the graph tests once more on rclpy's stock
-# SingleThreadedExecutor (the comparison path must keep working).
+# The whole suite on the default spin path, then two graph tests once more on rclpy's stock
+# SingleThreadedExecutor (the comparison path must keep working: a lockstep run against the
+# headless one, run-time parameters); `make test-stock` runs every graph test on it.
 test: lint typecheck
 	$(PY) -m pytest -q
+	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_lockstep.py test/test_graph_params.py
+
+test-stock: $(STAMP)
 	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_*.py
 
 bench: $(STAMP)

@@ -55,7 +55,9 @@ def test_every_state_is_answered_with_its_own_stamp(run):
     states = stamped(run.bag, m.JOINT_STATES, lambda msg: msg.position)
     efforts = stamped(run.bag, m.EFFORT_COMMAND, lambda msg: msg.effort)
     accs = stamped(run.bag, m.COMMANDED_ACCELERATION, lambda msg: msg.points[0].accelerations)
-    assert len(states) > 2000
+    # 4 s at 1 kHz: how many states the recorder keeps is speed (~3800 with the lean executor
+    # on a quiet machine, 1431 with rclpy's stock one on a slow machine): enough to judge.
+    assert len(states) > 1000
     assert set(efforts) <= set(states)  # no answer to a state that was never sent
     # A depth-1 best-effort reader keeps only the newest state: one that came while the
     # node was busy is never answered. How many are is speed, for the benchmark (~94 % with
