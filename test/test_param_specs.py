@@ -21,6 +21,10 @@ from kinova_torque_ctrl.core.config import (
     flatten,
     load_params_file,
 )
+from kinova_torque_ctrl.core.paths import config_file
+from kinova_torque_ctrl.hardware.bridge_core import BridgeConfig
+from kinova_torque_ctrl.hardware.cyclic_process import KortexNodeParams
+from kinova_torque_ctrl.hardware.kortex_client import ConnectionConfig
 from kinova_torque_ctrl.nodes.common import (
     defaults_of,
     inner_loop_specs,
@@ -28,12 +32,15 @@ from kinova_torque_ctrl.nodes.common import (
     sim_bridge_specs,
     task_qp_specs,
 )
+from kinova_torque_ctrl.nodes.kortex_bridge import kortex_bridge_specs
 from kinova_torque_ctrl.sim.plant_config import SECTIONS, PlantConfig
 
 NODES = {"inner_loop": inner_loop_specs, "task_qp": task_qp_specs,
-         "sim_bridge": sim_bridge_specs, "recorder": recorder_specs}
+         "sim_bridge": sim_bridge_specs, "recorder": recorder_specs,
+         "kortex_bridge": kortex_bridge_specs}
 CLASSES = (GraphConfig, ModelConfig, TaskConfig, ReferenceConfig, RealtimeConfig,
-           InnerLoopConfig, BridgeParams, RecorderConfig, PlantConfig, *SECTIONS.values())
+           InnerLoopConfig, BridgeParams, RecorderConfig, PlantConfig, *SECTIONS.values(),
+           KortexNodeParams, ConnectionConfig, BridgeConfig)
 
 
 def _same(a, b) -> bool:
@@ -55,7 +62,9 @@ def test_every_field_of_a_config_class_is_a_described_parameter(cls):
     plain = [f.name for f in dataclasses.fields(cls) if "doc" not in f.metadata]
     # BridgeParams.stepping is the graph's (GraphConfig.stepping), carried, not declared;
     # PlantConfig's sections are dataclasses of their own, each field described there.
-    expected = {BridgeParams: ["stepping"], PlantConfig: list(SECTIONS)}.get(cls, [])
+    # BridgeConfig's rate is the graph's and its first frame id no parameter.
+    expected = {BridgeParams: ["stepping"], PlantConfig: list(SECTIONS),
+                BridgeConfig: ["rate_hz", "first_frame_id"]}.get(cls, [])
     assert plain == expected
 
 
@@ -78,10 +87,14 @@ def test_the_declared_defaults_read_back_as_the_class_defaults():
     assert RecorderConfig.from_dict(defaults_of(recorder_specs()), "specs") == RecorderConfig()
 
 
-@pytest.mark.parametrize("node", ["inner_loop", "task_qp", "sim_bridge"])
-def test_the_shipped_params_file_names_only_declared_parameters(node):
+@pytest.mark.parametrize("node, path", [
+    ("inner_loop", None), ("task_qp", None), ("sim_bridge", None),
+    ("kortex_bridge", config_file("gen3_kortex.yaml")),
+    ("inner_loop", config_file("gen3_kortex.yaml")),
+])
+def test_the_shipped_params_files_name_only_declared_parameters(node, path):
     declared = {p.name for p in NODES[node]()} | {"use_sim_time"}  # rclpy's own
-    given = set(flatten(load_params_file()[node]))
+    given = set(flatten(load_params_file(path)[node]))
     assert given <= declared, sorted(given - declared)
 
 

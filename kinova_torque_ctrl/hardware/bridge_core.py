@@ -39,7 +39,7 @@ import numpy as np
 
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog
-from ..core.config import Fields
+from ..core.config import DEFAULT_RATE_HZ, Fields, param, read_fields
 from ..core.gen3 import JOINT_NAMES, NV
 from ..model import urdf_limits
 from .kortex_client import (
@@ -83,16 +83,28 @@ class BridgeState(enum.Enum):
 class BridgeConfig:
     """The bridge's figures. rate Hz; limits (7,) N m and rad/s; times s."""
 
-    rate_hz: float = 1000.0
-    effort_limit: tuple[float, ...] = GEN3_EFFORT  # N m: every torque is clipped to this
-    velocity_limit: tuple[float, ...] = GEN3_VELOCITY  # rad/s: beyond -> safe hold + fault
-    watchdog_timeout: float = 0.010  # s without a valid command -> safe hold
-    reply_timeout: float = 0.003  # s a Refresh may take (Kinova's example: 3 ms)
-    max_missed_replies: int = 20  # in a row -> the link is lost: torque control ends
-    start_retries: int = 3  # attempts at the first Refresh (Kinova's SendCallWithRetry)
-    start_velocity_tolerance: float = 0.05  # rad/s: the arm must be at rest to start
-    measured_torque_sign: float = 1.0  # -1 if the arm's torque feedback is reversed
-    unwrap_reference: tuple[float, ...] | None = None  # rad: branch of continuous joints
+    rate_hz: float = DEFAULT_RATE_HZ  # the graph's rate_hz (GraphConfig), checked <= 4 kHz
+    effort_limit: tuple[float, ...] = param(GEN3_EFFORT, n=NV, broadcast=True, positive=True,
+                                            doc="N m: every torque is clipped to this (the "
+                                                "URDF's limits by default)")
+    velocity_limit: tuple[float, ...] = param(GEN3_VELOCITY, n=NV, broadcast=True,
+                                              positive=True,
+                                              doc="rad/s: beyond it, the safe hold and a fault")
+    watchdog_timeout: float = param(0.010, positive=True,
+                                    doc="s without a valid command -> the safe hold")
+    reply_timeout: float = param(0.003, positive=True, hi=1.0,
+                                 doc="s a Refresh may take (Kinova's example: 3 ms)")
+    max_missed_replies: int = param(20, lo=1, doc="missed replies in a row -> the link is "
+                                                  "lost: torque control ends")
+    start_retries: int = param(3, lo=1, doc="attempts at the first Refresh (Kinova's "
+                                            "SendCallWithRetry)")
+    start_velocity_tolerance: float = param(0.05, positive=True,
+                                            doc="rad/s: the arm must be at rest to start")
+    measured_torque_sign: float = param(1.0, custom=True,
+                                        doc="1, or -1 if the arm's torque feedback is reversed")
+    unwrap_reference: tuple[float, ...] | None = param(
+        None, custom=True, doc="rad: the branch of the continuous joints ([]: the first "
+                               "feedback's)")
     first_frame_id: int = 0
 
     @property
@@ -110,18 +122,9 @@ class BridgeConfig:
         sign = f.number("measured_torque_sign", 1.0)
         if sign not in (1.0, -1.0):
             f.fail("measured_torque_sign", f"must be 1 or -1, got {sign}")
-        return cls(
-            rate_hz=f.number("rate_hz", 1000.0, lo=100.0, hi=4000.0),
-            effort_limit=tuple(f.vector("effort_limit", GEN3_EFFORT, NV, positive=True)),
-            velocity_limit=tuple(f.vector("velocity_limit", GEN3_VELOCITY, NV, positive=True)),
-            watchdog_timeout=f.number("watchdog_timeout", 0.010, positive=True),
-            reply_timeout=f.number("reply_timeout", 0.003, positive=True, hi=1.0),
-            max_missed_replies=f.integer("max_missed_replies", 20, lo=1),
-            start_retries=f.integer("start_retries", 3, lo=1),
-            start_velocity_tolerance=f.number("start_velocity_tolerance", 0.05, positive=True),
-            measured_torque_sign=sign,
-            unwrap_reference=reference,
-        )
+        return cls(rate_hz=f.number("rate_hz", DEFAULT_RATE_HZ, lo=100.0, hi=4000.0),
+                   measured_torque_sign=sign, unwrap_reference=reference,
+                   **read_fields(cls, f))
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.config import ModelConfig, RealtimeConfig
+from ..core.config import InnerLoopConfig, ModelConfig, RealtimeConfig, param
 from ..core.gen3 import NV
 from ..core.process_status import describe_exit
 from .kortex_client import ConnectionConfig, KortexError
@@ -122,6 +122,32 @@ LATE_KEEP = 32  # ... the longest LATE_KEEP of them
 
 
 # -- the child's configuration ----------------------------------------------------------------
+EFFORT_SOURCES = ("commanded", "measured")
+
+
+@dataclass(frozen=True)
+class KortexNodeParams:
+    """The Kortex bridge node's own parameters (beside `BridgeConfig`'s and
+    `ConnectionConfig`'s)."""
+
+    emulated: bool = param(False, doc="true: the MuJoCo-emulated arm (`plant`), no robot")
+    effort_source: str = param("commanded", choices=EFFORT_SOURCES,
+                               doc="what /joint_states' effort holds: the torque commanded "
+                                   "or the arm's measured one")
+    hold_damping: float = param(InnerLoopConfig.fallback_damping, nonneg=True,
+                                doc="N m s/rad: D of the safe hold g − D q̇")
+    duration: float = param(0.0, nonneg=True,
+                            doc="s of torque control, then a clean stop (0: until stopped)")
+    orphan_timeout: float = param(1.0, nonneg=True, hi=60.0,
+                                  doc="s the cyclic process holds the arm after this node "
+                                      "died, then ends torque control")
+    start_timeout: float = param(30.0, positive=True,
+                                 doc="s for the cyclic process to connect and start torque "
+                                     "control")
+    stop_timeout: float = param(5.0, positive=True,
+                                doc="s this node waits for the cyclic process's clean stop")
+
+
 @dataclass(frozen=True)
 class CyclicConfig:
     """What the child needs, validated from the node's parameters (`from_params`)."""
@@ -139,42 +165,25 @@ class CyclicConfig:
     @classmethod
     def from_params(cls, p: Mapping[str, Any], source: str = SOURCE) -> CyclicConfig:
         """ConfigError (a ValueError) on anything refused."""
-        from ..core.config import REALTIME_KEYS, ConfigError, Fields
+        from ..core.config import REALTIME_KEYS, Fields, read_fields
         from ..sim.plant_config import PlantConfig
         from .bridge_core import BridgeConfig
 
         f = Fields(p, source)
         plant = p.get("plant", {})
         PlantConfig.from_dict(plant, source=source)  # validated here, built in the child
-        hold_damping = f.number("hold_damping", 5.0, nonneg=True)
-        try:
-            conn = ConnectionConfig(
-                ip=str(p.get("ip", ConnectionConfig.ip)),
-                username=str(p.get("username", ConnectionConfig.username)),
-                password=str(p.get("password", ConnectionConfig.password)),
-                tcp_port=f.integer("tcp_port", ConnectionConfig.tcp_port),
-                udp_port=f.integer("udp_port", ConnectionConfig.udp_port),
-                session_inactivity_timeout_ms=f.integer(
-                    "session_inactivity_timeout_ms",
-                    ConnectionConfig.session_inactivity_timeout_ms),
-                connection_inactivity_timeout_ms=f.integer(
-                    "connection_inactivity_timeout_ms",
-                    ConnectionConfig.connection_inactivity_timeout_ms))
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ConfigError):
-                raise
-            raise ConfigError(f"{source}: {exc}") from exc
+        node = KortexNodeParams(**read_fields(KortexNodeParams, f))
         return cls(
             bridge=BridgeConfig.from_dict(p, source),
-            connection=conn,
-            emulated=f.boolean("emulated", False),
+            connection=ConnectionConfig(**read_fields(ConnectionConfig, f)),
+            emulated=node.emulated,
             plant=plant,
             model=ModelConfig.from_dict(p.get("model", {}), source),
-            hold_damping=hold_damping,
+            hold_damping=node.hold_damping,
             realtime=RealtimeConfig.from_dict({k: p[k] for k in REALTIME_KEYS if k in p},
                                               source),
-            duration=f.number("duration", 0.0, nonneg=True),
-            orphan_timeout=f.number("orphan_timeout", 1.0, nonneg=True, hi=60.0),
+            duration=node.duration,
+            orphan_timeout=node.orphan_timeout,
         )
 
     def child_realtime(self) -> RealtimeConfig:

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..core.config import param
 from ..core.errors import KtcError
 from ..core.gen3 import NV
 
@@ -214,13 +215,17 @@ def import_kortex_api() -> dict[str, Any]:
 class ConnectionConfig:
     """Where the arm is and how to log in. Timeouts in ms (Kortex's units)."""
 
-    ip: str = "192.168.1.10"
-    username: str = "admin"
-    password: str = "admin"
-    tcp_port: int = 10000
-    udp_port: int = 10001
-    session_inactivity_timeout_ms: int = 60000
-    connection_inactivity_timeout_ms: int = 2000
+    ip: str = param("192.168.1.10", doc="the arm's address (the factory one)")
+    username: str = param("admin", doc="the arm's account (Kinova's factory one: change it)")
+    password: str = param("admin", doc="its password")
+    tcp_port: int = param(10000, lo=1, hi=65535,
+                          doc="the configuration router's port (sessions, modes)")
+    udp_port: int = param(10001, lo=1, hi=65535,
+                          doc="the cyclic router's port (BaseCyclic.Refresh)")
+    session_inactivity_timeout_ms: int = param(60000, lo=1,
+                                               doc="ms: the arm ends an idle session")
+    connection_inactivity_timeout_ms: int = param(2000, lo=1,
+                                                  doc="ms: the arm drops a silent connection")
 
 
 class KortexApiArm:

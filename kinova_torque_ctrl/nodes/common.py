@@ -17,7 +17,6 @@ import array
 import os
 import sys
 import time
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,7 +40,6 @@ from ..core.config import (
     RecorderConfig,
     ReferenceConfig,
     TaskConfig,
-    flatten,
     param_specs,
     unflatten,
 )
@@ -159,12 +157,6 @@ def sim_bridge_specs() -> list[ParamSpec]:
 
 def recorder_specs() -> list[ParamSpec]:
     return [*common_specs(), *param_specs(RecorderConfig)]
-
-
-def specs_of(defaults: Mapping[str, Any], description: str) -> list[ParamSpec]:
-    """Specs for a section whose dataclass does not describe its fields one by one yet:
-    read-only, each with `description`."""
-    return [ParamSpec(k, _plain(v), description) for k, v in flatten(defaults).items()]
 
 
 def defaults_of(specs: list[ParamSpec]) -> dict[str, Any]:

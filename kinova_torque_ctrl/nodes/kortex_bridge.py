@@ -57,7 +57,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ..core.config import Fields, InnerLoopConfig, ParamSpec
+from ..core.config import Fields, ParamSpec, param_specs, read_fields
 from ..core.gen3 import NV
 from ..core.process_status import describe_exit
 from ..hardware.bridge_core import BridgeConfig
@@ -66,65 +66,39 @@ from ..hardware.cyclic_process import (
     CyclicConfig,
     CyclicProcess,
     CyclicProcessError,
+    KortexNodeParams,
     summary_text,
 )
 from ..hardware.kortex_client import ConnectionConfig, KortexError
 from ..interfaces import messages as m
 from ..interfaces import wire
-from ..sim.plant_config import PlantConfig, plant_param_specs
+from ..sim.plant_config import plant_param_specs
 from .common import (
     STREAM_QOS,
     GraphNode,
     common_specs,
     declare_params,
     defaults_of,
-    specs_of,
     spin,
 )
 from .graph_guard import GraphGuard
 
 NODE = "kortex_bridge"
 SOURCE = "kortex_bridge parameters"
-EFFORT_SOURCES = ("commanded", "measured")
 STALL_ENV = "KTC_KORTEX_TEST_STALL"
 _REFUSED = np.full(NV, np.nan)  # an unreadable command: the bridge refuses and counts it
 
 
-def kortex_bridge_defaults() -> dict:
-    """Every parameter of the node, with the defaults of config/gen3_kortex.yaml."""
-    c = ConnectionConfig()
-    b = BridgeConfig()
-    return {
-        **defaults_of(common_specs()),
-        "emulated": False,
-        "ip": c.ip,
-        "username": c.username,
-        "password": c.password,
-        "tcp_port": c.tcp_port,
-        "udp_port": c.udp_port,
-        "session_inactivity_timeout_ms": c.session_inactivity_timeout_ms,
-        "connection_inactivity_timeout_ms": c.connection_inactivity_timeout_ms,
-        "effort_limit": list(b.effort_limit),
-        "velocity_limit": list(b.velocity_limit),
-        "watchdog_timeout": b.watchdog_timeout,
-        "hold_damping": InnerLoopConfig.fallback_damping,  # the safe command's
-        "reply_timeout": b.reply_timeout,
-        "max_missed_replies": b.max_missed_replies,
-        "measured_torque_sign": b.measured_torque_sign,
-        "effort_source": "commanded",
-        "duration": 0.0,
-        "orphan_timeout": 1.0,  # s the cyclic process holds the arm after this node died
-        "start_timeout": 30.0,  # s for the cyclic process to connect and start torque control
-        "stop_timeout": 5.0,  # s this node waits for the cyclic process's clean stop
-        "plant": PlantConfig().to_dict(),
-    }
-
-
 def kortex_bridge_specs() -> list[ParamSpec]:
-    skip = {*defaults_of(common_specs()), "plant"}  # described by their config classes
-    own = {k: v for k, v in kortex_bridge_defaults().items() if k not in skip}
-    return [*specs_of(own, "the Kortex bridge: config/gen3_kortex.yaml describes each; "
-                           "hardware/kortex_bridge.py checks them"), *plant_param_specs()]
+    """Every parameter of the node, each described by its config class (the defaults are
+    those of config/gen3_kortex.yaml)."""
+    return [*common_specs(), *param_specs(KortexNodeParams), *param_specs(ConnectionConfig),
+            *param_specs(BridgeConfig), *plant_param_specs()]
+
+
+def kortex_bridge_defaults() -> dict:
+    """The specs' defaults, nested."""
+    return defaults_of(kortex_bridge_specs())
 
 
 def _stall_spec() -> tuple[float, float] | None:
@@ -150,13 +124,10 @@ class KortexBridgeNode(GraphNode):
         if emulated:
             p["emulated"] = True
         config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
-        self.effort_source = str(p["effort_source"])
-        if self.effort_source not in EFFORT_SOURCES:
-            raise ValueError(f"{SOURCE}: effort_source: must be one of {list(EFFORT_SOURCES)}, "
-                             f"got {self.effort_source!r}")
-        f = Fields(p, SOURCE)
-        self.start_timeout = f.number("start_timeout", 30.0, positive=True)
-        self.stop_timeout = f.number("stop_timeout", 5.0, positive=True)
+        own = KortexNodeParams(**read_fields(KortexNodeParams, Fields(p, SOURCE)))
+        self.effort_source = own.effort_source
+        self.start_timeout = own.start_timeout
+        self.stop_timeout = own.stop_timeout
         self.exit_code = 0
         self.states_published = 0
         self.states_superseded = 0
