@@ -132,3 +132,13 @@ def test_ktc_param_list_shows_each_parameter_as_declared():
         line = next(x for x in lines if x.strip().startswith(f"{spec.name} = "))
         assert line.endswith(spec.description)
         assert ("(run time)" in line) is spec.dynamic
+
+
+@pytest.mark.parametrize("text, value", [("1e300", 1e300), ("1.0e9", 1e9), ("ET", "ET"),
+                                         ("[15, 15.0]", [15, 15.0]), ("true", True)])
+def test_ktc_param_set_reads_values_as_ros2_param_set_does(text, value):
+    """YAML 1.2 numbers as rcl types them: PyYAML alone reads 1e300 as a string, and the
+    node would refuse a gain the user typed as a number."""
+    from kinova_torque_ctrl.core.params_yaml import loads_yaml
+
+    assert loads_yaml(text) == value and type(loads_yaml(text)) is type(value)

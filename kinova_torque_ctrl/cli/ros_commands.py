@@ -18,6 +18,7 @@ import yaml
 
 from ..apps.bringup import bringup_main
 from ..apps.param_client import ParamError, get_parameter, set_parameter
+from ..core.params_yaml import loads_yaml
 
 __all__ = ["bringup_main", "param_main", "switch_main"]
 
@@ -87,7 +88,13 @@ def param_main(argv: list[str] | None = None) -> int:
         if a.cmd == "get":
             print(get_parameter(a.node, a.name, a.timeout))
             return 0
-        return _report(set_parameter(a.node, a.name, yaml.safe_load(a.value), a.timeout))
+        try:
+            value = loads_yaml(a.value)  # as `ros2 param set` reads it (rcl's YAML types)
+        except yaml.YAMLError as exc:
+            print(f"ktc: error: {a.name}: not a YAML value: {a.value!r} ({exc})",
+                  file=sys.stderr)
+            return 2
+        return _report(set_parameter(a.node, a.name, value, a.timeout))
     except ParamError as exc:
         print(f"ktc: error: {exc}", file=sys.stderr)
         return 2
