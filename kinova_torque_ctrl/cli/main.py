@@ -103,27 +103,31 @@ def cmd_bag_info(a: argparse.Namespace) -> int:
 def cmd_analyse(a: argparse.Namespace) -> int:
     """Each bag in turn: a bag that cannot be analysed is one error line, the others go on.
     Exit 2 if any could not be analysed, else 1 if any was damaged (warned), else 0."""
-    from ..apps.analysis import analyse_bag
+    from ..apps.analysis import analyse_bag, csv_text
     from ..bag import BagError
 
     out = []
     failed = False
     for path in a.bags:
         try:
-            r = analyse_bag(path, whole_run=a.whole_run)
+            r = analyse_bag(path, whole_run=a.whole_run, window=a.window)
         except BagError as exc:
             error(str(exc))
             failed = True
             continue
+        except OSError as exc:  # whatever the reader did not turn into a BagError
+            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            failed = True
+            continue
         out.append(r)
-        if not a.json:
-            e = r.rmse_mm
-            print(f"{path}: {r.compensator}: RMSE x {e['x']:.1f} y {e['y']:.1f} "
-                  f"z {e['z']:.1f} mm, max {r.max_error_mm:.1f} mm over {r.samples} samples")
+        if not (a.json or a.csv):
+            print(r.text(), flush=True)
             for w in r.warnings:
                 print(f"  warning: {w}")
     if a.json:
         print(json.dumps([r.as_json() for r in out]))
+    elif a.csv:
+        sys.stdout.write(csv_text(out))
     return 2 if failed else (1 if any(r.warnings for r in out) else 0)
 
 
@@ -185,10 +189,20 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument("bag")
     bi.set_defaults(func=cmd_bag_info)
 
-    an = sub.add_parser("analyse", aliases=["analyze"], help="RMSE from recorded bags")
+    an = sub.add_parser("analyse", aliases=["analyze"],
+                        help="RMSE, max error and torques from recorded bags")
     an.add_argument("bags", nargs="+")
-    an.add_argument("--whole-run", action="store_true", help="measure the whole run")
-    an.add_argument("--json", action="store_true")
+    span = an.add_mutually_exclusive_group()
+    span.add_argument("--whole-run", action="store_true",
+                      help="measure the whole run (default: the tracking phase)")
+    span.add_argument("--window", metavar="START:END", default=None,
+                      help="measure [START, END) s of the bag's stamps (checked against "
+                           "each bag's time span)")
+    fmt = an.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="a JSON list, one object a bag")
+    fmt.add_argument("--csv", action="store_true",
+                     help="CSV: a header, then one row a bag (per-axis RMSE and max error "
+                          "in mm, samples, per-joint torque RMS and peak in N m)")
     an.set_defaults(func=cmd_analyse)
 
     pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")
