@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from ..bag import BEST_EFFORT_QOS, BagWriter, QosProfile, check_bag_dir, check_bag_name
+from ..bag import (
+    BEST_EFFORT_QOS,
+    BagWriter,
+    QosProfile,
+    check_bag_dir,
+    check_bag_name,
+    run_description,
+)
 from ..control import InnerLoop, TaskController
 from ..core.config import ConfigError, SetupConfig, deep_merge, load_setup
 from ..interfaces import messages as m
@@ -143,6 +150,7 @@ class HeadlessRun:
         else:
             writer = BagWriter(bag_path) if bag_path is not None else None
         if writer is not None:
+            writer.set_custom_data(self.description())
             for topic, type_name in m.TOPIC_TYPES.items():
                 if topic == m.CLOCK:
                     continue
@@ -195,6 +203,24 @@ class HeadlessRun:
             wall_time_s=wall, fallbacks=fallbacks, qp_failures=task.failures,
             saturated_ticks=saturated, t=ts, reference=ref, position=pos, tracking=tracking,
         )
+
+    def description(self) -> dict[str, str]:
+        """The bag's custom_data (`bag.run_description`): the SetupConfig this run uses as
+        JSON (rate_hz, model, task, reference, inner_loop and the plant's effective
+        PlantConfig, payload included; not the bridge's section, which a headless run does
+        not use), stepping "headless", the compensator and the payload."""
+        params = {
+            "source": self.setup.source,
+            "rate_hz": self.setup.rate_hz,
+            "model": self.setup.model,
+            "task": self.setup.task,
+            "reference": self.setup.reference,
+            "inner_loop": self.setup.inner_loop,
+            "plant": self.plant_config,
+        }
+        return run_description(params, stepping="headless",
+                               compensator=self.setup.inner_loop.compensator,
+                               payload_kg=self.plant_config.payload.mass)
 
     @staticmethod
     def _record(writer: BagWriter, st, out, il) -> None:

@@ -29,10 +29,12 @@ from .writer import (
     BagWriteError,
     BagWriter,
     TopicInfo,
+    bag_custom_data,
     check_bag_dir,
     check_bag_name,
     message_type_name,
     rosbag2_metadata_yaml,
+    run_description,
 )
 
 __all__ = [
@@ -51,6 +53,7 @@ __all__ = [
     "SchemaError",
     "TopicInfo",
     "TopicSummary",
+    "bag_custom_data",
     "bag_info",
     "check_bag_dir",
     "check_bag_name",
@@ -61,6 +64,7 @@ __all__ = [
     "profiles_to_yaml",
     "read_messages",
     "rosbag2_metadata_yaml",
+    "run_description",
     "schema_text",
     "type_hash",
 ]

@@ -8,7 +8,10 @@ The file follows rosbag2's MCAP conventions so that ``ros2 bag info/play``, Foxg
 - one channel per topic, message encoding ``cdr``, metadata ``offered_qos_profiles`` (YAML)
   and ``topic_type_hash`` (``RIHS01_...``);
 - a metadata record ``rosbag2`` whose ``serialized_metadata`` is rosbag2's ``metadata.yaml``,
-  written at :meth:`BagWriter.close` when the counts are known;
+  written at :meth:`BagWriter.close` when the counts are known; its ``custom_data`` (string
+  to string) is what :meth:`BagWriter.set_custom_data` gave (the run's description:
+  :func:`run_description`), also written at once as a ``custom_data`` metadata record, which
+  a reader of a cut bag still finds (:func:`bag_custom_data` reads either);
 - a summary with statistics, chunk and message indexes (written by ``mcap.writer.Writer``).
 
 Crash safety: messages are grouped in chunks of about ``chunk_size`` bytes and every record
@@ -32,8 +35,12 @@ to what is on disk: :class:`_McapWriterState`, the only use of mcap's private st
 
 from __future__ import annotations
 
+import dataclasses
 import errno
+import json
+import math
 import os
+import subprocess
 import time
 import unicodedata
 from collections import defaultdict
@@ -59,7 +66,7 @@ from mcap.writer import __version__ as mcap_version
 
 from .cdr import serialize
 from .qos import RELIABLE_QOS, QosProfile, profiles_to_yaml
-from .reader import ENDED_METADATA, MAGIC, BagError
+from .reader import ENDED_METADATA, MAGIC, BagError, ReadReport, read_messages
 from .schema import normalize_type_name, schema_text, type_hash
 
 __all__ = [
@@ -67,10 +74,12 @@ __all__ = [
     "BagWriteError",
     "BagWriter",
     "TopicInfo",
+    "bag_custom_data",
     "check_bag_dir",
     "check_bag_name",
     "message_type_name",
     "rosbag2_metadata_yaml",
+    "run_description",
 ]
 
 LIBRARY = "kinova_torque_ctrl.bag (mcap python writer)"
@@ -80,6 +89,17 @@ MESSAGE_ENCODING = "cdr"
 METADATA_VERSION = 9  # rosbag2 in Jazzy
 DEFAULT_CHUNK_SIZE = 128 * 1024
 MAX_NAME_BYTES = 200  # a name plus "_YYYYmmdd_HHMMSS_NNN.mcap" fits a 255-byte file name
+#: The early copy of the rosbag2 metadata's custom_data (a cut bag has no rosbag2 record).
+CUSTOM_DATA_METADATA = "custom_data"
+# The keys of a bag's custom_data that describe the run (see run_description).
+KTC_PARAMETERS = "ktc.parameters"
+KTC_VERSION = "ktc.version"
+KTC_GIT_REVISION = "ktc.git_revision"
+KTC_STEPPING = "ktc.stepping"
+KTC_COMPENSATOR = "ktc.compensator"
+KTC_PAYLOAD_KG = "ktc.payload_kg"
+PACKAGE = "kinova_torque_ctrl"
+PACKAGE_VERSION = "0.1.0"  # setup.py's, when the package is not installed
 
 
 class BagExistsError(BagError):
@@ -307,6 +327,7 @@ def rosbag2_metadata_yaml(
     end_ns: int,
     message_count: int,
     compression_format: str = "",
+    custom_data: dict[str, str] | None = None,
 ) -> str:
     """rosbag2's ``metadata.yaml`` (``rosbag2_bagfile_information``, version 9) as text."""
     duration = max(0, end_ns - start_ns) if message_count else 0
@@ -342,12 +363,111 @@ def rosbag2_metadata_yaml(
                 "message_count": message_count,
             }
         ],
-        "custom_data": {},
+        "custom_data": dict(custom_data or {}),
         "ros_distro": os.environ.get("ROS_DISTRO", "jazzy"),
     }
     return yaml.safe_dump(
         {"rosbag2_bagfile_information": info}, sort_keys=False, default_flow_style=False
     )
+
+
+# -- the run's description in custom_data ------------------------------------------------------
+def _jsonable(x: Any) -> Any:
+    """Dataclasses, mappings, sequences, numpy arrays and scalars as plain JSON values (a
+    non-finite float as its text: "inf", "nan")."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if hasattr(x, "tolist") and callable(x.tolist):  # numpy arrays and scalars
+        return _jsonable(x.tolist())
+    if isinstance(x, list | tuple | set | frozenset):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, bool) or x is None or isinstance(x, int | str):
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else str(x)
+    if isinstance(x, os.PathLike):
+        return os.fspath(x)
+    return str(x)
+
+
+def package_version() -> str:
+    """The installed package's version (setup.py's when it is not installed)."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            return version(PACKAGE)
+        except PackageNotFoundError:
+            return PACKAGE_VERSION
+    except Exception:  # a broken installation: never fail a recording for it
+        return PACKAGE_VERSION
+
+
+_GIT_REVISION: list[str] = []
+
+
+def git_revision() -> str:
+    """The commit of the package's source checkout (``git rev-parse HEAD`` there), "" when
+    the package is no checkout (installed) or git is absent or fails. Asked once."""
+    if not _GIT_REVISION:
+        rev = ""
+        root = Path(__file__).resolve().parents[2]  # <checkout>/kinova_torque_ctrl/bag/
+        if (root / "setup.py").is_file() and (root / ".git").exists():
+            try:
+                out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                                     capture_output=True, text=True, timeout=5, check=False)
+                text = out.stdout.strip()
+                if out.returncode == 0 and len(text) == 40:
+                    rev = text
+            except (OSError, subprocess.SubprocessError, ValueError):
+                rev = ""
+        _GIT_REVISION.append(rev)
+    return _GIT_REVISION[0]
+
+
+def run_description(parameters: Any, *, stepping: str, compensator: str,
+                    payload_kg: float | None) -> dict[str, str]:
+    """A bag's custom_data describing its run: ``ktc.parameters`` (the parameters as JSON:
+    dataclasses, mappings, numpy arrays are turned into JSON values), ``ktc.version``,
+    ``ktc.git_revision`` ("" when unknown), ``ktc.stepping`` (lockstep, realtime,
+    headless), ``ktc.compensator`` (the one the run started with; a switch is in the
+    bag's /parameter_events) and ``ktc.payload_kg`` ("" when unknown)."""
+    return {
+        KTC_PARAMETERS: json.dumps(_jsonable(parameters), sort_keys=True, allow_nan=False),
+        KTC_VERSION: package_version(),
+        KTC_GIT_REVISION: git_revision(),
+        KTC_STEPPING: str(stepping),
+        KTC_COMPENSATOR: str(compensator),
+        KTC_PAYLOAD_KG: "" if payload_kg is None else repr(float(payload_kg)),
+    }
+
+
+def bag_custom_data(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The custom_data of a bag's rosbag2 metadata (what ``metadata.yaml`` calls so); for a
+    bag cut before its end (no rosbag2 record), the early copy :meth:`BagWriter.set_custom_data`
+    wrote. {} when it has neither. The run's parameters: ``json.loads(d["ktc.parameters"])``.
+
+    Raises:
+        BagError: as :func:`.reader.read_messages`.
+    """
+    report = ReadReport()
+    for _ in read_messages(path, topics=(), decode=False, report=report):
+        pass
+    rosbag2 = report.metadata.get("rosbag2", {}).get("serialized_metadata")
+    if rosbag2:
+        try:
+            info = (yaml.safe_load(rosbag2) or {}).get("rosbag2_bagfile_information") or {}
+        except yaml.YAMLError as exc:
+            raise BagError(f"{path}: the rosbag2 metadata is no YAML: {exc}") from None
+        data = info.get("custom_data") or {}
+        if data:
+            return {str(k): str(v) for k, v in data.items()}
+    early = {0 if n == CUSTOM_DATA_METADATA else int(n[len(CUSTOM_DATA_METADATA) + 1:]): d
+             for n, d in report.metadata.items()
+             if n == CUSTOM_DATA_METADATA or (n.startswith(CUSTOM_DATA_METADATA + ".")
+                                              and n[len(CUSTOM_DATA_METADATA) + 1:].isdigit())}
+    return dict(early[max(early)]) if early else {}
 
 
 class BagWriter:
@@ -413,6 +533,8 @@ class BagWriter:
         self._count = 0
         self._lost = 0
         self._ended: dict[str, str] = {}
+        self._custom: dict[str, str] = {}
+        self._custom_records = 0
         self._closed = False
         self._finished = False
         # What is on disk for sure: the end of the last complete write and the counts then.
@@ -658,6 +780,26 @@ class BagWriter:
             raise ValueError(f"{self.path}: metadata {name}: keys and values must be strings")
         self._call(self._writer.add_metadata, name, dict(data))
 
+    def set_custom_data(self, data: dict[str, str]) -> None:
+        """Add to the rosbag2 metadata's ``custom_data`` (string keys and values; a key given
+        again is replaced), written at :meth:`close`; also written now as a
+        ``custom_data`` metadata record, for a reader of a bag that is never finished."""
+        self._check_open()
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise ValueError(f"{self.path}: custom_data: keys and values must be strings")
+        self._custom.update(data)
+        # Each call's record holds all so far, under a name of its own (a reader keeps the
+        # first record of a name): custom_data, custom_data.1, ...; the last found wins.
+        name = CUSTOM_DATA_METADATA + (f".{self._custom_records}" if self._custom_records
+                                       else "")
+        self._custom_records += 1
+        self._call(self._writer.add_metadata, name, dict(self._custom))
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """The rosbag2 metadata's ``custom_data`` so far (a copy)."""
+        return dict(self._custom)
+
     def flush(self, fsync: bool = False) -> None:
         """End the current chunk so that everything written so far survives a crash.
 
@@ -699,7 +841,7 @@ class BagWriter:
 
     def _metadata_yaml(self) -> str:
         return rosbag2_metadata_yaml(self.path, list(self._topics.values()), self._start_ns or 0,
-                                     self._end_ns, self._count)
+                                     self._end_ns, self._count, custom_data=self._custom)
 
     # -- a failed write ----------------------------------------------------------------------
     def _salvage(self, exc: OSError) -> None:

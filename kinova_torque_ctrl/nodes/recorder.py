@@ -8,6 +8,21 @@ overwritten before it is written; /task/phase transient-local), and writes in ba
 the file; after a SIGKILL the complete chunks remain readable. Counts per topic are printed
 at exit.
 
+Besides the graph's topics it records `/parameter_events` (rcl_interfaces/msg/ParameterEvent,
+reliable, as ROS publishes it): every node's declared parameters as it starts after the
+recorder, and every run-time set (`ktc switch`, `ros2 param set`) with its time.
+
+The bag describes its run (`bag.run_description`, the rosbag2 metadata's `custom_data`):
+`ktc.parameters` is JSON of the effective parameters of every node, as `config.load_setup`
+merges the params files this process was started with (`--params-file`, in order: what
+`ktc bringup` and the launch file give every node; bringup's overrides file holds its
+command line's choices): rate_hz, model, task, reference, inner_loop, the plant's effective
+PlantConfig (payload included) and sim_bridge's BridgeParams; then `ktc.stepping`,
+`ktc.compensator` (the one it starts with) and `ktc.payload_kg`. Always there: `recorder`,
+this node's own parameters, and `params_files`. Started without params files (or with files
+that do not load: `setup_error` says why), it records only what it knows: its own
+parameters, the rest empty.
+
 Never overwrites, never writes outside its folder: an existing `path` is refused, `name`
 must be a plain file name (no `/`, `\\`, leading `.`, control characters; refused, not
 rewritten), a `directory` that is a file is refused; each with one line on stderr and exit
@@ -24,10 +39,29 @@ the process then exits 3 at the end.)
 
 from __future__ import annotations
 
-import rclpy
+import sys
+from typing import Any
 
-from ..bag import BagError, BagWriter, check_bag_dir, check_bag_name, message_class
-from ..core.config import RecorderConfig
+import rclpy
+from rclpy.qos import qos_profile_parameter_events
+
+from ..bag import (
+    BagError,
+    BagWriter,
+    check_bag_dir,
+    check_bag_name,
+    message_class,
+    run_description,
+)
+from ..core.config import (
+    BridgeParams,
+    ConfigError,
+    RecorderConfig,
+    SetupConfig,
+    deep_merge,
+    load_params_file,
+    load_setup,
+)
 from ..core.paths import bags_dir
 from ..core.process_status import EXIT_WRITE_FAILED
 from ..interfaces import messages as m
@@ -44,23 +78,85 @@ from .common import (
 )
 from .graph_guard import GraphGuard
 
+PARAMETER_EVENTS = "/parameter_events"
+PARAMETER_EVENTS_TYPE = "rcl_interfaces/msg/ParameterEvent"
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """The `--params-file` arguments of a command line's ROS arguments, in order."""
+    out: list[str] = []
+    ros = False
+    it = iter(argv)
+    for a in it:
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif ros and a == "--params-file":
+            f = next(it, None)
+            if f is not None:
+                out.append(f)
+        elif ros and a.startswith("--params-file="):
+            out.append(a.partition("=")[2])
+    return out
+
+
+def setup_of(files: list[str]) -> SetupConfig | None:
+    """The graph's parameters as the nodes get them from these params files (the later win),
+    merged and checked by `config.load_setup`: None without files.
+
+    Raises:
+        ConfigError: a file is missing, unreadable or refused.
+    """
+    if not files:
+        return None
+    over: dict[str, dict[str, Any]] = {}
+    for f in files[1:]:
+        for node, section in load_params_file(f).items():
+            over[node] = deep_merge(over.get(node, {}), section)
+    return load_setup(files[0], {k: v for k, v in over.items() if k != "recorder"})
+
+
+def describe_graph(own: dict[str, Any], files: list[str]) -> dict[str, str]:
+    """The bag's custom_data (module docstring): `own` is this node's parameters."""
+    params: dict[str, Any] = {"recorder": own, "params_files": list(files)}
+    stepping = compensator = ""
+    payload: float | None = None
+    try:
+        setup = setup_of(files)
+        if setup is not None:
+            from ..sim.plant_config import PlantConfig
+
+            plant = PlantConfig.from_dict(setup.plant, source=setup.source)
+            bridge = BridgeParams.from_dict(setup.bridge, setup.source, "sim_bridge.")
+            params.update(source=setup.source, rate_hz=setup.rate_hz, model=setup.model,
+                          task=setup.task, reference=setup.reference,
+                          inner_loop=setup.inner_loop, plant=plant, sim_bridge=bridge)
+            stepping, compensator = bridge.stepping, setup.inner_loop.compensator
+            payload = plant.payload.mass
+    except (ConfigError, OSError, ValueError) as exc:
+        params["setup_error"] = str(exc)
+    return run_description(params, stepping=stepping, compensator=compensator,
+                           payload_kg=payload)
+
 
 class RecorderNode(GraphNode):
     def __init__(self) -> None:
         super().__init__("recorder")
-        cfg = RecorderConfig.from_dict(declare_params(self, recorder_specs()),
-                                       "recorder parameters")
+        own = declare_params(self, recorder_specs())
+        cfg = RecorderConfig.from_dict(own, "recorder parameters")
         self.guard = GraphGuard(self)  # one recorder of this name in the domain
         self.guard.require()  # before the bag file and any endpoint exist
         # Woken at most once a batch_period (spin() sleeps the rest): the messages wait in
         # the deep queues and are written together. One wake-up per message, at ~9 messages
         # a tick, cost more CPU than the writing and slowed the whole graph on two cores.
         self.spin_period = cfg.batch_period
-        topics = cfg.topics or list(m.TOPIC_TYPES)
-        unknown = [t for t in topics if t not in m.TOPIC_TYPES]
+        types = {**m.TOPIC_TYPES, PARAMETER_EVENTS: PARAMETER_EVENTS_TYPE}
+        topics = cfg.topics or list(types)
+        unknown = [t for t in topics if t not in types]
         if unknown:
             raise ValueError(f"recorder: topics: not graph topics: {unknown} "
-                             f"(known: {list(m.TOPIC_TYPES)})")
+                             f"(known: {list(types)})")
         directory = cfg.directory or str(bags_dir())
         chunk = cfg.chunk_size
         self.exit_code = 0
@@ -77,19 +173,28 @@ class RecorderNode(GraphNode):
                 what = "bag"
                 self.writer = BagWriter.new_in(directory, cfg.name, chunk_size=chunk)
             what = "bag"
+            self.writer.set_custom_data(describe_graph(own, params_files(sys.argv)))
             for topic in topics:
-                self.writer.add_topic(topic, m.TOPIC_TYPES[topic], bag_qos(topic_qos(topic)))
+                self.writer.add_topic(topic, types[topic], bag_qos(self._qos(topic)))
         except BagError as exc:
             raise BagError(f"recorder: {what}: {exc}") from None
         self.path = self.writer.path
         self.subs = []
         for topic in topics:
-            qos = LATCHED_QOS if topic in m.LATCHED_TOPICS else RECORD_STREAM_QOS
+            if topic == PARAMETER_EVENTS:
+                qos = qos_profile_parameter_events
+            else:
+                qos = LATCHED_QOS if topic in m.LATCHED_TOPICS else RECORD_STREAM_QOS
             self.subs.append(self.create_subscription(
-                message_class(m.TOPIC_TYPES[topic]), topic, self._writer_for(topic), qos,
+                message_class(types[topic]), topic, self._writer_for(topic), qos,
                 raw=True))
         self.guard.start()
         self.get_logger().info(f"recording {len(self.subs)} topics to {self.path}")
+
+    @staticmethod
+    def _qos(topic: str):
+        """The QoS a recorded topic is published with."""
+        return qos_profile_parameter_events if topic == PARAMETER_EVENTS else topic_qos(topic)
 
     def _writer_for(self, topic: str):
         write = self.writer.write_serialized
