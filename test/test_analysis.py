@@ -315,3 +315,21 @@ def test_several_bags_one_line_a_bad_one_the_others_analysed(tmp_path):
             lines = r.stdout.strip().splitlines()
             assert [ln.split(": ")[0] for ln in lines] == [str(good1), str(good2)]
             assert "RMSE x 0.0 y 3.0 z 0.0 mm" in lines[0]
+
+
+def test_plot_goes_on_past_a_bad_bag_and_takes_the_window(tmp_path, capsys):
+    good = write_bag(tmp_path / "good.mcap", 1000, offset=lambda t: (0.0, 0.003, 0.0))
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a bag\n")
+    code = main(["plot", "--window", "0.2:0.8", str(bad), str(good)])
+    out = capsys.readouterr()
+    assert code == 2 and "Traceback" not in out.err
+    [line] = out.err.strip().splitlines()
+    assert line.startswith(f"ktc: error: {bad}: not an MCAP file")
+    png = good.with_suffix(".png")
+    assert out.out.strip() == str(png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not bad.with_suffix(".png").exists()
+    code = main(["plot", str(good)])  # no /task/phase: the error says what helps
+    out = capsys.readouterr()
+    assert code == 2 and "try --whole-run" in out.err and "Traceback" not in out.err

@@ -132,17 +132,28 @@ def cmd_analyse(a: argparse.Namespace) -> int:
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
-    """A PNG beside each bag; an existing one is replaced only with --force."""
+    """A PNG beside each bag; an existing one is replaced only with --force. A bag that
+    cannot be plotted is one error line and the others go on (exit 2, as `analyse`)."""
     from ..apps.analysis import analyse_bag, plot_bag
+    from ..bag import BagError
 
-    warned = False
+    warned = failed = False
     for path in a.bags:
-        r = analyse_bag(path)
-        print(plot_bag(path, overwrite=a.force, analysis=r))
+        try:
+            r = analyse_bag(path, whole_run=a.whole_run, window=a.window)
+            print(plot_bag(path, overwrite=a.force, analysis=r))
+        except BagError as exc:
+            error(str(exc))
+            failed = True
+            continue
+        except OSError as exc:  # an existing PNG, an unwritable folder, ...
+            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            failed = True
+            continue
         for w in r.warnings:
             print(f"  warning: {w}")
         warned = warned or bool(r.warnings)
-    return 1 if warned else 0
+    return 2 if failed else (1 if warned else 0)
 
 
 def _ros(name: str):
@@ -208,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")
     pl.add_argument("bags", nargs="+")
     pl.add_argument("--force", action="store_true", help="replace an existing PNG")
+    pspan = pl.add_mutually_exclusive_group()
+    pspan.add_argument("--whole-run", action="store_true",
+                       help="plot the whole run (default: the tracking phase)")
+    pspan.add_argument("--window", metavar="START:END", default=None,
+                       help="plot [START, END) s of the bag's stamps")
     pl.set_defaults(func=cmd_plot)
 
     for name, helptext in (("bringup", "start the ROS graph (sim bridge, QP, inner loop)"),
