@@ -74,7 +74,8 @@ def reference(t: float) -> np.ndarray:
 
 def write_bag(path: Path, n: int, offset=lambda t: (0.0, 0.0, 0.0), torque=None,
               phases: list[tuple[float, str]] | None = None, topics=None,
-              compensator: float | None = None, ref_until: float | None = None) -> Path:
+              compensator: float | None = None, ref_until: float | None = None,
+              custom_data: dict[str, str] | None = None) -> Path:
     """n samples at 1 kHz from t = 0: /task/reference, /task/state = reference + offset(t)
     (m), /effort_command = torque(t) (7 values, N m) if given, /task/phase changes, the
     compensator code in /inner_loop/diagnostics; only `topics` if given."""
@@ -107,6 +108,10 @@ def write_bag(path: Path, n: int, offset=lambda t: (0.0, 0.0, 0.0), torque=None,
                 put("/inner_loop/diagnostics",
                     {"layout": {"dim": [], "data_offset": 0},
                      "data": [compensator] + [0.0] * 29}, t_ns)
+        if custom_data is not None:  # rosbag2's metadata record, as `ros2 bag record` writes
+            info = {"rosbag2_bagfile_information": {"version": 9, "storage_identifier": "mcap",
+                                                    "custom_data": custom_data}}
+            w.add_metadata("rosbag2", {"serialized_metadata": json.dumps(info)})
         w.finish()
     return path
 
@@ -333,3 +338,15 @@ def test_plot_goes_on_past_a_bad_bag_and_takes_the_window(tmp_path, capsys):
     code = main(["plot", str(good)])  # no /task/phase: the error says what helps
     out = capsys.readouterr()
     assert code == 2 and "try --whole-run" in out.err and "Traceback" not in out.err
+
+
+def test_the_compensator_from_the_bag_metadata_without_diagnostics(tmp_path, capsys):
+    bag = write_bag(tmp_path / "meta.mcap", 100, phases=[(0.0, "track")],
+                    custom_data={"ktc.compensator": "ET"})
+    assert analyse_bag(bag).compensator == "ET"
+    code, out, _ = run_cli(capsys, "--csv", str(bag))
+    [row] = list(csv.DictReader(io.StringIO(out)))
+    assert code == 0 and row["compensator"] == "ET"
+    both = write_bag(tmp_path / "both.mcap", 100, phases=[(0.0, "track")], compensator=1.0,
+                     custom_data={"ktc.compensator": "ET"})
+    assert analyse_bag(both).compensator == "PF"  # what the inner loop said it ran

@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bag import BagError, ReadReport, read_messages
+from ..bag import BagError, ReadReport, bag_custom_data, read_messages
+from ..bag.writer import KTC_COMPENSATOR
 from ..core.gen3 import JOINT_NAMES
 from ..interfaces import messages as m
 from .experiment import PROTOCOL_METADATA, rmse_mm
@@ -39,7 +40,8 @@ from .experiment import PROTOCOL_METADATA, rmse_mm
 @dataclass
 class BagAnalysis:
     bag: str
-    compensator: str  # the one active over most of the tracking window ("A->B" if switched)
+    compensator: str  # the ones active in the window ("A->B" if switched); without
+    # /inner_loop/diagnostics the bag's ktc.compensator metadata; "?" if not known
     rmse_mm: dict[str, float]
     max_error_mm: float
     samples: int
@@ -241,6 +243,11 @@ def analyse_bag(path: Path | str, whole_run: bool = False,
     in_window = ([c for t, c in modes if log_lo <= t <= log_hi] or [c for _, c in modes]
                  or ["?"])
     uniq = list(dict.fromkeys(in_window))
+    if uniq == ["?"]:  # no diagnostics: the one the run started with, if the bag says
+        try:
+            uniq = [bag_custom_data(path).get(KTC_COMPENSATOR) or "?"]
+        except BagError:  # damaged metadata: the figures stand without it
+            pass
     # The window's length in samples, at the rate of the stamps (their usual spacing).
     steps = np.diff(stamps)
     dt = int(np.median(steps)) if steps.size else 0
