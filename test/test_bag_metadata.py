@@ -248,3 +248,31 @@ def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
         for p in b.message.changed_parameters if p.name == "compensator"
     ]
     assert [v for _, v in switches] == ["ET"], read_log(graph, "recorder")
+
+
+def test_recorder_alone_records_what_it_knows(tmp_path):
+    """Without params files the recorder's description holds its own parameters only (the
+    rest empty); files that do not load say why; the params files are those of the ROS
+    arguments, in order."""
+    from kinova_torque_ctrl.nodes.recorder import describe_graph, params_files
+
+    assert params_files(["x", "--params-file", "no", "--ros-args", "-p", "a:=1",
+                         "--params-file", "a.yaml", "--params-file=b.yaml", "--",
+                         "--params-file", "c.yaml"]) == ["a.yaml", "b.yaml"]
+    own = {"name": "graph", "stepping": "lockstep"}
+    alone = describe_graph(own, [])
+    assert json.loads(alone["ktc.parameters"]) == {"recorder": own, "params_files": []}
+    assert alone["ktc.stepping"] == alone["ktc.compensator"] == alone["ktc.payload_kg"] == ""
+    bad = describe_graph(own, [str(tmp_path / "missing.yaml")])
+    assert "not found" in json.loads(bad["ktc.parameters"])["setup_error"]
+    over = tmp_path / "over.yaml"
+    over.write_text(yaml.safe_dump({"inner_loop": {"ros__parameters": {"compensator": "ET"}},
+                                    "sim_bridge": {"ros__parameters": {
+                                        "stepping": "realtime",
+                                        "plant": {"payload": {"mass": 2.0}}}}}))
+    from kinova_torque_ctrl.core.config import default_config_path
+
+    both = describe_graph(own, [str(default_config_path()), str(over)])
+    assert (both["ktc.stepping"], both["ktc.compensator"], both["ktc.payload_kg"]) == \
+        ("realtime", "ET", "2.0")
+    assert json.loads(both["ktc.parameters"])["sim_bridge"]["stepping"] == "realtime"
