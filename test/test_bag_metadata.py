@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from graph_helpers import module_domain
 from mcap.reader import make_reader
 
 from kinova_torque_ctrl.apps.experiment import HeadlessRun, RunOptions
@@ -25,9 +25,7 @@ from kinova_torque_ctrl.core.config import deep_merge, load_setup
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
 FAST = {"settle_time": 0.1, "approach_time": 0.2, "ramp_time": 0.1, "periods": 1}
-# The graph test's DDS domain: block 16 of graph_helpers.module_domain's scheme (60 + 8 k +
-# pid % 8, here 188-195), which that helper does not yet list (it stops at 15).
-GRAPH_DOMAIN = 60 + 8 * 16 + os.getpid() % 8
+GRAPH_DOMAIN = module_domain(16)
 KEYS = {"ktc.parameters", "ktc.version", "ktc.git_revision", "ktc.stepping",
         "ktc.compensator", "ktc.payload_kg"}
 
