@@ -208,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="measure the whole run (default: the tracking phase)")
     span.add_argument("--window", metavar="START:END", default=None,
                       help="measure [START, END) s of the bag's stamps (checked against "
-                           "each bag's time span)")
+                           "each bag's time span; a negative START: --window=-1:2)")
     fmt = an.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="a JSON list, one object a bag")
     fmt.add_argument("--csv", action="store_true",
