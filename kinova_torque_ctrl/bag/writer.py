@@ -64,6 +64,7 @@ from mcap.records import (
 from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as mcap_version
 
+from ..core.config import RecorderConfig
 from .cdr import serialize
 from .qos import RELIABLE_QOS, QosProfile, profiles_to_yaml
 from .reader import ENDED_METADATA, MAGIC, BagError, ReadReport, read_messages
@@ -87,7 +88,7 @@ PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 METADATA_VERSION = 9  # rosbag2 in Jazzy
-DEFAULT_CHUNK_SIZE = 128 * 1024
+DEFAULT_CHUNK_SIZE = RecorderConfig.chunk_size  # bytes: the recorder's default, one figure
 MAX_NAME_BYTES = 200  # a name plus "_YYYYmmdd_HHMMSS_NNN.mcap" fits a 255-byte file name
 #: The early copy of the rosbag2 metadata's custom_data (a cut bag has no rosbag2 record).
 CUSTOM_DATA_METADATA = "custom_data"
