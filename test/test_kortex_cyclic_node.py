@@ -183,8 +183,10 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
     # no command could come during the stall: the watchdog held, then commands came back
     assert s["watchdog_trips"] >= 1
     assert len(re.findall("watchdog_recover: commands again", log)) >= 2, log
+    # How many states the probe gets in the ~0.5 s left is speed (299 seen on a slow machine,
+    # ~500 on a quiet one); that they carry our command again is the property.
     fraction, rows = peer.ours(since=b + 0.3)
-    assert rows > 300 and fraction > 0.5, (fraction, rows)
+    assert rows > 100 and fraction > 0.5, (fraction, rows)
     assert s["arm"].startswith("emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators "
                                "POSITION (")
 
