@@ -19,7 +19,6 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -162,12 +161,6 @@ def recorder_specs() -> list[ParamSpec]:
 def defaults_of(specs: list[ParamSpec]) -> dict[str, Any]:
     """The specs' defaults, nested (`pf.k_mass` -> {"pf": {"k_mass": ...}})."""
     return unflatten({p.name: p.default for p in specs})
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return [float(v) for v in x]
-    return list(x) if isinstance(x, tuple) else x
 
 
 def _distance(a: str, b: str) -> int:
