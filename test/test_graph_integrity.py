@@ -199,7 +199,9 @@ def test_running_bridge_stops_on_a_second_command_source(tmp_path):
     assert "2 publishers of /effort_command" in line
     assert "/intruder_a (pid" in line and "/intruder_b (pid" in line
     assert "Traceback" not in text
-    assert took < 4.0, took  # checked every second (discovery of the new publisher: < 1 s)
+    # Checked every second; discovery of the new publisher takes < 1 s on a quiet machine and
+    # the node's exit a little more (4.3 s seen in all on a loaded one): a bound, not a speed.
+    assert took < 8.0, took
 
 
 def test_a_namesake_that_stays_stops_the_bridge_after_the_grace(tmp_path):
