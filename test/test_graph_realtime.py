@@ -69,7 +69,7 @@ def test_every_state_is_answered_with_its_own_stamp(run):
     # node was busy is never answered. How many are is speed, for the benchmark (~94 % with
     # the lean executor here, ~60 % with rclpy's); this only checks the mechanism.
     answered = len(set(states) & set(efforts)) / len(states)
-    assert answered > 0.3, answered
+    assert answered > 0.1, answered  # 0.29 seen on a machine 2.5x slower than the benchmarks'
     # Answered at once, not when the q̈c of the same stamp comes: the q̈c used is older than
     # the state for almost every command (the QP answers that state a hop later).
     ages = np.array([d.qdd_c_age for d in diagnostics(run.bag) if not d.fallback])
