@@ -114,7 +114,7 @@ def test_refused_settings_say_so_once_and_run_on():
 
 
 def test_deadlines_are_absolute_and_a_long_stall_skips_ahead():
-    period = 0.002
+    period = 0.05  # long enough that a loaded machine is not late by a whole period
     d = Deadlines(period, time.monotonic())
     first = d.next_t
     for _ in range(3):
