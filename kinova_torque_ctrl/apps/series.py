@@ -1,0 +1,108 @@
+"""Time series of a bag kept in bounded memory, for figures: what an analysis hands a plot.
+
+The analysis streams a bag once and sums what its figures need exactly (RMSE, peaks); the
+series beside them are for the eye, so each keeps at most `capacity` rows however long the
+bag is: when full, every other row is dropped and from then on only every other row is
+kept (the stride doubles), so a series of n rows holds between capacity/2 and capacity of
+them, evenly spaced in the order they came. An hour at 1 kHz (3.6 million ticks) costs the
+same memory as a minute.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Rows a series keeps at most (a figure is at most a few thousand pixels wide).
+DEFAULT_CAPACITY = 8192
+
+
+class DecimatedSeries:
+    """Rows (t, values) appended in order; at most `capacity` kept, evenly strided."""
+
+    def __init__(self, width: int, capacity: int = DEFAULT_CAPACITY) -> None:
+        if capacity < 2 or capacity % 2:
+            raise ValueError(f"capacity must be an even number ≥ 2, got {capacity}")
+        self.width = width
+        self.capacity = capacity
+        self._t = np.empty(capacity)
+        self._v = np.empty((capacity, width))
+        self._n = 0  # rows held
+        self._stride = 1  # keep one row in `stride`
+        self._seen = 0  # rows offered
+
+    def append(self, t: float, values) -> None:
+        """Offer one row: `t` (s), `values` (width,)."""
+        keep = self._seen % self._stride == 0
+        self._seen += 1
+        if not keep:
+            return
+        if self._n == self.capacity:
+            half = self.capacity // 2
+            self._t[:half] = self._t[0::2]
+            self._v[:half] = self._v[0::2]
+            self._n = half
+            self._stride *= 2
+            if (self._seen - 1) % self._stride:
+                return
+        self._t[self._n] = t
+        self._v[self._n] = values
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def seen(self) -> int:
+        """Rows offered in all (held or dropped)."""
+        return self._seen
+
+    @property
+    def t(self) -> np.ndarray:
+        """(n,) s, the held rows' times."""
+        return self._t[: self._n].copy()
+
+    @property
+    def values(self) -> np.ndarray:
+        """(n, width), the held rows."""
+        return self._v[: self._n].copy()
+
+
+@dataclass
+class Switch:
+    """A change of compensator: at `t_s` (s of the stamps), `before` -> `after`."""
+
+    t_s: float
+    before: str
+    after: str
+
+
+@dataclass
+class RunSeries:
+    """What the figures of one bag draw (each array's rows evenly decimated, see module doc).
+
+    Times are seconds of the bag's stamps (the graph's clock: sim time in simulation). An
+    array with no rows means the bag does not have that topic (the figure is skipped).
+    """
+
+    label: str  # the legend entry: the bag's name, compensator and payload
+    window_s: tuple[float, float]  # the analysed window [start, end) s
+    t: np.ndarray = field(default_factory=lambda: np.empty(0))  # (n,) s
+    reference: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # (n, 3) m
+    position: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # (n, 3) m
+    t_torque: np.ndarray = field(default_factory=lambda: np.empty(0))  # (k,) s
+    torque: np.ndarray = field(default_factory=lambda: np.empty((0, 7)))  # (k, 7) N m
+    t_diag: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) s
+    V: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) J, eq. 20
+    s_K_s: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) W, sᵀKs
+    u_r: np.ndarray = field(default_factory=lambda: np.empty((0, 7)))  # (d, 7) N m
+    #: (d, 7) N m, the payload's known external torque Jᵀ(q) F at the diagnostics' stamps
+    #: (no rows: no payload in the metadata, or no joint states to take J from)
+    tau_ext: np.ndarray = field(default_factory=lambda: np.empty((0, 7)))
+    switches: list[Switch] = field(default_factory=list)
+
+    @property
+    def error_mm(self) -> np.ndarray:
+        """(n, 3) mm, position − reference."""
+        return (self.position - self.reference) * 1000.0
