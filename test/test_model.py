@@ -150,3 +150,22 @@ def test_urdf_with_other_joints_is_refused(tmp_path, model):
 def test_negative_armature_is_refused():
     with pytest.raises(ModelError, match="armature"):
         RobotModel(armature=-0.1)
+
+
+def test_weight_torque_is_the_gravity_of_a_point_mass_added_to_the_tree(model, rng):
+    """Jₚᵀ m g of a weight at an offset in the tool frame against a second computation: the
+    same mass appended to the tool's joint in a copy of the Pinocchio model, whose gravity
+    torque grows by exactly −Jₚᵀ m g (g on the left of eq. 1, the external torque on the
+    right)."""
+    frame = model.model.frames[model.tool_id]
+    for q, _ in random_states(model, rng, 5):
+        mass, offset = rng.uniform(0.1, 3.0), rng.uniform(-0.1, 0.1, 3)
+        heavier = model.model.copy()
+        at = frame.placement * pin.SE3(np.eye(3), offset)
+        heavier.appendBodyToJoint(frame.parentJoint,
+                                  pin.Inertia(mass, at.translation, np.zeros((3, 3))),
+                                  pin.SE3.Identity())
+        g_heavier = pin.computeGeneralizedGravity(heavier, heavier.createData(),
+                                                  model.to_pinocchio(q))
+        np.testing.assert_allclose(model.weight_torque(q, mass, offset),
+                                   model.gravity(q) - g_heavier, atol=1e-10)

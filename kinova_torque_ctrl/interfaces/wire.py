@@ -363,3 +363,49 @@ def decode_joint_trajectory(buf: bytes) -> CommandedAcceleration:
     r.f64_seq()  # effort
     r.time_ns()  # time_from_start: read so that a truncated point is refused
     return CommandedAcceleration(stamp, acc, names)
+
+
+@dataclass(slots=True)
+class PoseData:
+    """A decoded geometry_msgs/PoseStamped: stamp ns, position (3,) m, orientation (4,)
+    quaternion (x, y, z, w), `frame_id`."""
+
+    stamp_ns: int
+    frame_id: str
+    position: np.ndarray
+    orientation: np.ndarray
+
+
+def _f64s(r: _Reader, n: int) -> np.ndarray:
+    """`n` consecutive float64 fields (a fixed-size struct of doubles)."""
+    off = _pad(r.off, 8)
+    end = off + 8 * n
+    if end > len(r.buf):
+        raise WireError(f"message ends at byte {len(r.buf)}, inside {n} doubles")
+    r.off = end
+    return np.frombuffer(r.buf, _F64, n, off).copy()
+
+
+def decode_pose_stamped(buf: bytes) -> PoseData:
+    """Any geometry_msgs/PoseStamped in CDR (WireError if it is not one)."""
+    r = _Reader(buf)
+    stamp = r.time_ns()
+    frame = r.string()
+    return PoseData(stamp, frame, _f64s(r, 3), _f64s(r, 4))
+
+
+def decode_header(buf: bytes) -> tuple[int, str]:
+    """A std_msgs/Header in CDR: (stamp ns, frame_id)."""
+    r = _Reader(buf)
+    return r.time_ns(), r.string()
+
+
+def decode_float64_array(buf: bytes) -> np.ndarray:
+    """A std_msgs/Float64MultiArray in CDR: its `data` (the layout is read past, not kept)."""
+    r = _Reader(buf)
+    for _ in range(r.u32()):  # layout.dim: label, size, stride
+        r.string_bytes()
+        r.u32()
+        r.u32()
+    r.u32()  # layout.data_offset
+    return r.f64_seq()

@@ -216,6 +216,22 @@ class RobotModel:
         oMf = d.oMf[self.tool_id]
         return oMf.translation.copy(), oMf.rotation.copy()
 
+    def weight_torque(self, q: np.ndarray, mass: float,
+                      offset: np.ndarray | tuple[float, ...] = (0.0, 0.0, 0.0)) -> np.ndarray:
+        """τ = Jₚ(q)ᵀ m g (7,) N m: the joint torque of a weight m g (the model's gravity,
+        world frame) held at `offset` (3,) m in the tool frame, the static part of an
+        unmodelled payload's external torque u_d (eq. 7). Jₚ = J_v − [R offset]× J_ω is the
+        translational Jacobian of that point (LOCAL_WORLD_ALIGNED)."""
+        m, d = self.model, self.data
+        qp = self.to_pinocchio(q)
+        pin.computeJointJacobians(m, d, qp)
+        pin.updateFramePlacement(m, d, self.tool_id)
+        J = pin.getFrameJacobian(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        p = d.oMf[self.tool_id].rotation @ np.asarray(offset, dtype=float)
+        skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+        Jp = J[:3] - skew @ J[3:]
+        return Jp.T @ (mass * m.gravity.linear)
+
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Inverse dynamics M q̈ + C q̇ + g by the recursive Newton–Euler algorithm."""
         return pin.rnea(self.model, self.data, self.to_pinocchio(q), qd, qdd).copy()
