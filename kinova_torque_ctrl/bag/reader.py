@@ -16,9 +16,12 @@ that does not decode as its type); damage within a bag is reported, not raised.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import importlib
 import io
+import json
+import math
 import os
 import struct
 import zlib
@@ -204,6 +207,119 @@ class BagInfo:
     library: str = ""
     size_bytes: int = 0
     problems: tuple[str, ...] = ()
+    folder: Path | None = None
+    custom_data: dict[str, str] = field(default_factory=dict)
+
+    # -- what the bag says about its run (its custom_data, see bag.writer.run_description) --
+    def _run(self, key: str) -> str | None:
+        """A custom_data value, None when absent or empty."""
+        value = self.custom_data.get(key)
+        return value if value else None
+
+    @property
+    def compensator(self) -> str | None:
+        return self._run("ktc.compensator")
+
+    @property
+    def payload_kg(self) -> float | None:
+        """The payload (kg), None when unknown or not a finite number."""
+        try:
+            kg = float(self.custom_data.get("ktc.payload_kg", ""))
+        except ValueError:
+            return None
+        return kg if math.isfinite(kg) else None
+
+    @property
+    def stepping(self) -> str | None:
+        return self._run("ktc.stepping")
+
+    @property
+    def version(self) -> str | None:
+        return self._run("ktc.version")
+
+    @property
+    def git_revision(self) -> str | None:
+        return self._run("ktc.git_revision")
+
+    @property
+    def time_base(self) -> str | None:
+        """What clock the bag's log times are on, as the bag says (``ktc.time_base``)."""
+        return self._run("ktc.time_base")
+
+    @property
+    def clock(self) -> str | None:
+        """``ktc.time_base`` for a person: "sim time", "wall clock", else the value given;
+        None when the bag does not say."""
+        tb = self.time_base
+        if tb is None:
+            return None
+        low = tb.lower()
+        if "sim" in low:
+            return "sim time"
+        if any(w in low for w in ("wall", "system", "utc", "epoch", "real")):
+            return "wall clock"
+        return f"clock: {tb}"
+
+    @property
+    def parameters(self) -> Any:
+        """``ktc.parameters`` decoded (the run's effective parameters), None when absent.
+
+        Raises:
+            BagError: the value is no JSON.
+        """
+        text = self._run("ktc.parameters")
+        if text is None:
+            return None
+        try:
+            return json.loads(text)
+        except ValueError as exc:
+            raise BagError(f"{self.path}: ktc.parameters in its custom_data is no JSON: "
+                           f"{exc}") from None
+
+    def parameters_summary(self) -> str | None:
+        """``ktc.parameters`` in one line (rate, the inner loop's compensator and gains, the
+        task's gains, the payload); None when the bag has none."""
+        try:
+            params = self.parameters
+        except BagError:
+            return "unreadable (not JSON)"
+        if params is None:
+            return None
+        return _summarize_parameters(params)
+
+    def as_json(self) -> dict[str, Any]:
+        """Everything, as JSON values (the custom_data as stored, and the run decoded)."""
+        try:
+            params = self.parameters
+        except BagError:
+            params = None
+        return {
+            "path": str(self.path),
+            "folder": None if self.folder is None else str(self.folder),
+            "size_bytes": self.size_bytes,
+            "storage_id": "mcap",
+            "library": self.library,
+            "complete": self.complete,
+            "problems": list(self.problems),
+            "message_count": self.message_count,
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "duration_ns": self.duration_ns,
+            "duration_s": self.duration_s,
+            "time_base": self.time_base,
+            "clock": self.clock,
+            "topics": [dataclasses.asdict(t) for t in self.topics],
+            "run": {
+                "compensator": self.compensator,
+                "payload_kg": self.payload_kg,
+                "stepping": self.stepping,
+                "version": self.version,
+                "git_revision": self.git_revision,
+                "time_base": self.time_base,
+                "parameters": params,
+            },
+            "custom_data": dict(self.custom_data),
+        }
 
     @property
     def duration_ns(self) -> int:
@@ -226,11 +342,15 @@ class BagInfo:
         return {t.name: t.message_count for t in self.topics}
 
     def __str__(self) -> str:
+        files = self.path.name
+        if self.folder is not None:
+            files = f"{self.path} (the one .mcap file in the folder {self.folder})"
+        clock = f" ({self.clock})" if self.clock else ""
         lines = [
-            f"Files:             {self.path.name}",
+            f"Files:             {files}",
             f"Bag size:          {self.size_bytes / 1024:.1f} KiB",
             "Storage id:        mcap",
-            f"Duration:          {self.duration_s:.9f}s",
+            f"Duration:          {self.duration_s:.9f}s{clock}",
             f"Start:             {self.start_ns / 1e9:.9f}",
             f"End:               {self.end_ns / 1e9:.9f}",
             f"Messages:          {self.message_count}",
@@ -245,7 +365,78 @@ class BagInfo:
                 f"{head}Topic: {t.name} | Type: {t.type_name} | Count: {t.message_count}"
                 f" | Serialization Format: {t.serialization_format}"
             )
+        lines.extend(self._run_lines())
         return "\n".join(lines)
+
+    def _run_lines(self) -> list[str]:
+        """The run's description from the custom_data (one line when there is none)."""
+        if not self.custom_data:
+            return ["Custom data:       none (the bag does not describe its run)"]
+        payload = self.custom_data.get("ktc.payload_kg")
+        rows = [
+            ("Compensator:", self.compensator),
+            ("Payload:", None if not payload else
+             (f"{self.payload_kg:g} kg" if self.payload_kg is not None else payload)),
+            ("Stepping:", self.stepping),
+            ("Time base:", self.time_base),
+            ("Version:", self.version),
+            ("Git revision:", self.git_revision),
+            ("Parameters:", self.parameters_summary()),
+        ]
+        lines = [f"{k:<19}{v}" for k, v in rows if v is not None]
+        lines += [f"{k:<19}unknown" for k, key in (("Version:", "ktc.version"),
+                                                   ("Git revision:", "ktc.git_revision"),
+                                                   ("Payload:", "ktc.payload_kg"))
+                  if key in self.custom_data and not self.custom_data[key]]
+        others = sorted(k for k in self.custom_data if k not in _RUN_KEYS)
+        if others:
+            lines.append(f"{'Custom data:':<19}also {', '.join(others)} (--json shows all)")
+        return lines or ["Custom data:       none of the run's keys (--json shows it)"]
+
+
+#: The custom_data keys a BagInfo shows on lines of their own (bag.writer's KTC_* keys).
+_RUN_KEYS = frozenset({"ktc.compensator", "ktc.payload_kg", "ktc.stepping", "ktc.time_base",
+                       "ktc.version", "ktc.git_revision", "ktc.parameters"})
+
+
+def _short(value: Any) -> str:
+    """A JSON value in a few characters: numbers with %g, an array of equal numbers once."""
+    if isinstance(value, bool) or value is None:
+        return json.dumps(value)
+    if isinstance(value, int | float):
+        return f"{value:g}"
+    if isinstance(value, list):
+        if value and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+            if all(v == value[0] for v in value):
+                return f"{_short(value[0])} (x{len(value)})"
+            return "[" + ", ".join(_short(v) for v in value) + "]"
+        return f"[{len(value)} items]"
+    if isinstance(value, dict):
+        return f"{{{len(value)} keys}}"
+    return str(value)
+
+
+def _summarize_parameters(params: Any) -> str:
+    """One line of a run's parameters (``ktc.parameters`` decoded): the rate, the inner
+    loop's gains, the task's gains; the sections there are otherwise."""
+    if not isinstance(params, dict):
+        return f"{type(params).__name__} {_short(params)} (--parameters shows it)"
+    parts = []
+    if isinstance(params.get("rate_hz"), int | float):
+        parts.append(f"rate {_short(params['rate_hz'])} Hz")
+    for section, label, keys in (
+            ("inner_loop", "inner loop", ("k_mass", "k_identity", "et_lambda")),
+            ("task", "task", ("dp", "dd"))):
+        sec = params.get(section)
+        if isinstance(sec, dict):
+            gains = [f"{k} {_short(sec[k])}" for k in keys if k in sec]
+            if gains:
+                parts.append(f"{label} {', '.join(gains)}")
+    if "setup_error" in params:
+        parts.append(f"setup error: {params['setup_error']}")
+    sections = ", ".join(str(k) for k in params)
+    parts.append(f"{len(params)} sections: {sections}" if params else "empty")
+    return "; ".join(parts) + " (--parameters shows all)"
 
 
 # -- message classes -------------------------------------------------------------------------
@@ -846,15 +1037,76 @@ def _make(p: Path, schema: Schema, channel: Channel, rec: Message, decode: bool)
 
 
 def bag_info(path: str | os.PathLike[str]) -> BagInfo:
-    """Topics, types, counts, start/end time and duration of a bag (like ``ros2 bag info``).
+    """Topics, types, counts, start/end time and duration of a bag (like ``ros2 bag info``),
+    and what its custom_data says about its run (``BagInfo.custom_data``, the ``ktc.*`` keys).
 
-    Uses the summary's statistics when the file is finished and its summary checks out;
-    otherwise scans the data (and lists what was found wrong in ``problems``).
+    ``path`` is an ``.mcap`` file or a rosbag2 folder holding exactly one (``BagInfo.folder``
+    then names the folder). Uses the summary's statistics when the file is finished and its
+    summary checks out; otherwise scans the data (and lists what was found wrong in
+    ``problems``).
 
     Raises:
-        BagError: as :func:`read_messages`.
+        BagError: as :func:`read_messages`; a folder with no ``.mcap`` file or several.
     """
+    file, folder = _bag_file(Path(path))
     report = ReadReport()
+    info = _bag_info(file, report)
+    custom, problem = _custom_data(report)
+    problems = info.problems + ((problem,) if problem and problem not in info.problems else ())
+    return dataclasses.replace(info, folder=folder, custom_data=custom, problems=problems)
+
+
+def _bag_file(p: Path) -> tuple[Path, Path | None]:
+    """The ``.mcap`` file to read for ``p``, and the folder it was found in (None: ``p`` is
+    no folder). BagWriter writes one ``.mcap`` file; a rosbag2 folder (``metadata.yaml`` and
+    the ``.mcap``) is read through its one ``.mcap``.
+
+    Raises:
+        BagError: a folder that cannot be listed, holds no ``.mcap`` file or several.
+    """
+    if not p.is_dir():
+        return p, None
+    try:
+        found = sorted(c for c in p.iterdir() if c.suffix == ".mcap" and c.is_file())
+    except OSError as exc:
+        raise BagError(f"{p}: cannot list the folder: {_os_reason(exc)}") from None
+    if not found:
+        raise BagError(f"{p}: not a regular file, and no bag folder: it holds no .mcap file")
+    if len(found) > 1:
+        names = ", ".join(c.name for c in found[:5]) + (", ..." if len(found) > 5 else "")
+        raise BagError(f"{p}: a folder with {len(found)} .mcap files ({names}): give the "
+                       "one to read")
+    return found[0], p
+
+
+def _custom_data(report: ReadReport) -> tuple[dict[str, str], str | None]:
+    """The bag's custom_data from the metadata records a read found, as
+    :func:`.writer.bag_custom_data` gives it (the rosbag2 record's, else the last early
+    copy), without reading the file again; and a problem line when the rosbag2 record is
+    no YAML (then the early copy is used)."""
+    import yaml
+
+    from .writer import CUSTOM_DATA_METADATA
+
+    name, problem = CUSTOM_DATA_METADATA, None
+    rosbag2 = report.metadata.get("rosbag2", {}).get("serialized_metadata")
+    if rosbag2:
+        try:
+            info = yaml.safe_load(rosbag2)
+            info = info.get("rosbag2_bagfile_information") if isinstance(info, dict) else None
+            data = info.get("custom_data") if isinstance(info, dict) else None
+            if isinstance(data, dict) and data:
+                return {str(k): str(v) for k, v in data.items()}, None
+        except yaml.YAMLError as exc:
+            problem = f"the rosbag2 metadata is no YAML ({' '.join(str(exc).split())})"
+    early = {0 if n == name else int(n[len(name) + 1:]): d
+             for n, d in report.metadata.items()
+             if n == name or (n.startswith(name + ".") and n[len(name) + 1:].isdigit())}
+    return (dict(early[max(early)]) if early else {}), problem
+
+
+def _bag_info(path: Path, report: ReadReport) -> BagInfo:
+    """bag_info of one ``.mcap`` file (no custom_data)."""
     with _open_bag(path, report) as bag:
         p, summary = bag.path, bag.summary
         if summary is not None:

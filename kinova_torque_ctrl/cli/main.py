@@ -94,9 +94,23 @@ def cmd_check(a: argparse.Namespace) -> int:
 
 
 def cmd_bag_info(a: argparse.Namespace) -> int:
-    from ..bag import bag_info
+    """`ros2 bag info`'s lines and the run the bag describes (its custom_data); --json: all
+    of it as one JSON object; --parameters: the run's effective parameters as YAML."""
+    from ..bag import BagError, bag_info
 
-    print(bag_info(a.bag))
+    info = bag_info(a.bag)
+    if a.json:
+        print(json.dumps(info.as_json(), indent=2))
+    elif a.parameters:
+        import yaml
+
+        params = info.parameters
+        if params is None:
+            raise BagError(f"{info.path}: no ktc.parameters in its custom_data (the bag does "
+                           "not describe its run's parameters)")
+        sys.stdout.write(yaml.safe_dump(params, sort_keys=False, default_flow_style=False))
+    else:
+        print(info)
     return 0
 
 
@@ -196,8 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bag", help="bag tools")
     bsub = b.add_subparsers(dest="bag_command", required=True)
-    bi = bsub.add_parser("info", help="topics, types, counts, duration")
-    bi.add_argument("bag")
+    bi = bsub.add_parser("info", help="topics, types, counts, duration, the run it records")
+    bi.add_argument("bag", help="an .mcap file, or a bag folder holding one")
+    bfmt = bi.add_mutually_exclusive_group()
+    bfmt.add_argument("--json", action="store_true",
+                      help="everything as one JSON object, the custom data included")
+    bfmt.add_argument("--parameters", action="store_true",
+                      help="the run's effective parameters (ktc.parameters) as YAML")
     bi.set_defaults(func=cmd_bag_info)
 
     an = sub.add_parser("analyse", aliases=["analyze"],
