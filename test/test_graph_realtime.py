@@ -72,8 +72,13 @@ def test_every_state_is_answered_with_its_own_stamp(run):
     assert answered > 0.1, answered  # 0.29 seen on a machine 2.5x slower than the benchmarks'
     # Answered at once, not when the q̈c of the same stamp comes: the q̈c used is older than
     # the state for almost every command (the QP answers that state a hop later).
-    ages = np.array([d.qdd_c_age for d in diagnostics(run.bag) if not d.fallback])
+    diags = diagnostics(run.bag)
+    ages = np.array([d.qdd_c_age for d in diags if not d.fallback])
     assert np.mean(ages > 0) > 0.9, np.mean(ages > 0)
+    # The diagnostics carry the stamp of the state their tick answered: the command's.
+    assert all(d.stamp_ns % grid == 0 and min(states) <= d.stamp_ns <= max(states) + grid
+               for d in diags)
+    assert len({d.stamp_ns for d in diags} - set(efforts)) <= 0.2 * len(diags)
     assert len(accs) > 0
 
 

@@ -25,17 +25,12 @@ TICK_NS = 1_000_000
 
 
 def diagnostics_by_stamp(bag):
-    """(stamps, compensator codes) of the recorded diagnostics. Float64MultiArray has no
-    header: each one is matched to the /effort_command the inner loop sent just before it in
-    the same tick (the nearest earlier send time)."""
-    cmd = sorted((b.publish_time_ns, m.time_to_ns(b.message.header.stamp))
-                 for b in read_messages(bag, topics=[m.EFFORT_COMMAND]))
-    sent = np.array([c[0] for c in cmd])
+    """(stamps, compensator codes) of the recorded diagnostics, by the stamp each carries
+    (data[0:2]: the joint state its tick answered; a re-sent state's first answer)."""
     out = {}
     for b in read_messages(bag, topics=[m.DIAGNOSTICS]):
-        k = int(np.searchsorted(sent, b.publish_time_ns, side="right")) - 1
-        assert k >= 0
-        out.setdefault(cmd[k][1], b.message.data[0])
+        d = m.read_diagnostics(b.message)
+        out.setdefault(d.stamp_ns, m.COMPENSATOR_CODES[d.compensator])
     stamps = sorted(out)
     return stamps, np.array([out[s] for s in stamps])
 
@@ -71,6 +66,14 @@ def test_pf_to_et_switch_through_parameter_service(tmp_path):
         graph.stop()
 
     stamps, codes = diagnostics_by_stamp(graph.bag)
+    # Each diagnostics answers a joint state the bridge sent: its stamp is one of the bag's
+    # /joint_states (best effort may lose a sample on a loaded machine: at most 1 %).
+    states = {m.time_to_ns(b.message.header.stamp)
+              for b in read_messages(graph.bag, topics=[m.JOINT_STATES])}
+    assert len(stamps) > 1000
+    assert all(t % TICK_NS == 0 and min(states) <= t <= max(states) for t in stamps)
+    missing = set(stamps) - states
+    assert len(missing) <= 0.01 * len(stamps), f"{len(missing)} of {len(stamps)} not states"
     assert codes[0] == m.COMPENSATOR_CODES["PF"]
     et = np.flatnonzero(codes == m.COMPENSATOR_CODES["ET"])
     assert et.size, "the switch never showed in the diagnostics"

@@ -166,3 +166,33 @@ def test_big_endian_and_huge_counts_are_refused():
     huge[12:16] = b"\xff\xff\xff\xff"  # frame_id length
     with pytest.raises(wire.WireError):
         wire.decode_joint_state(bytes(huge))
+
+
+@settings(max_examples=40, deadline=None)
+@given(t=stamps, v=vec7, code=st.sampled_from(sorted(m.COMPENSATOR_CODES)), ok=st.booleans())
+def test_diagnostics_encoder_equals_rclpy_and_carries_the_stamp(t, v, code, ok):
+    """The inner loop's diagnostics bytes (its Float64ArrayEncoder of diagnostics_data) are
+    m.diagnostics' message; read back, data[0:2] give the stamp exactly."""
+    from types import SimpleNamespace
+
+    out = SimpleNamespace(compensator=code, V=1.5, s_K_s=2.0, s_u_fb=-0.25, fallback=not ok,
+                          blend=0.5, saturated=ok, s=v, u_fb=-v, u_r=v[::-1], qdd_c_age=0.002)
+    enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
+    ours = enc.encode(m.diagnostics_data(out, t, ok))
+    ref = m.diagnostics(out, t, ok)
+    assert deserialize_message(ours, type(ref)) == ref
+    assert len(ours) == len(serialize(ref))
+    strict(ours, "std_msgs/msg/Float64MultiArray")
+    d = m.read_diagnostics(deserialize_message(ours, type(ref)))
+    assert d.stamp_ns == t and d.compensator == code and d.qp_ok == ok
+    assert np.array_equal(d.s, v) and np.array_equal(d.u_r, v[::-1]) and d.qdd_c_age == 0.002
+    assert m.DIAGNOSTICS_LAYOUT.startswith("stamp_sec,stamp_nanosec,")
+
+
+def test_read_diagnostics_refuses_another_size_or_a_non_integer_stamp():
+    with pytest.raises(ValueError, match="expected 32"):
+        m.read_diagnostics(m.float_array(np.zeros(30)))  # the layout before the stamp
+    bad = np.zeros(m.DIAGNOSTICS_SIZE)
+    bad[1] = 0.5
+    with pytest.raises(ValueError, match="stamp"):
+        m.read_diagnostics(m.float_array(bad))

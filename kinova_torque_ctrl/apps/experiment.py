@@ -232,7 +232,7 @@ class HeadlessRun:
         w(m.TASK_STATE, m.pose_stamped(t_ns, out.position), t_ns)
         w(m.EFFORT_COMMAND, m.joint_state(t_ns, effort=il.tau), t_ns)
         w(m.EXTERNAL_TORQUES, m.joint_state(t_ns, effort=il.u_r), t_ns)
-        w(m.DIAGNOSTICS, m.diagnostics(il, out.qp.ok), t_ns)
+        w(m.DIAGNOSTICS, m.diagnostics(il, t_ns, out.qp.ok), t_ns)
 
 
 def run_experiment(options: RunOptions, config: Path | str | None = None,

@@ -62,11 +62,15 @@ FRAME = "base_link"
 #: (its bridge) restarted, and the nodes downstream start again. Less than that: out of order.
 RESTART_GAP_NS = 50_000_000
 COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
+#: /inner_loop/diagnostics' data, in this order (the label of its one layout dimension):
+#: data[0], data[1] = sec, nanosec of the stamp of the joint state the tick answered (exact
+#: integers in float64: Float64MultiArray has no header), then the tick's power logging.
 DIAGNOSTICS_LAYOUT = (
+    "stamp_sec,stamp_nanosec,"
     "compensator(0=ID,1=PF,2=ET),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
     "s[7],u_fb[7],u_r[7],qp_ok,qdd_c_age[s]"
 )
-DIAGNOSTICS_SIZE = 30
+DIAGNOSTICS_SIZE = 32
 
 
 def f64(values) -> array.array:
@@ -159,18 +163,20 @@ def float_array(values) -> Float64MultiArray:
     return msg
 
 
-def diagnostics_data(out, qp_ok: bool = True) -> np.ndarray:
-    """The inner loop's power logging (an InnerLoopOutput) in DIAGNOSTICS_LAYOUT order."""
+def diagnostics_data(out, stamp_ns: int, qp_ok: bool = True) -> np.ndarray:
+    """The inner loop's power logging (an InnerLoopOutput) in DIAGNOSTICS_LAYOUT order, for
+    the tick that answered the joint state stamped `stamp_ns`."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)  # as ns_to_time, without a message
     return np.concatenate([
-        [COMPENSATOR_CODES[out.compensator], out.V, out.s_K_s, out.s_u_fb, float(out.fallback),
-         out.blend, float(out.saturated)],
+        [float(sec), float(nanosec), COMPENSATOR_CODES[out.compensator], out.V, out.s_K_s,
+         out.s_u_fb, float(out.fallback), out.blend, float(out.saturated)],
         out.s, out.u_fb, out.u_r, [float(qp_ok), out.qdd_c_age],
     ])
 
 
-def diagnostics(out, qp_ok: bool = True) -> Float64MultiArray:
-    """The inner loop's power logging as a labelled Float64MultiArray."""
-    data = diagnostics_data(out, qp_ok)
+def diagnostics(out, stamp_ns: int, qp_ok: bool = True) -> Float64MultiArray:
+    """The inner loop's power logging as a labelled Float64MultiArray (`diagnostics_data`)."""
+    data = diagnostics_data(out, stamp_ns, qp_ok)
     msg = float_array(data)
     msg.layout.dim = [MultiArrayDimension(label=DIAGNOSTICS_LAYOUT, size=len(data),
                                           stride=len(data))]
@@ -181,6 +187,7 @@ def diagnostics(out, qp_ok: bool = True) -> Float64MultiArray:
 class Diagnostics:
     """A decoded /inner_loop/diagnostics message."""
 
+    stamp_ns: int  # the joint state the tick answered
     compensator: str
     V: float
     s_K_s: float
@@ -196,11 +203,18 @@ class Diagnostics:
 
 
 def read_diagnostics(msg: Float64MultiArray) -> Diagnostics:
+    """Raises ValueError: not DIAGNOSTICS_SIZE values (another layout), or a stamp that is
+    not two exact integers."""
     d = np.asarray(msg.data, dtype=float)
     if d.shape != (DIAGNOSTICS_SIZE,):
         raise ValueError(f"diagnostics: expected {DIAGNOSTICS_SIZE} values, got {d.shape}")
+    sec, nanosec = float(d[0]), float(d[1])
+    if not (sec.is_integer() and nanosec.is_integer() and 0 <= nanosec < 1e9):
+        raise ValueError(f"diagnostics: the stamp ({sec}, {nanosec}) is not sec, nanosec")
     names = {v: k for k, v in COMPENSATOR_CODES.items()}
+    d = d[2:]
     return Diagnostics(
+        stamp_ns=int(sec) * 1_000_000_000 + int(nanosec),
         compensator=names[float(d[0])], V=float(d[1]), s_K_s=float(d[2]), s_u_fb=float(d[3]),
         fallback=bool(d[4]), blend=float(d[5]), saturated=bool(d[6]), s=d[7:14],
         u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]), qdd_c_age=float(d[29]),

@@ -2,9 +2,10 @@
 
 Takes /joint_states and /commanded_acceleration; publishes /effort_command (stamp = the
 state's), its /effort_controller/commands mirror (`publish_float64_array`),
-/inner_loop/external_joint_torques (u_r) and /inner_loop/diagnostics. The previous applied
-torque is the joint state's effort field. A joint state older than `max_state_age` (s of
-this node's clock) is not answered.
+/inner_loop/external_joint_torques (u_r) and /inner_loop/diagnostics (`m.DIAGNOSTICS_LAYOUT`:
+the state's stamp, then the tick's power logging). The previous applied torque is the joint
+state's effort field. A joint state older than `max_state_age` (s of this node's clock) is
+not answered.
 
 How a state is paired with a q̈c depends on `stepping`:
 - lockstep: the command answers a state once the q̈c stamped with that very state is there
@@ -248,7 +249,7 @@ class InnerLoopNode(GraphNode):
             self.array_pub.publish(self.array_enc.encode(out.tau))
         self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
         self.diag_pub.publish(self.diag_enc.encode(
-            m.diagnostics_data(out, bool(np.all(np.isfinite(acc))))))
+            m.diagnostics_data(out, t_ns, bool(np.all(np.isfinite(acc))))))
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "
