@@ -170,6 +170,13 @@ def cmd_plot(a: argparse.Namespace) -> int:
     return 2 if failed else (1 if warned else 0)
 
 
+def cmd_replay(a: argparse.Namespace) -> int:
+    """A bag published again with its timing and /clock (rclpy imported only here)."""
+    from ..nodes.bag_replay import run_replay
+
+    return run_replay(a)
+
+
 def _ros(name: str):
     """The subcommands that start or talk to a ROS graph (rclpy imported only for them)."""
     def run(a: argparse.Namespace) -> int:
@@ -244,6 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
     pspan.add_argument("--window", metavar="START:END", default=None,
                        help="plot [START, END) s of the bag's stamps")
     pl.set_defaults(func=cmd_plot)
+
+    from ..apps.replay_schedule import add_arguments as add_replay_arguments
+
+    rp = sub.add_parser("replay", help="publish a bag again with its timing and /clock")
+    add_replay_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
 
     for name, helptext in (("bringup", "start the ROS graph (sim bridge, QP, inner loop)"),
                            ("switch", "switch the running inner loop: ktc switch ET"),
