@@ -79,6 +79,7 @@ def test_headless_bag_carries_the_setup_it_ran_with(pf_bag):
     assert data["ktc.compensator"] == "PF"
     assert data["ktc.payload_kg"] == "0.7"
     assert data["ktc.stepping"] == "headless"
+    assert data["ktc.time_base"] == "sim"  # each tick logged at its sim time
 
 
 def test_mcap_reader_finds_the_same_custom_data(pf_bag):
@@ -189,7 +190,9 @@ def test_parameter_event_schema_is_available():
 def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
     """A recorded lockstep graph (PF, 0.3 kg): the recorder's bag has the inner loop's gains
     as bringup gave them (the params files it was started with), the stepping, the
-    compensator and the payload; and a run-time switch to ET is in /parameter_events."""
+    compensator and the payload; and a run-time switch to ET is in /parameter_events. Its
+    log times are the graph's sim time (`ktc.time_base` "sim"): every message is logged
+    within a few ms before and 50 ms after its own sim time (its stamp)."""
     from graph_helpers import make_graph, read_log, wait_for
     from rosgraph_msgs.msg import Clock
 
@@ -246,6 +249,28 @@ def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
         for p in b.message.changed_parameters if p.name == "compensator"
     ]
     assert [v for _, v in switches] == ["ET"], read_log(graph, "recorder")
+    assert data["ktc.time_base"] == "sim"
+    # Every message's sim time is its stamp (the tick it belongs to; a diagnostics' in its
+    # data; a parameter event's the node's clock then): logged within 50 ms after it.
+    from kinova_torque_ctrl.nodes.recorder import leading_stamp_ns
+
+    ms = 1_000_000
+    lag: dict[str, list[int]] = {}
+    for b in read_messages(graph.bag):
+        stamp = (m.read_diagnostics(b.message).stamp_ns if b.topic == m.DIAGNOSTICS
+                 else leading_stamp_ns(b.cdr))
+        assert stamp is not None, b.topic
+        lag.setdefault(b.topic, []).append(b.log_time_ns - stamp)
+    for topic, got in sorted(lag.items()):
+        print(f"{topic}: log time - stamp in [{min(got) / ms:.1f}, {max(got) / ms:.1f}] ms, "
+              f"median {np.median(got) / ms:.1f} ms ({len(got)} messages)")
+    js = np.array(lag[m.JOINT_STATES])
+    assert js.size > 500
+    assert np.median(js) >= 0 and js.max() < 50 * ms  # a batch or two after its tick
+    # A tick or two early at worst: the bridge sends a state just before its tick's /clock,
+    # and the recorder's clock subscription may get a /clock after its recording one does.
+    every = np.concatenate([np.array(v) for v in lag.values()])
+    assert every.min() > -5 * ms and every.max() < 50 * ms
 
 
 def test_recorder_alone_records_what_it_knows(tmp_path):
@@ -261,6 +286,8 @@ def test_recorder_alone_records_what_it_knows(tmp_path):
     alone = describe_graph(own, [])
     assert json.loads(alone["ktc.parameters"]) == {"recorder": own, "params_files": []}
     assert alone["ktc.stepping"] == alone["ktc.compensator"] == alone["ktc.payload_kg"] == ""
+    assert alone["ktc.time_base"] == ""  # not said
+    assert describe_graph(own, [], "wall")["ktc.time_base"] == "wall"
     bad = describe_graph(own, [str(tmp_path / "missing.yaml")])
     assert "not found" in json.loads(bad["ktc.parameters"])["setup_error"]
     over = tmp_path / "over.yaml"

@@ -1,12 +1,12 @@
 """/inner_loop/diagnostics carry the stamp of the joint state their tick answered
 (`messages.DIAGNOSTICS_LAYOUT`: data[0:2] = sec, nanosec): in a headless run's bag each
-diagnostics' stamp is the /joint_states stamp of the same tick. (The graph's:
-test_graph_switch.py.)"""
+diagnostics' stamp is the /joint_states stamp of the same tick, and the bag says its log
+times are sim time. (The graph's: test_graph_switch.py.)"""
 
 from __future__ import annotations
 
 from kinova_torque_ctrl.apps.experiment import HeadlessRun, RunOptions
-from kinova_torque_ctrl.bag import BagWriter, read_messages
+from kinova_torque_ctrl.bag import BagWriter, bag_custom_data, read_messages
 from kinova_torque_ctrl.core.config import deep_merge, load_setup
 from kinova_torque_ctrl.interfaces import messages as m
 
@@ -29,3 +29,4 @@ def test_headless_diagnostics_stamp_is_the_tick_joint_state_stamp(tmp_path):
     assert set(diags) <= set(states)
     assert all(diags[t] == states[t] for t in diags)
     assert len(set(diags.values())) == len(diags)  # one tick, one stamp
+    assert bag_custom_data(path)["ktc.time_base"] == "sim"

@@ -1,5 +1,6 @@
 """(e) The recorder: SIGINT leaves a finalised bag holding every message published; SIGKILL
-leaves a file whose complete chunks a reader recovers."""
+leaves a file whose complete chunks a reader recovers. (Its log times in a graph:
+test_bag_metadata.py.)"""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from graph_helpers import make_graph, module_domain, read_log, wait_for
 from rclpy.context import Context
 from sensor_msgs.msg import JointState
 
-from kinova_torque_ctrl.bag import bag_info, read_messages
+from kinova_torque_ctrl.bag import bag_custom_data, bag_info, read_messages
 from kinova_torque_ctrl.interfaces import messages as m
 from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
@@ -57,9 +58,13 @@ def test_sigint_finalises_the_bag(tmp_path, publisher):
     assert graph.procs["recorder"].returncode == 0, read_log(graph, "recorder")
     info = bag_info(graph.bag)  # a complete file: summary, statistics, metadata
     assert info.counts()[m.JOINT_STATES] == N
-    stamps = [m.time_to_ns(b.message.header.stamp)
-              for b in read_messages(graph.bag, topics=[m.JOINT_STATES])]
+    got = [(m.time_to_ns(b.message.header.stamp), b.log_time_ns)
+           for b in read_messages(graph.bag, topics=[m.JOINT_STATES])]
+    stamps = [s for s, _ in got]
     assert stamps == [k * 1_000_000 for k in range(N)]
+    # Under sim time (as bringup starts it) with no /clock ever: each is logged at its stamp.
+    assert bag_custom_data(graph.bag)["ktc.time_base"] == "sim"
+    assert all(log == s for s, log in got)
     assert f"{m.JOINT_STATES} {N}" in read_log(graph, "recorder")
 
 

@@ -208,7 +208,8 @@ class HeadlessRun:
         """The bag's custom_data (`bag.run_description`): the SetupConfig this run uses as
         JSON (rate_hz, model, task, reference, inner_loop and the plant's effective
         PlantConfig, payload included; not the bridge's section, which a headless run does
-        not use), stepping "headless", the compensator and the payload."""
+        not use), stepping "headless", the compensator, the payload and time base "sim"
+        (every message is logged at its tick's sim time)."""
         params = {
             "source": self.setup.source,
             "rate_hz": self.setup.rate_hz,
@@ -220,7 +221,7 @@ class HeadlessRun:
         }
         return run_description(params, stepping="headless",
                                compensator=self.setup.inner_loop.compensator,
-                               payload_kg=self.plant_config.payload.mass)
+                               payload_kg=self.plant_config.payload.mass, time_base="sim")
 
     @staticmethod
     def _record(writer: BagWriter, st, out, il) -> None:

@@ -99,6 +99,7 @@ KTC_GIT_REVISION = "ktc.git_revision"
 KTC_STEPPING = "ktc.stepping"
 KTC_COMPENSATOR = "ktc.compensator"
 KTC_PAYLOAD_KG = "ktc.payload_kg"
+KTC_TIME_BASE = "ktc.time_base"
 PACKAGE = "kinova_torque_ctrl"
 PACKAGE_VERSION = "0.1.0"  # setup.py's, when the package is not installed
 
@@ -428,12 +429,14 @@ def git_revision() -> str:
 
 
 def run_description(parameters: Any, *, stepping: str, compensator: str,
-                    payload_kg: float | None) -> dict[str, str]:
+                    payload_kg: float | None, time_base: str = "") -> dict[str, str]:
     """A bag's custom_data describing its run: ``ktc.parameters`` (the parameters as JSON:
     dataclasses, mappings, numpy arrays are turned into JSON values), ``ktc.version``,
     ``ktc.git_revision`` ("" when unknown), ``ktc.stepping`` (lockstep, realtime,
     headless), ``ktc.compensator`` (the one the run started with; a switch is in the
-    bag's /parameter_events) and ``ktc.payload_kg`` ("" when unknown)."""
+    bag's /parameter_events), ``ktc.payload_kg`` ("" when unknown) and ``ktc.time_base``,
+    the clock of the messages' log times: "sim" (the graph's /clock; a headless run's sim
+    time), "wall" (the system clock), "" when unknown."""
     return {
         KTC_PARAMETERS: json.dumps(_jsonable(parameters), sort_keys=True, allow_nan=False),
         KTC_VERSION: package_version(),
@@ -441,6 +444,7 @@ def run_description(parameters: Any, *, stepping: str, compensator: str,
         KTC_STEPPING: str(stepping),
         KTC_COMPENSATOR: str(compensator),
         KTC_PAYLOAD_KG: "" if payload_kg is None else repr(float(payload_kg)),
+        KTC_TIME_BASE: str(time_base),
     }
 
 

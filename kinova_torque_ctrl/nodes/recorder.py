@@ -1,12 +1,28 @@
 """recorder: every graph topic, as received (CDR bytes, no decoding), into an MCAP bag.
 
 Writes `<directory>/<name>_<YYYYmmdd_HHMMSS>.mcap` (`_1`, `_2`, ... if taken) or `path` if
-given, through `bag.BagWriter`: log time = received, publish time = sent. Subscribes with
-the QoS each topic is published with (best-effort streams, a deep queue so that nothing is
-overwritten before it is written; /task/phase transient-local), and writes in batches
-(`batch_period`, 10 ms: one wake-up a batch, not one a message). SIGINT/SIGTERM finalise
-the file; after a SIGKILL the complete chunks remain readable. Counts per topic are printed
-at exit.
+given, through `bag.BagWriter`. Subscribes with the QoS each topic is published with
+(best-effort streams, a deep queue so that nothing is overwritten before it is written;
+/task/phase transient-local), and writes in batches (`batch_period`, 10 ms: one wake-up a
+batch, not one a message). SIGINT/SIGTERM finalise the file; after a SIGKILL the complete
+chunks remain readable. Counts per topic are printed at exit.
+
+Log times follow the graph's clock, as `ros2 bag record [--use-sim-time]` does; publish time
+= sent (the publisher's wall clock), either way. The bag's `ktc.time_base` says which:
+- "wall" (use_sim_time false): log time = received (the system clock);
+- "sim" (use_sim_time true, as bringup and the launch file start it): log time = this
+  node's clock (the graph's /clock) when the message is written. The messages taken in a
+  batch are written at the next wake-up (`batch_period` of wall time), after the /clock of
+  that batch was taken, so a message is logged about at the sim time it was received at:
+  up to a batch or two later (10-20 ms of wall time, less sim time in a lockstep run
+  slower than real time), or a tick or two earlier than its stamp (the bridge sends a state
+  just before its tick's /clock, and this node's clock subscription may get a /clock a
+  little after the recording one does). Before the first /clock the clock reads 0: such a
+  message is logged at its own stamp if its type begins with one (a header, a Clock, a
+  ParameterEvent: every recorded type but Float64MultiArray), else at the latest such
+  stamp seen (0 if none). So a recorder started into a running graph does not log its
+  first messages at 0, far before the rest, and one that never gets a /clock logs the
+  messages' stamps; nothing is held back (a SIGKILL loses at most the last batch).
 
 Besides the graph's topics it records `/parameter_events` (rcl_interfaces/msg/ParameterEvent,
 reliable, as ROS publishes it): every node's declared parameters as it starts after the
@@ -18,7 +34,8 @@ merges the params files this process was started with (`--params-file`, in order
 `ktc bringup` and the launch file give every node; bringup's overrides file holds its
 command line's choices): rate_hz, model, task, reference, inner_loop, the plant's effective
 PlantConfig (payload included) and sim_bridge's BridgeParams; then `ktc.stepping`,
-`ktc.compensator` (the one it starts with) and `ktc.payload_kg`. Always there: `recorder`,
+`ktc.compensator` (the one it starts with), `ktc.payload_kg` and `ktc.time_base` (above,
+from this node's use_sim_time at start). Always there: `recorder`,
 this node's own parameters, and `params_files`. Started without params files (or with files
 that do not load: `setup_error` says why), it records only what it knows: its own
 parameters, the rest empty.
@@ -39,10 +56,12 @@ the process then exits 3 at the end.)
 
 from __future__ import annotations
 
+import struct
 import sys
 from typing import Any
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.qos import qos_profile_parameter_events
 
 from ..bag import (
@@ -80,6 +99,19 @@ from .graph_guard import GraphGuard
 
 PARAMETER_EVENTS = "/parameter_events"
 PARAMETER_EVENTS_TYPE = "rcl_interfaces/msg/ParameterEvent"
+#: The recorded types whose CDR begins with a builtin_interfaces/Time (a header's stamp, a
+#: Clock's clock, a ParameterEvent's stamp): all but Float64MultiArray.
+STAMP_FIRST_TYPES = frozenset(t for t in (*m.TOPIC_TYPES.values(), PARAMETER_EVENTS_TYPE)
+                              if t != "std_msgs/msg/Float64MultiArray")
+
+
+def leading_stamp_ns(cdr: bytes) -> int | None:
+    """The stamp (ns) a CDR message of a STAMP_FIRST_TYPES type begins with; None if the
+    bytes are too short for one or it is negative."""
+    if len(cdr) < 12:
+        return None
+    sec, nanosec = struct.unpack_from("<iI" if cdr[1] & 1 else ">iI", cdr, 4)
+    return sec * 1_000_000_000 + nanosec if sec >= 0 else None
 
 
 def params_files(argv: list[str]) -> list[str]:
@@ -117,8 +149,10 @@ def setup_of(files: list[str]) -> SetupConfig | None:
     return load_setup(files[0], {k: v for k, v in over.items() if k != "recorder"})
 
 
-def describe_graph(own: dict[str, Any], files: list[str]) -> dict[str, str]:
-    """The bag's custom_data (module docstring): `own` is this node's parameters."""
+def describe_graph(own: dict[str, Any], files: list[str],
+                   time_base: str = "") -> dict[str, str]:
+    """The bag's custom_data (module docstring): `own` is this node's parameters,
+    `time_base` the log times' clock ("sim" or "wall")."""
     params: dict[str, Any] = {"recorder": own, "params_files": list(files)}
     stepping = compensator = ""
     payload: float | None = None
@@ -137,7 +171,7 @@ def describe_graph(own: dict[str, Any], files: list[str]) -> dict[str, str]:
     except (ConfigError, OSError, ValueError) as exc:
         params["setup_error"] = str(exc)
     return run_description(params, stepping=stepping, compensator=compensator,
-                           payload_kg=payload)
+                           payload_kg=payload, time_base=time_base)
 
 
 class RecorderNode(GraphNode):
@@ -151,6 +185,11 @@ class RecorderNode(GraphNode):
         # the deep queues and are written together. One wake-up per message, at ~9 messages
         # a tick, cost more CPU than the writing and slowed the whole graph on two cores.
         self.spin_period = cfg.batch_period
+        # Log times (module docstring): under sim time each batch is written at the next
+        # wake-up, by the graph's clock then; else at once, at its receipt time.
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.pending: list[tuple[str, bytes, int]] = []  # (topic, CDR, publish time)
+        self.seen_ns = 0  # the latest leading stamp seen before the first /clock
         types = {**m.TOPIC_TYPES, PARAMETER_EVENTS: PARAMETER_EVENTS_TYPE}
         topics = cfg.topics or list(types)
         unknown = [t for t in topics if t not in types]
@@ -173,12 +212,14 @@ class RecorderNode(GraphNode):
                 what = "bag"
                 self.writer = BagWriter.new_in(directory, cfg.name, chunk_size=chunk)
             what = "bag"
-            self.writer.set_custom_data(describe_graph(own, params_files(sys.argv)))
+            self.writer.set_custom_data(describe_graph(own, params_files(sys.argv),
+                                                       "sim" if self.sim_time else "wall"))
             for topic in topics:
                 self.writer.add_topic(topic, types[topic], bag_qos(self._qos(topic)))
         except BagError as exc:
             raise BagError(f"recorder: {what}: {exc}") from None
         self.path = self.writer.path
+        self.stamp_first = {t: types[t] in STAMP_FIRST_TYPES for t in topics}
         self.subs = []
         for topic in topics:
             if topic == PARAMETER_EVENTS:
@@ -188,8 +229,12 @@ class RecorderNode(GraphNode):
             self.subs.append(self.create_subscription(
                 message_class(types[topic]), topic, self._writer_for(topic), qos,
                 raw=True))
+        if self.sim_time:  # a wall-clock timer: it must run while the sim time stands
+            self.create_timer(max(cfg.batch_period, 0.001), self.flush,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.guard.start()
-        self.get_logger().info(f"recording {len(self.subs)} topics to {self.path}")
+        self.get_logger().info(f"recording {len(self.subs)} topics to {self.path} "
+                               f"(log times: {'sim' if self.sim_time else 'wall'} time)")
 
     @staticmethod
     def _qos(topic: str):
@@ -197,6 +242,14 @@ class RecorderNode(GraphNode):
         return qos_profile_parameter_events if topic == PARAMETER_EVENTS else topic_qos(topic)
 
     def _writer_for(self, topic: str):
+        if self.sim_time:
+            pending = self.pending
+
+            def on_message_later(data: bytes, info) -> None:
+                if self.failure is None:  # else the recording has ended: drained into nothing
+                    pending.append((topic, data, info["source_timestamp"]))
+
+            return on_message_later
         write = self.writer.write_serialized
 
         def on_message(data: bytes, info) -> None:
@@ -208,6 +261,29 @@ class RecorderNode(GraphNode):
                 self._stop(exc)
 
         return on_message
+
+    def flush(self) -> None:
+        """Sim time: write the messages taken since the last flush, logged at the graph's
+        clock now (before the first /clock: module docstring)."""
+        if not self.pending:
+            return
+        batch = self.pending[:]
+        self.pending.clear()  # the same list: the callbacks append to it
+        if self.failure is not None:
+            return
+        now = self.get_clock().now().nanoseconds
+        write = self.writer.write_serialized
+        try:
+            for topic, data, sent in batch:
+                log = now
+                if now <= 0:  # no /clock yet
+                    stamp = leading_stamp_ns(data) if self.stamp_first[topic] else None
+                    if stamp is not None:
+                        self.seen_ns = max(self.seen_ns, stamp)
+                    log = self.seen_ns if stamp is None else stamp
+                write(topic, data, log, sent)
+        except BagError as exc:
+            self._stop(exc)
 
     def _stop(self, exc: BagError) -> None:
         """A write failed: the writer has already kept and finished what it could. Say so
@@ -221,6 +297,8 @@ class RecorderNode(GraphNode):
             rclpy.try_shutdown(context=self.context)
 
     def on_shutdown(self) -> None:
+        if not self.writer.closed:
+            self.flush()
         if not self.writer.closed:
             try:
                 self.writer.close()
