@@ -164,10 +164,11 @@ def test_a_torque_sine_gives_rms_amplitude_over_root_two(tmp_path, capsys):
 
     code, out, err = run_cli(capsys, str(bag))
     assert code == 0 and not err
-    [line] = out.strip().splitlines()
-    assert line.startswith(f"{bag}: ET: RMSE x 0.0 y 0.0 z 0.0 mm")
+    headline, *details = out.strip().splitlines()
+    assert headline.startswith(f"{bag}: ET: RMSE x 0.0 y 0.0 z 0.0 mm")
     rms = " ".join(f"{v:.2f}" for v in AMPLITUDES / math.sqrt(2))
-    assert f"torque RMS {rms} N m, peak 1.00 2.00 3.00 4.00 5.00 6.00 0.50 N m" in line
+    assert f"  torque RMS {rms} N m, peak 1.00 2.00 3.00 4.00 5.00 6.00 0.50 N m" \
+        " (joints 1-7)" in details
 
 
 def test_the_window_selects_its_part(tmp_path, capsys):
@@ -209,9 +210,12 @@ def test_a_bad_window_is_one_line_with_the_bag_and_its_span(tmp_path, capsys, wi
     code, out, err = run_cli(capsys, f"--window={window}", str(bag))
     assert code == 2 and out == ""
     [line] = err
-    assert line.startswith(f"ktc: error: {bag}: ") and problem in line, line
-    assert "span [0.000, 1.999] s" in line, line
-    with pytest.raises(BagError, match="span"):
+    if problem == "outside the bag":  # the bag's span says where a window may go
+        assert line.startswith(f"ktc: error: {bag}: ") and problem in line, line
+        assert "span [0.000, 1.999] s" in line, line
+    else:  # a value that is no window: refused once, before any bag is read
+        assert line.startswith("ktc: error: --window") and problem in line, line
+    with pytest.raises(BagError, match=problem):
         analyse_bag(bag, window=window)
 
 
@@ -317,7 +321,7 @@ def test_several_bags_one_line_a_bad_one_the_others_analysed(tmp_path):
             rows = list(csv.DictReader(io.StringIO(r.stdout)))
             assert [x["bag"] for x in rows] == [str(good1), str(good2)]
         else:
-            lines = r.stdout.strip().splitlines()
+            lines = [ln for ln in r.stdout.strip().splitlines() if not ln.startswith(" ")]
             assert [ln.split(": ")[0] for ln in lines] == [str(good1), str(good2)]
             assert "RMSE x 0.0 y 3.0 z 0.0 mm" in lines[0]
 

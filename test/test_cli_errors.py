@@ -151,7 +151,8 @@ def test_analyse_warns_about_a_cut_bag(tmp_path, run_bag):
     cut.write_bytes(data[: len(data) * 6 // 10])
     r = ktc(tmp_path, "analyse", str(cut))
     assert r.returncode == 1 and "Traceback" not in r.stderr, (r.returncode, r.stderr)
-    head, warn = r.stdout.strip().splitlines()
+    head, *lines = r.stdout.strip().splitlines()
+    [warn] = [ln for ln in lines if ln.startswith("  warning: ")]
     samples = int(head.split(" over ")[1].split()[0])
     assert warn.startswith(f"  warning: {cut}: damaged bag: truncated")
     assert f"over the {samples} samples read" in warn and "missing" in warn
@@ -192,4 +193,4 @@ def test_analyse_goes_on_past_a_bag_it_cannot_read(tmp_path, run_bag):
     errors = r.stderr.strip().splitlines()
     assert errors == [f"ktc: error: {tmp_path / 'nope.mcap'}: no such file",
                       f"ktc: error: {tmp_path}: not a regular file"]
-    assert r.stdout.startswith(f"{run_bag}: PF: RMSE")
+    assert r.stdout.startswith(f"{run_bag}: PF, 0 kg: RMSE")

@@ -111,7 +111,10 @@ class FaultRun:
         self.realtime = stepping == "realtime"
         self.graph: Graph = make_graph(tmp, DOMAIN, stepping=stepping, duration=0.0,
                                        record=True, bag_name=f"faults_{stepping}",
-                                       params={"recorder": {"chunk_size": 64 * 1024}})
+                                       # wall-clock log times: the faults are timed
+                                       # by time.time()
+                                       params={"recorder": {"chunk_size": 64 * 1024,
+                                                            "use_sim_time": False}})
         self.probe: Probe | None = None
         self.bags: list[Path] = []
 

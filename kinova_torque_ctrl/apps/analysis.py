@@ -1,22 +1,47 @@
-"""Tracking error from a recorded bag: the same RMSE whoever wrote the bag (headless or graph).
+"""Everything a bag says about its run, in one streaming pass: tracking error, torques, loop
+timing, the compensator's segments, the residual against the known payload, the energy.
 
-The tracking window is read from the bag itself: `/task/phase` says at which stamp `track`
-started and ended; `/task/reference` and `/task/state` are paired by their header stamps
-(the task QP stamps both with the joint state it answered). Only stamps are compared, never
-receive times: a bag recorded by the graph's recorder has wall-clock log times, a headless
-one sim-time log times, and both give the same window.
+One pass, bounded memory. The messages are read as CDR bytes (`bag.read_messages`,
+`decode=False`) and decoded straight into numpy (`interfaces.wire`); the figures are sums
+(RMSE, RMS, peaks, counts, histograms of periods and latencies) and evenly decimated series
+for the plots (`series.DecimatedSeries`), so memory does not grow with the bag's length.
+Messages are joined by their header stamp (the task QP stamps /task/reference and
+/task/state with the joint state it answered; the inner loop stamps /effort_command and
+/inner_loop/diagnostics so too). A stamp's sample is decided once the log time has moved
+`DECIDE_AFTER_NS` past its first message: by then the rest of its messages, and any
+/task/phase or /parameter_events that places it, are in (they are published within a tick).
 
-A truncated or damaged bag (killed recorder, full disk, a cut or corrupted file) is analysed
-from what reads back, with a warning that says so: the samples the RMSE is over, how many of
-the tracking window's are missing (its length × the stamps' rate, when its end is in the
-bag), how many messages the summary lists but could not be read, how much of the file could
-not be read, and whether the bag ends inside the tracking phase. The same is in `as_json()`.
+The window. By default the tracking phase: `/task/phase` says at which stamp `track`
+started and ended. `whole_run` takes every sample; `window=(start, end)` takes [start, end)
+s of the stamps, refused with the bag's span when outside it. Only stamps are compared,
+never log times, so bags of either time base give the same window.
 
-Beside the RMSE: the largest error per axis, and per joint the RMS and peak of the commanded
-torque (/effort_command, paired by stamp, over the same window). `window=(start, end)`
-measures [start, end) s of the stamps instead of the tracking phase; a window outside the
-bag's span of paired stamps is refused with that span. A bag without a topic the analysis
-needs is refused naming the topic and what would help (`--whole-run`, `--window`).
+Per window:
+- the tool position's per-axis RMSE and max error (mm) against the reference, the
+  position from `/task/state`, or by forward kinematics of `/joint_states` through the URDF
+  when a bag has no /task/state (a bag of another driver that recorded the reference);
+- per joint the RMS and peak of `/effort_command` (N m);
+- loop timing from the `/joint_states` stamps: the period's median and jitter (standard
+  deviation), its longest, the missed ticks (a gap of k periods misses k − 1), the
+  state→command latency (publish time of /effort_command − that of the joint state it
+  answers: the senders' clocks, wall time in a graph, 0 in a headless bag), the held steps
+  (joint states no /effort_command answered: the bridge held its last command) and the safe
+  commands of the inner loop (its diagnostics' fallback flag);
+- the compensator over time, from each tick's diagnostics (or, without them, the
+  `compensator` values in `/parameter_events`, or the bag's `ktc.compensator` metadata),
+  with the RMSE of each segment between switches;
+- u_r (the diagnostics) against the payload's known external torque Jₚᵀ m g when the bag's
+  metadata gives a payload (the static part of u_d: eq. 7's filter input without the
+  payload's own acceleration, friction or other disturbances);
+- V and sᵀKs (the diagnostics, eqs. 20–21): mean and peak.
+
+A truncated or damaged bag is analysed from what reads back, with a warning that says so:
+the samples analysed, how many of the window's are missing (its length × the stamps' rate,
+when its end is in the bag), how many messages the summary lists but could not be read,
+how much of the file could not be read, and whether the bag ends inside the tracking phase.
+A message that does not decode is counted and named in a warning. The same is in
+`as_json()`. A bag without a topic the analysis needs is refused naming the topic and what
+would help (`--whole-run`, `--window`).
 """
 
 from __future__ import annotations
@@ -24,31 +49,141 @@ from __future__ import annotations
 import csv
 import errno
 import io
+import json
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..bag import BagError, ReadReport, bag_custom_data, read_messages
-from ..bag.writer import KTC_COMPENSATOR
-from ..core.gen3 import JOINT_NAMES
+from ..bag import BagError, BagMessage, ReadReport, bag_custom_data, decode, read_messages
+from ..bag.writer import KTC_COMPENSATOR, KTC_PARAMETERS, KTC_PAYLOAD_KG
+from ..core.gen3 import JOINT_NAMES, NV
 from ..interfaces import messages as m
-from .experiment import PROTOCOL_METADATA, rmse_mm
+from ..interfaces import wire
+from .experiment import PROTOCOL_METADATA
+from .series import DEFAULT_CAPACITY, DecimatedSeries, RunSeries, Switch
+
+PARAMETER_EVENTS = "/parameter_events"
+#: A stamp's sample is decided when the log time is this far past its first message (ns).
+DECIDE_AFTER_NS = 1_000_000_000
+_TOPICS = (m.TASK_REFERENCE, m.TASK_STATE, m.TASK_PHASE, m.DIAGNOSTICS, m.EFFORT_COMMAND,
+           m.JOINT_STATES, PARAMETER_EVENTS)
+_NS = 1_000_000_000
+
+
+# -- sums -------------------------------------------------------------------------------------
+@dataclass
+class ErrorStats:
+    """Streaming sums of a tracking error e (3,) m: its RMSE and peaks, exact."""
+
+    n: int = 0
+    sum_sq: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    max_abs: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    max_norm: float = 0.0
+
+    def add(self, e: np.ndarray) -> None:
+        self.n += 1
+        self.sum_sq += e * e
+        np.maximum(self.max_abs, np.abs(e), out=self.max_abs)
+        self.max_norm = max(self.max_norm, float(np.sqrt(e @ e)))
+
+    def rmse_mm(self) -> dict[str, float]:
+        """√(Σe²/n) per axis, mm."""
+        rms = np.sqrt(self.sum_sq / max(self.n, 1)) * 1000
+        return {a: float(v) for a, v in zip("xyz", rms, strict=True)}
+
+    def max_axis_mm(self) -> dict[str, float]:
+        return {a: float(v) * 1000 for a, v in zip("xyz", self.max_abs, strict=True)}
 
 
 @dataclass
+class VectorStats:
+    """Streaming RMS and peak |x| of a vector signal (width,)."""
+
+    width: int
+    n: int = 0
+    sum_sq: np.ndarray = field(init=False)
+    peak: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.sum_sq, self.peak = np.zeros(self.width), np.zeros(self.width)
+
+    def add(self, x: np.ndarray) -> None:
+        self.n += 1
+        self.sum_sq += x * x
+        np.maximum(self.peak, np.abs(x), out=self.peak)
+
+    def rms(self) -> list[float]:
+        return np.sqrt(self.sum_sq / max(self.n, 1)).tolist()
+
+
+class Histogram:
+    """Durations (ns) counted in bins of `bin_ns`: quantiles, mean and standard deviation
+    exact to a bin, in memory bounded by the number of distinct bins seen."""
+
+    def __init__(self, bin_ns: int) -> None:
+        self.bin_ns = bin_ns
+        self.counts: dict[int, int] = {}
+        self.n = 0
+        self.total = 0.0
+        self.total_sq = 0.0
+        self.max = 0
+
+    def add(self, v: int) -> None:
+        k = v // self.bin_ns
+        self.counts[k] = self.counts.get(k, 0) + 1
+        self.n += 1
+        self.total += v
+        self.total_sq += float(v) * v
+        self.max = max(self.max, v)
+
+    def quantile(self, p: float) -> float:
+        """The p-quantile (ns, the middle of its bin)."""
+        need, seen = p * self.n, 0
+        for k in sorted(self.counts):
+            seen += self.counts[k]
+            if seen >= need:
+                return (k + 0.5) * self.bin_ns
+        return float(self.max)
+
+    def mean(self) -> float:
+        return self.total / self.n if self.n else 0.0
+
+    def std(self) -> float:
+        if self.n < 2:
+            return 0.0
+        mu = self.mean()
+        return math.sqrt(max(0.0, self.total_sq / self.n - mu * mu))
+
+
+@dataclass
+class Segment:
+    """A stretch of the window under one compensator, with its own error sums."""
+
+    compensator: str
+    start_ns: int
+    end_ns: int
+    error: ErrorStats = field(default_factory=ErrorStats, repr=False)
+
+    def as_json(self) -> dict[str, Any]:
+        return {"compensator": self.compensator, "start_s": self.start_ns / _NS,
+                "end_s": self.end_ns / _NS, "samples": self.error.n,
+                "rmse_mm": self.error.rmse_mm()}
+
+
+# -- the result -------------------------------------------------------------------------------
+@dataclass
 class BagAnalysis:
     bag: str
-    compensator: str  # the ones active in the window ("A->B" if switched); without
-    # /inner_loop/diagnostics the bag's ktc.compensator metadata; "?" if not known
+    compensator: str  # the ones active in the window ("A->B" if switched); "?" if not known
     rmse_mm: dict[str, float]
     max_error_mm: float
     samples: int
     window_s: tuple[float, float]
-    t: np.ndarray = field(repr=False)
-    reference: np.ndarray = field(repr=False)
-    position: np.ndarray = field(repr=False)
+    series: RunSeries = field(repr=False)
     complete: bool = True  # the bag read back whole (no truncation, no damage)
     expected_samples: int | None = None  # the window's length × rate (None: its end is lost)
     lost_messages: dict[str, int | None] = field(default_factory=dict)  # from the summary
@@ -58,13 +193,34 @@ class BagAnalysis:
     torque_rms_nm: list[float] | None = None  # per joint, /effort_command in the window
     torque_peak_nm: list[float] | None = None  # per joint, max |tau| (None: no torques)
     torque_samples: int = 0
+    position_source: str = m.TASK_STATE  # or "FK of /joint_states"
+    payload_kg: float | None = None  # the bag's metadata (None: it does not say)
+    timing: dict[str, Any] | None = None  # None: no /joint_states in the window
+    segments: list[Segment] = field(default_factory=list)
+    parameter_switches: list[dict[str, Any]] = field(default_factory=list)
+    residual: dict[str, Any] | None = None  # u_r against Jₚᵀ m g (None: no payload or data)
+    energy: dict[str, float] | None = None  # None: no diagnostics in the window
+    parameters: dict[str, Any] = field(default_factory=dict, repr=False)  # ktc.parameters
 
     @property
     def missing_samples(self) -> int | None:
-        """Samples of the tracking window that are not in the bag (None: not known)."""
+        """Samples of the window that are not in the bag (None: not known)."""
         if self.expected_samples is None:
             return None
         return max(0, self.expected_samples - self.samples)
+
+    @property
+    def t(self) -> np.ndarray:
+        """(n,) s: the stamps of the plotted samples (decimated on a long bag)."""
+        return self.series.t
+
+    @property
+    def reference(self) -> np.ndarray:
+        return self.series.reference
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.series.position
 
     def as_json(self) -> dict:
         return {
@@ -76,50 +232,93 @@ class BagAnalysis:
             "unread_bytes": self.unread_bytes, "warnings": self.warnings,
             "max_axis_error_mm": self.max_axis_error_mm,
             "torque_rms_nm": self.torque_rms_nm, "torque_peak_nm": self.torque_peak_nm,
-            "torque_samples": self.torque_samples,
+            "torque_samples": self.torque_samples, "position_source": self.position_source,
+            "payload_kg": self.payload_kg, "timing": self.timing,
+            "segments": [s.as_json() for s in self.segments],
+            "parameter_switches": self.parameter_switches, "residual": self.residual,
+            "energy": self.energy,
         }
 
     def text(self) -> str:
-        """The one line `ktc analyse` prints (the warnings are printed after it)."""
+        """What `ktc analyse` prints for the bag: a headline, then one line a topic."""
         e, mx = self.rmse_mm, self.max_axis_error_mm
         lo, hi = self.window_s
-        line = (f"{self.bag}: {self.compensator}: RMSE x {e['x']:.1f} y {e['y']:.1f} "
-                f"z {e['z']:.1f} mm, max {self.max_error_mm:.1f} mm over {self.samples} "
-                f"samples in [{lo:.3f}, {hi:.3f}) s; max per axis x {mx['x']:.1f} "
-                f"y {mx['y']:.1f} z {mx['z']:.1f} mm")
+        load = "" if self.payload_kg is None else f", {self.payload_kg:g} kg"
+        lines = [f"{self.bag}: {self.compensator}{load}: RMSE x {e['x']:.1f} y {e['y']:.1f} "
+                 f"z {e['z']:.1f} mm, max {self.max_error_mm:.1f} mm over {self.samples} "
+                 f"samples in [{lo:.3f}, {hi:.3f}) s"
+                 + ("" if self.position_source == m.TASK_STATE
+                    else f" (position by {self.position_source})"),
+                 f"  max error per axis x {mx['x']:.1f} y {mx['y']:.1f} z {mx['z']:.1f} mm"]
+        if len(self.segments) > 1:
+            lines.append("  segments: " + "; ".join(
+                f"{s.compensator} [{s.start_ns / _NS:.3f}, {s.end_ns / _NS:.3f}] s RMSE "
+                + " ".join(f"{v:.1f}" for v in s.error.rmse_mm().values()) + " mm"
+                for s in self.segments))
         if self.torque_rms_nm is None or self.torque_peak_nm is None:
-            return line + f"; no {m.EFFORT_COMMAND} in the window"
-        rms = " ".join(f"{v:.2f}" for v in self.torque_rms_nm)
-        peak = " ".join(f"{v:.2f}" for v in self.torque_peak_nm)
-        return line + f"; torque RMS {rms} N m, peak {peak} N m (joints 1-{len(JOINT_NAMES)})"
+            lines.append(f"  no {m.EFFORT_COMMAND} in the window")
+        else:
+            lines.append("  torque RMS " + " ".join(f"{v:.2f}" for v in self.torque_rms_nm)
+                         + " N m, peak " + " ".join(f"{v:.2f}" for v in self.torque_peak_nm)
+                         + f" N m (joints 1-{NV})")
+        if self.timing is not None:
+            tm = self.timing
+            lat = tm["latency_ms"]
+            lines.append(
+                f"  timing: period {tm['period_ms']:.3f} ms, jitter {tm['jitter_us']:.1f} µs, "
+                f"longest {tm['period_max_ms']:.3f} ms, {tm['missed_ticks']} missed ticks, "
+                f"{tm['held_steps']} held steps, {tm['safe_commands']} safe commands"
+                + ("" if lat is None else f", state→command latency median "
+                   f"{lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms"))
+        if self.energy is not None:
+            en = self.energy
+            lines.append(f"  energy: V mean {en['V_mean_j']:.4g} J, peak {en['V_max_j']:.4g} J;"
+                         f" sᵀKs mean {en['sKs_mean_w']:.4g} W, peak {en['sKs_max_w']:.4g} W")
+        if self.residual is not None:
+            r = self.residual
+            lines.append("  u_r − Jₚᵀ m g RMS " + " ".join(f"{v:.2f}" for v in r["error_rms_nm"])
+                         + f" N m (u_r RMS {np.linalg.norm(r['u_r_rms_nm']):.2f}, "
+                         f"Jₚᵀ m g RMS {np.linalg.norm(r['tau_ext_rms_nm']):.2f} N m, norms)")
+        return "\n".join(lines)
 
 
 CSV_FIELDS = (
-    ["bag", "compensator", "window_start_s", "window_end_s"]
+    ["bag", "compensator", "payload_kg", "window_start_s", "window_end_s"]
     + [f"rmse_{a}_mm" for a in "xyz"] + [f"max_{a}_mm" for a in "xyz"]
     + ["max_error_mm", "samples"]
     + [f"torque_rms_{j}_nm" for j in JOINT_NAMES] + [f"torque_peak_{j}_nm" for j in JOINT_NAMES]
-    + ["complete"]
+    + ["period_ms", "jitter_us", "missed_ticks", "held_steps", "safe_commands",
+       "latency_median_ms", "V_mean_j", "sKs_mean_w", "residual_error_rms_nm", "complete"]
 )
 
 
 def csv_text(results: list[BagAnalysis]) -> str:
-    """One header row, then one row per bag (CSV_FIELDS; a compensator not known and
-    torques not recorded are empty cells)."""
+    """One header row, then one row per bag (CSV_FIELDS; what a bag does not have is an
+    empty cell)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_FIELDS)
+
+    def cell(v: Any) -> str:
+        return "" if v is None else repr(v) if isinstance(v, float) else str(v)
+
     for r in results:
-        no_tau = [""] * len(JOINT_NAMES)
-        w.writerow(
-            [r.bag, "" if r.compensator == "?" else r.compensator,
-             repr(r.window_s[0]), repr(r.window_s[1])]
-            + [repr(r.rmse_mm[a]) for a in "xyz"] + [repr(r.max_axis_error_mm[a]) for a in "xyz"]
-            + [repr(r.max_error_mm), r.samples]
-            + ([repr(v) for v in r.torque_rms_nm] if r.torque_rms_nm is not None else no_tau)
-            + ([repr(v) for v in r.torque_peak_nm] if r.torque_peak_nm is not None else no_tau)
-            + [int(r.complete)]
-        )
+        no_tau = [None] * NV
+        tm, en, rs = r.timing or {}, r.energy or {}, r.residual or {}
+        lat = tm.get("latency_ms") or {}
+        res_err = rs.get("error_rms_nm")
+        w.writerow([cell(v) for v in (
+            [r.bag, None if r.compensator == "?" else r.compensator, r.payload_kg,
+             r.window_s[0], r.window_s[1]]
+            + [r.rmse_mm[a] for a in "xyz"] + [r.max_axis_error_mm[a] for a in "xyz"]
+            + [r.max_error_mm, r.samples]
+            + (r.torque_rms_nm if r.torque_rms_nm is not None else no_tau)
+            + (r.torque_peak_nm if r.torque_peak_nm is not None else no_tau)
+            + [tm.get("period_ms"), tm.get("jitter_us"), tm.get("missed_ticks"),
+               tm.get("held_steps"), tm.get("safe_commands"), lat.get("median"),
+               en.get("V_mean_j"), en.get("sKs_mean_w"),
+               None if res_err is None else float(np.linalg.norm(res_err)), int(r.complete)]
+        )])
     return buf.getvalue()
 
 
@@ -143,148 +342,427 @@ def parse_window(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _stamp(msg) -> int:
-    return m.time_to_ns(msg.header.stamp)
+# -- the pass ---------------------------------------------------------------------------------
+class _Tick:
+    """The messages of one stamp, gathered until the sample is decided."""
+
+    __slots__ = ("cmd_pub", "diag", "js_pub", "log", "pos", "q", "ref", "tau")
+
+    def __init__(self, log: int) -> None:
+        self.log = log
+        self.ref: np.ndarray | None = None
+        self.pos: np.ndarray | None = None
+        self.q: np.ndarray | None = None  # (7,) rad; empty when not needed (stamp only)
+        self.js_pub: int | None = None
+        self.tau: np.ndarray | None = None
+        self.cmd_pub: int | None = None
+        self.diag: m.Diagnostics | None = None
 
 
-def _xyz(msg) -> tuple[float, float, float]:
-    p = msg.pose.position
-    return (p.x, p.y, p.z)
+class _Pass:
+    """The sums of one bag's analysis, fed its messages in log-time order."""
+
+    def __init__(self, path: Path, window: tuple[int, int] | None, whole_run: bool,
+                 meta: dict[str, str], capacity: int) -> None:
+        self.path, self.window, self.whole_run = path, window, whole_run
+        self.parameters: dict[str, Any] = {}
+        try:
+            self.parameters = json.loads(meta.get(KTC_PARAMETERS, "{}")) or {}
+        except ValueError:
+            pass
+        try:
+            self.payload_kg: float | None = float(meta[KTC_PAYLOAD_KG])
+        except (KeyError, ValueError):
+            self.payload_kg = None
+        offset = ((self.parameters.get("plant") or {}).get("payload") or {}).get("offset")
+        self.payload_offset = np.asarray(offset if offset else (0.0, 0.0, 0.0), dtype=float)
+        self.initial_compensator = meta.get(KTC_COMPENSATOR) or "?"
+        self._model: Any = None
+        self.pending: dict[int, _Tick] = {}
+        self.order: deque[int] = deque()
+        self.phases: list[tuple[int, str]] = []
+        self.events: list[tuple[int, str, str]] = []  # (stamp, node, compensator)
+        self.seen = dict.fromkeys(_TOPICS, 0)
+        self.bad: dict[str, int] = {}
+        self.first_bad = ""
+        self.last_cmd_stamp: int | None = None
+        self.last_stamp: int | None = None
+        # all paired samples (the bag's span) and their spacing
+        self.pair_lo: int | None = None
+        self.pair_hi: int | None = None
+        self.last_any: int | None = None  # the last stamp of /task/reference or /task/state
+        self.prev_pair: int | None = None
+        self.pair_steps = Histogram(1_000)
+        # the window's sums
+        self.error = ErrorStats()
+        self.in_window = {m.TASK_REFERENCE: 0, m.TASK_STATE: 0}
+        self.first_in: int | None = None
+        self.last_in: int | None = None
+        self.torque = VectorStats(NV)
+        self.segments: list[Segment] = []
+        self.periods = Histogram(1_000)
+        self.latency = Histogram(10_000)
+        self.prev_state: int | None = None
+        self.states = 0
+        self.held = 0
+        self.out_of_order = 0
+        self.diag_n = 0
+        self.safe = 0
+        self.V = [0.0, 0.0]  # sum, max
+        self.sKs = [0.0, 0.0]
+        self.u_r = VectorStats(NV)
+        self.tau_ext = VectorStats(NV)
+        self.res_err = VectorStats(NV)
+        # series for the figures
+        self.s_err = DecimatedSeries(6, capacity)
+        self.s_tau = DecimatedSeries(NV, capacity)
+        self.s_diag = DecimatedSeries(2 + 2 * NV, capacity)
+
+    # -- the model, only when FK or Jₚ is needed
+    @property
+    def model(self) -> Any:
+        if self._model is None:
+            from ..model.robot_model import RobotModel
+
+            self._model = RobotModel()
+        return self._model
+
+    @property
+    def wants_q(self) -> bool:
+        return (self.seen[m.TASK_STATE] == 0
+                or (self.payload_kg is not None and self.payload_kg > 0))
+
+    # -- feeding
+    def _tick(self, stamp: int, log: int) -> _Tick:
+        self.last_stamp = stamp
+        t = self.pending.get(stamp)
+        if t is None:
+            t = self.pending[stamp] = _Tick(log)
+            self.order.append(stamp)
+        return t
+
+    def feed(self, rec: BagMessage) -> None:
+        topic, log = rec.topic, rec.log_time_ns
+        try:
+            self._feed(rec, topic, log)
+        except (wire.WireError, BagError, ValueError, IndexError, KeyError) as exc:
+            self.bad[topic] = self.bad.get(topic, 0) + 1
+            if not self.first_bad:
+                self.first_bad = f"{topic} at log time {log} ns: {exc}"
+        horizon = log - DECIDE_AFTER_NS
+        while self.order and self.pending[self.order[0]].log < horizon:
+            s = self.order.popleft()
+            self._decide(s, self.pending.pop(s))
+
+    def _feed(self, rec: BagMessage, topic: str, log: int) -> None:
+        self.seen[topic] += 1
+        if topic in (m.TASK_STATE, m.TASK_REFERENCE):
+            pose = wire.decode_pose_stamped(rec.cdr)
+            t = self._tick(pose.stamp_ns, log)
+            if topic == m.TASK_STATE:
+                t.pos = pose.position
+            else:
+                t.ref = pose.position
+            self.last_any = max(self.last_any or pose.stamp_ns, pose.stamp_ns)
+        elif topic == m.JOINT_STATES:
+            js = wire.decode_joint_state(rec.cdr)
+            t = self._tick(js.stamp_ns, log)
+            q = js.arrays()[0] if self.wants_q else np.zeros(0)
+            t.q, t.js_pub = q, rec.publish_time_ns
+        elif topic == m.EFFORT_COMMAND:
+            js = wire.decode_joint_state(rec.cdr)
+            effort = js.arrays()[2]
+            if effort.shape == (NV,):
+                t = self._tick(js.stamp_ns, log)
+                t.tau, t.cmd_pub = effort, rec.publish_time_ns
+                self.last_cmd_stamp = js.stamp_ns
+        elif topic == m.DIAGNOSTICS:
+            d = wire.decode_float64_array(rec.cdr)
+            if d.size == m.DIAGNOSTICS_VALUES:
+                # No stamp (a bag from before it had one): the tick's whose /effort_command
+                # the inner loop sent just before (else the last stamp seen: a tick off).
+                stamp = self.last_cmd_stamp if self.last_cmd_stamp is not None \
+                    else self.last_stamp
+                if stamp is not None:
+                    self._tick(stamp, log).diag = m.diagnostics_values(stamp, d)
+            else:
+                stamp = m.diagnostics_stamp(d)
+                self._tick(stamp, log).diag = m.diagnostics_values(stamp, d[2:])
+        elif topic == m.TASK_PHASE:
+            stamp, name = wire.decode_header(rec.cdr)
+            self.phases.append((stamp, name))
+        elif topic == PARAMETER_EVENTS:
+            ev = decode(rec)
+            for p in list(ev.new_parameters) + list(ev.changed_parameters):
+                if p.name == "compensator" and p.value.string_value:
+                    self.events.append((m.time_to_ns(ev.stamp), ev.node,
+                                        p.value.string_value))
+
+    def finish(self) -> None:
+        while self.order:
+            s = self.order.popleft()
+            self._decide(s, self.pending.pop(s))
+
+    # -- the window
+    def track_bounds(self) -> tuple[int | None, int | None]:
+        """The first tracking phase's [start, end) stamps (None: not in the bag)."""
+        starts = [t for t, p in self.phases if p == "track"]
+        if not starts:
+            return None, None
+        after = [t for t, p in self.phases if t > starts[0] and p != "track"]
+        return starts[0], (min(after) if after else None)
+
+    def _in_window(self, s: int) -> bool:
+        if self.window is not None:
+            return self.window[0] <= s < self.window[1]
+        if self.whole_run:
+            return True
+        lo, hi = self.track_bounds()
+        return lo is not None and s >= lo and (hi is None or s < hi)
+
+    def _compensator(self, s: int, tick: _Tick) -> str:
+        if tick.diag is not None:
+            return tick.diag.compensator
+        ev = [c for t, _, c in self.events if t <= s]
+        return ev[-1] if ev else self.initial_compensator
+
+    def _decide(self, s: int, tick: _Tick) -> None:
+        pos = tick.pos
+        if pos is None and tick.q is not None and tick.q.shape == (NV,) \
+                and self.seen[m.TASK_STATE] == 0:
+            pos = self.model.tool_position(tick.q)
+        paired = tick.ref is not None and pos is not None
+        if paired:
+            if self.prev_pair is not None and s > self.prev_pair:
+                self.pair_steps.add(s - self.prev_pair)
+            self.prev_pair = s
+            self.pair_lo = s if self.pair_lo is None else min(self.pair_lo, s)
+            self.pair_hi = s if self.pair_hi is None else max(self.pair_hi, s)
+        if not self._in_window(s):
+            return
+        t_s = s / _NS
+        self.in_window[m.TASK_REFERENCE] += tick.ref is not None
+        self.in_window[m.TASK_STATE] += pos is not None
+        if paired:
+            assert tick.ref is not None and pos is not None
+            e = pos - tick.ref
+            self.error.add(e)
+            self.first_in = s if self.first_in is None else self.first_in
+            self.last_in = s
+            comp = self._compensator(s, tick)
+            if not self.segments or self.segments[-1].compensator != comp:
+                self.segments.append(Segment(comp, s, s))
+            seg = self.segments[-1]
+            seg.error.add(e)
+            seg.end_ns = s
+            self.s_err.append(t_s, np.concatenate([tick.ref, pos]))
+        if tick.tau is not None:
+            self.torque.add(tick.tau)
+            self.s_tau.append(t_s, tick.tau)
+        if tick.js_pub is not None:
+            self.states += 1
+            if self.prev_state is not None:
+                if s > self.prev_state:
+                    self.periods.add(s - self.prev_state)
+                else:
+                    self.out_of_order += 1
+            self.prev_state = s
+            if tick.tau is None:
+                self.held += 1
+            elif tick.cmd_pub is not None and tick.cmd_pub >= tick.js_pub:
+                self.latency.add(tick.cmd_pub - tick.js_pub)
+        if tick.diag is not None:
+            d = tick.diag
+            self.diag_n += 1
+            V, sKs, u_r = d.V, d.s_K_s, d.u_r
+            self.V[0] += V
+            self.V[1] = max(self.V[1], V)
+            self.sKs[0] += sKs
+            self.sKs[1] = max(self.sKs[1], sKs)
+            self.safe += d.fallback
+            self.u_r.add(u_r)
+            tau_ext = np.full(NV, np.nan)
+            if self.payload_kg and tick.q is not None and tick.q.shape == (NV,):
+                tau_ext = self.model.weight_torque(tick.q, self.payload_kg, self.payload_offset)
+                self.tau_ext.add(tau_ext)
+                self.res_err.add(u_r - tau_ext)
+            self.s_diag.append(t_s, np.concatenate([[V, sKs], u_r, tau_ext]))
 
 
+# -- the analysis -----------------------------------------------------------------------------
 def analyse_bag(path: Path | str, whole_run: bool = False,
-                window: tuple[float, float] | str | None = None) -> BagAnalysis:
-    """RMSE per axis (mm) of /task/state against /task/reference over the tracking phase
-    (the whole run with `whole_run`, [start, end) s of the stamps with `window`: a pair or
-    the `START:END` text, checked against the bag's span once it is read).
+                window: tuple[float, float] | str | None = None,
+                capacity: int = DEFAULT_CAPACITY) -> BagAnalysis:
+    """Analyse one bag (see the module docstring) over the tracking phase, the whole run
+    (`whole_run`) or [start, end) s of the stamps (`window`: a pair or `START:END`).
+    `capacity` bounds the rows each plotted series keeps.
 
     Raises:
         BagError: not a bag, a topic it needs missing, no tracking phase in it, a window
             not in it (the message says when the bag is damaged too).
     """
     path = Path(path)
-    efforts: dict[int, np.ndarray] = {}
-    refs: dict[int, tuple[float, float, float]] = {}
-    ref_log: dict[int, int] = {}  # reference stamp -> its log time (to place diagnostics)
-    states: dict[int, tuple[float, float, float]] = {}
-    phases: list[tuple[int, str]] = []
-    modes: list[tuple[int, str]] = []
-    names = {v: k for k, v in m.COMPENSATOR_CODES.items()}
-    report = ReadReport()
-    for rec in read_messages(path, [m.TASK_REFERENCE, m.TASK_STATE, m.TASK_PHASE,
-                                    m.DIAGNOSTICS, m.EFFORT_COMMAND], report=report):
-        if rec.topic == m.EFFORT_COMMAND:
-            effort = np.asarray(m.joint_arrays(rec.message)[2], dtype=float)
-            if effort.shape == (len(JOINT_NAMES),):
-                efforts[_stamp(rec.message)] = effort
-        elif rec.topic == m.TASK_REFERENCE:
-            refs[_stamp(rec.message)] = _xyz(rec.message)
-            ref_log[_stamp(rec.message)] = rec.log_time_ns
-        elif rec.topic == m.TASK_STATE:
-            states[_stamp(rec.message)] = _xyz(rec.message)
-        elif rec.topic == m.TASK_PHASE:
-            phases.append((m.time_to_ns(rec.message.stamp), rec.message.frame_id))
-        elif rec.message.data:
-            modes.append((rec.log_time_ns, names.get(float(rec.message.data[0]), "?")))
-    damage = f" (the bag is damaged: {report.describe()})" if report.damaged else ""
-    for topic, got in ((m.TASK_REFERENCE, refs), (m.TASK_STATE, states)):
-        if not got:
-            raise BagError(f"{path}: no {topic} in the bag: the analysis needs "
-                           f"{m.TASK_REFERENCE} and {m.TASK_STATE} (record both){damage}")
-    stamps = np.array(sorted(set(refs) & set(states)), dtype=np.int64)
-    if stamps.size == 0:
-        raise BagError(f"{path}: no /task/reference and /task/state messages with matching "
-                       f"stamps: not a run of this package's graph?{damage}")
-    lo, hi = int(stamps[0]), int(stamps[-1]) + 1
-    window_closed = True
-    span = f"the bag's paired samples span [{stamps[0] / 1e9:.3f}, {stamps[-1] / 1e9:.3f}] s"
-    what = "tracking window"
+    w_ns: tuple[int, int] | None = None
     if window is not None:
         try:
             w_lo, w_hi = parse_window(window) if isinstance(window, str) else window
             if not (math.isfinite(w_lo) and math.isfinite(w_hi) and w_lo < w_hi):
                 raise ValueError(f"--window {w_lo}:{w_hi}: START must be less than END")
         except ValueError as exc:
-            raise BagError(f"{path}: {exc}; {span}") from None
-        lo, hi = m.s_to_ns(w_lo), m.s_to_ns(w_hi)
-        steps0 = np.diff(stamps)
-        tol = int(np.median(steps0)) if steps0.size else 0
-        if lo < int(stamps[0]) - tol or hi > int(stamps[-1]) + tol + 1:
-            raise BagError(f"{path}: --window {w_lo:g}:{w_hi:g} s is outside the bag: "
+            raise BagError(f"{path}: {exc}") from None
+        w_ns = (m.s_to_ns(w_lo), m.s_to_ns(w_hi))
+    try:  # the payload and compensator the run started with, its parameters
+        meta = bag_custom_data(path)
+    except BagError:  # not a bag (read_messages says so next) or damaged metadata: the
+        meta = {}  # figures stand without it
+    report = ReadReport()
+    run = _Pass(path, w_ns, whole_run, meta, capacity)
+    for rec in read_messages(path, _TOPICS, decode=False, report=report):
+        run.feed(rec)
+    run.finish()
+    return _result(path, run, report, w_ns)
+
+
+def _result(path: Path, run: _Pass, report: ReadReport, w_ns: tuple[int, int] | None
+            ) -> BagAnalysis:
+    damage = f" (the bag is damaged: {report.describe()})" if report.damaged else ""
+    for topic in (m.TASK_REFERENCE, m.TASK_STATE):
+        if run.seen[topic] == 0 and not (topic == m.TASK_STATE and run.seen[m.JOINT_STATES]):
+            raise BagError(f"{path}: no {topic} in the bag: the analysis needs "
+                           f"{m.TASK_REFERENCE} and {m.TASK_STATE} or {m.JOINT_STATES} "
+                           f"(record them){damage}")
+    if run.pair_lo is None or run.pair_hi is None:
+        raise BagError(f"{path}: no {m.TASK_REFERENCE} and {m.TASK_STATE} messages with "
+                       f"matching stamps: not a run of this package's graph?{damage}")
+    first, last = run.pair_lo, run.pair_hi
+    span = f"the bag's paired samples span [{first / _NS:.3f}, {last / _NS:.3f}] s"
+    window_closed = True
+    if w_ns is not None:
+        lo, hi = w_ns
+        tol = int(run.pair_steps.quantile(0.5)) if run.pair_steps.n else 0
+        if lo < first - tol or hi > last + tol + 1:
+            raise BagError(f"{path}: --window {lo / _NS:g}:{hi / _NS:g} s is outside the bag: "
                            f"{span}{damage}")
-        what = f"--window {w_lo:g}:{w_hi:g}"
-    elif not whole_run:
-        track = [t for t, p in phases if p == "track"]
-        if not track:
-            seen = "no /task/phase in the bag" if not phases else \
+        what = f"--window {lo / _NS:g}:{hi / _NS:g}"
+    elif run.whole_run:
+        lo, hi, what = first, last + 1, "whole run"
+    else:
+        t_lo, t_hi = run.track_bounds()
+        if t_lo is None:
+            seen = "no /task/phase in the bag" if not run.phases else \
                 "/task/phase never reached 'track': the run ended before the tracking phase"
             raise BagError(f"{path}: {seen}: try --whole-run or --window START:END "
                            f"({span}){damage}")
-        lo = track[0]
-        after = [t for t, p in phases if t > lo and p != "track"]
-        # No end in the bag: the phase runs to the last stamp of either topic.
-        hi = after[0] if after else max(max(refs), max(states)) + 1
-        window_closed = bool(after)
-    sel = stamps[(stamps >= lo) & (stamps < hi)]
-    if sel.size == 0:
-        hint = "" if window is not None else ": try --whole-run"
-        missing = [t for t, got in ((m.TASK_REFERENCE, refs), (m.TASK_STATE, states))
-                   if not any(lo <= s < hi for s in got)]
-        topics = " and ".join(missing) or "paired /task/reference and /task/state samples"
-        raise BagError(f"{path}: no {topics} in the {what} [{lo / 1e9:.3f}, {hi / 1e9:.3f}) "
+        lo, what = t_lo, "tracking window"
+        hi = t_hi if t_hi is not None else max(last, run.last_any or last) + 1
+        window_closed = t_hi is not None
+    if run.error.n == 0 or run.first_in is None or run.last_in is None:
+        hint = "" if w_ns is not None else ": try --whole-run"
+        missing = " and ".join(t for t, k in run.in_window.items() if k == 0) \
+            or f"paired {m.TASK_REFERENCE} and {m.TASK_STATE} samples"
+        raise BagError(f"{path}: no {missing} in the {what} [{lo / _NS:.3f}, {hi / _NS:.3f}) "
                        f"s{hint} ({span}){damage}")
-    ref = np.array([refs[int(s)] for s in sel])
-    pos = np.array([states[int(s)] for s in sel])
-    rmse, worst = rmse_mm(ref, pos)
-    peak_err = np.max(np.abs(pos - ref), axis=0) * 1000
-    tau_stamps = [t for t in efforts if lo <= t < hi]
-    tau = np.array([efforts[t] for t in tau_stamps]) if tau_stamps else None
-    log_lo, log_hi = ref_log[int(sel[0])], ref_log[int(sel[-1])]
-    in_window = ([c for t, c in modes if log_lo <= t <= log_hi] or [c for _, c in modes]
-                 or ["?"])
-    uniq = list(dict.fromkeys(in_window))
-    if uniq == ["?"]:  # no diagnostics: the one the run started with, if the bag says
-        try:
-            uniq = [bag_custom_data(path).get(KTC_COMPENSATOR) or "?"]
-        except BagError:  # damaged metadata: the figures stand without it
-            pass
-    # The window's length in samples, at the rate of the stamps (their usual spacing).
-    steps = np.diff(stamps)
-    dt = int(np.median(steps)) if steps.size else 0
+    n = run.error.n
+    dt = int(round(run.pair_steps.quantile(0.5) / 1_000) * 1_000) if run.pair_steps.n else 0
     expected = None
     if dt > 0 and (window_closed or not report.damaged):
-        closed = window is not None or (window_closed and not whole_run)
-        end = hi if closed else int(sel[-1]) + dt
-        expected = max(int(sel.size), round((end - lo) / dt))
+        closed = w_ns is not None or (window_closed and not run.whole_run)
+        end = hi if closed else run.last_in + dt
+        expected = max(n, round((end - lo) / dt))
     planned = report.metadata.get(PROTOCOL_METADATA, {}).get("tracking_samples", "")
-    if expected is None and not whole_run and window is None and planned.isdigit():
-        expected = max(int(sel.size), int(planned))  # the headless runner says what it ran
-    lost = {t: report.lost(t) for t in (m.TASK_STATE, m.TASK_REFERENCE)}
+    if expected is None and not run.whole_run and w_ns is None and planned.isdigit():
+        expected = max(n, int(planned))  # the headless runner says what it ran
+    uniq = list(dict.fromkeys(s.compensator for s in run.segments)) or ["?"]
+    series = _series(path, run, (lo / _NS, hi / _NS))
     result = BagAnalysis(
-        bag=str(path), compensator="->".join(uniq), rmse_mm=rmse, max_error_mm=worst,
-        samples=len(sel), window_s=(lo / 1e9, hi / 1e9), t=sel / 1e9, reference=ref,
-        position=pos, complete=not report.damaged, expected_samples=expected,
-        lost_messages=lost, unread_bytes=report.unread_bytes,
-        max_axis_error_mm={a: float(v) for a, v in zip("xyz", peak_err, strict=True)},
-        torque_rms_nm=None if tau is None else np.sqrt(np.mean(tau**2, axis=0)).tolist(),
-        torque_peak_nm=None if tau is None else np.max(np.abs(tau), axis=0).tolist(),
-        torque_samples=0 if tau is None else len(tau),
+        bag=str(path), compensator="->".join(uniq), rmse_mm=run.error.rmse_mm(),
+        max_error_mm=run.error.max_norm * 1000, samples=n, window_s=(lo / _NS, hi / _NS),
+        series=series, complete=not report.damaged, expected_samples=expected,
+        lost_messages={t: report.lost(t) for t in (m.TASK_STATE, m.TASK_REFERENCE)},
+        unread_bytes=report.unread_bytes, max_axis_error_mm=run.error.max_axis_mm(),
+        torque_rms_nm=run.torque.rms() if run.torque.n else None,
+        torque_peak_nm=run.torque.peak.tolist() if run.torque.n else None,
+        torque_samples=run.torque.n,
+        position_source=m.TASK_STATE if run.seen[m.TASK_STATE] else f"FK of {m.JOINT_STATES}",
+        payload_kg=run.payload_kg, timing=_timing(run), segments=run.segments,
+        parameter_switches=[{"t_s": t / _NS, "node": node, "compensator": c}
+                            for t, node, c in run.events],
+        residual=_residual(run), energy=_energy(run), parameters=run.parameters,
     )
+    if run.bad:
+        result.warnings.append(
+            f"{path}: {sum(run.bad.values())} messages do not decode and were skipped ("
+            + ", ".join(f"{k} {v}" for k, v in run.bad.items()) + f"); the first: "
+            f"{run.first_bad}")
     if report.damaged:
         parts = [f"{path}: damaged bag: {report.describe()}",
-                 f"the RMSE is over the {result.samples} samples read"]
+                 f"the RMSE is over the {n} samples read"]
         if result.missing_samples:
-            parts.append(f"{result.missing_samples} of the tracking window's {expected} "
-                         "samples are missing")
-        known = {t: n for t, n in lost.items() if n}
+            parts.append(f"{result.missing_samples} of the window's {expected} samples are "
+                         "missing")
+        known = {t: k for t, k in result.lost_messages.items() if k}
         if known:
-            parts.append(", ".join(f"{n} {t}" for t, n in known.items())
+            parts.append(", ".join(f"{k} {t}" for t, k in known.items())
                          + " messages that the summary lists could not be read")
         if not window_closed:
-            parts.append(f"the bag ends {(int(sel[-1]) - lo) / 1e9:.3f} s into the tracking "
+            parts.append(f"the bag ends {(run.last_in - lo) / _NS:.3f} s into the tracking "
                          "phase, whose end is not in it: the rest of the phase is lost")
         result.warnings.append("; ".join(parts))
     return result
+
+
+def _timing(run: _Pass) -> dict[str, Any] | None:
+    if run.states == 0:
+        return None
+    p = run.periods
+    period = p.quantile(0.5) if p.n else 0.0
+    missed = 0
+    if period > 0:
+        for k, c in p.counts.items():
+            gap = (k + 0.5) * p.bin_ns
+            if gap > 1.5 * period:
+                missed += c * (round(gap / period) - 1)
+    lat = run.latency
+    return {
+        "states": run.states, "period_ms": period / 1e6, "jitter_us": p.std() / 1e3,
+        "period_max_ms": p.max / 1e6, "missed_ticks": missed, "held_steps": run.held,
+        "safe_commands": run.safe, "out_of_order": run.out_of_order,
+        "latency_ms": None if lat.n == 0 else {
+            "median": lat.quantile(0.5) / 1e6, "p99": lat.quantile(0.99) / 1e6,
+            "max": lat.max / 1e6},
+    }
+
+
+def _energy(run: _Pass) -> dict[str, float] | None:
+    if run.diag_n == 0:
+        return None
+    return {"samples": run.diag_n, "V_mean_j": run.V[0] / run.diag_n, "V_max_j": run.V[1],
+            "sKs_mean_w": run.sKs[0] / run.diag_n, "sKs_max_w": run.sKs[1]}
+
+
+def _residual(run: _Pass) -> dict[str, Any] | None:
+    if run.tau_ext.n == 0:
+        return None
+    return {"payload_kg": run.payload_kg, "samples": run.tau_ext.n,
+            "u_r_rms_nm": run.u_r.rms(), "tau_ext_rms_nm": run.tau_ext.rms(),
+            "error_rms_nm": run.res_err.rms()}
+
+
+def _series(path: Path, run: _Pass, window_s: tuple[float, float]) -> RunSeries:
+    err, diag = run.s_err.values, run.s_diag.values
+    tau_ext = diag[:, 2 + NV:]
+    has_ext = tau_ext.size and np.all(np.isfinite(tau_ext))
+    uniq = list(dict.fromkeys(s.compensator for s in run.segments)) or ["?"]
+    load = "" if run.payload_kg is None else f", {run.payload_kg:g} kg"
+    return RunSeries(
+        label=f"{path.stem}: {'->'.join(uniq)}{load}", window_s=window_s,
+        t=run.s_err.t, reference=err[:, :3], position=err[:, 3:],
+        t_torque=run.s_tau.t, torque=run.s_tau.values,
+        t_diag=run.s_diag.t, V=diag[:, 0], s_K_s=diag[:, 1], u_r=diag[:, 2:2 + NV],
+        tau_ext=tau_ext if has_ext else np.empty((0, NV)),
+        switches=[Switch(b.start_ns / _NS, a.compensator, b.compensator)
+                  for a, b in zip(run.segments, run.segments[1:], strict=False)],
+    )
 
 
 def plot_bag(path: Path | str, out: Path | str | None = None, overwrite: bool = False,

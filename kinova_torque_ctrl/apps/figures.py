@@ -30,7 +30,7 @@ import errno
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -200,9 +200,9 @@ def build_figure(name: str, runs: list[RunSeries]) -> Figure | None:
     return build(runs) if any(has(r) for r in runs) else None
 
 
-def _out_dir(out_dir: Path | str) -> Path:
-    """`out_dir`, created if missing; a file where it or a folder above it should be is
-    refused naming that file."""
+def check_folder(out_dir: Path | str) -> Path:
+    """`out_dir` as a Path; a file where it or a folder above it should be is refused
+    (NotADirectoryError naming that file). Nothing is created."""
     out = Path(out_dir)
     for p in (out, *out.parents):
         if p.exists():
@@ -210,8 +210,36 @@ def _out_dir(out_dir: Path | str) -> Path:
                 raise NotADirectoryError(errno.ENOTDIR, "not a folder, cannot hold figures",
                                          str(p))
             break
+    return out
+
+
+def _out_dir(out_dir: Path | str) -> Path:
+    """`out_dir`, created if missing (refused as `check_folder` refuses it)."""
+    out = check_folder(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def _drawn(runs: list[RunSeries], names: Iterable[str] | None) -> list[str]:
+    names = list(FIGURES if names is None else names)
+    unknown = [n for n in names if n not in FIGURES]
+    if unknown:
+        raise ValueError(f"no figure {unknown}; the figures are {list(FIGURES)}")
+    return [n for n in names if any(FIGURES[n][0](r) for r in runs)]
+
+
+def figure_targets(runs: list[RunSeries], out_dir: Path | str,
+                   names: Iterable[str] | None = None) -> list[Path]:
+    """The files `write_figures` would write (nothing is created)."""
+    return [Path(out_dir) / f"{n}.{fmt}" for n in _drawn(runs, names) for fmt in FORMATS]
+
+
+def check_targets(runs: list[RunSeries], out_dir: Path | str,
+                  names: Iterable[str] | None = None) -> None:
+    """FileExistsError naming the first file `write_figures` would replace."""
+    for p in figure_targets(runs, out_dir, names):
+        if p.exists() or p.is_symlink():
+            raise FileExistsError(errno.EEXIST, "exists (--force replaces it)", str(p))
 
 
 def write_figures(runs: list[RunSeries], out_dir: Path | str, overwrite: bool = False,
@@ -222,18 +250,10 @@ def write_figures(runs: list[RunSeries], out_dir: Path | str, overwrite: bool = 
     Every target is checked before anything is drawn: an existing one is refused
     (FileExistsError naming it) unless `overwrite`.
     """
-    names = list(FIGURES if names is None else names)
-    unknown = [n for n in names if n not in FIGURES]
-    if unknown:
-        raise ValueError(f"no figure {unknown}; the figures are {list(FIGURES)}")
-    drawn = [n for n in names if any(FIGURES[n][0](r) for r in runs)]
+    drawn = _drawn(runs, names)
     out = _out_dir(out_dir)
-    targets = [out / f"{n}.{fmt}" for n in drawn for fmt in FORMATS]
     if not overwrite:
-        for p in targets:
-            if p.exists() or p.is_symlink():
-                raise FileExistsError(errno.EEXIST, "exists; overwrite=True replaces it",
-                                      str(p))
+        check_targets(runs, out, names)
     written: list[Path] = []
     for n in drawn:
         fig = build_figure(n, runs)
@@ -278,3 +298,29 @@ def energy_figure(runs: list[RunSeries], out_dir: Path | str,
                   overwrite: bool = False) -> list[Path]:
     """V (J) and sᵀKs (W) against time: energy.png, energy.svg."""
     return write_figures(runs, out_dir, overwrite, ["energy"])
+
+
+def write_grouped(results: list[Any], rows: list[Any] | None, out_dir: Path | str,
+                  overwrite: bool = False) -> list[Path]:
+    """The figures of analysed bags (`analysis.BagAnalysis`, their `series`): all in
+    `out_dir` when they are of one table (the paper's Figs. 1–3 free, 4–6 with a payload),
+    else one subfolder a table (`table_I`, `table_II`, `table_other`), by `rows`
+    (`paper_table.table_rows`, one a bag) or, without them, by payload. Every target is
+    checked before anything is drawn."""
+    groups: dict[str, list[RunSeries]] = {}
+    for r in results:
+        if rows is not None:
+            table = next((t.table for t in rows if t.bag == r.bag), "other")
+        else:
+            table = "other" if r.payload_kg is None else ("I" if r.payload_kg == 0 else "II")
+        groups.setdefault(table, []).append(r.series)
+    base = check_folder(out_dir)
+    folders = {g: base if len(groups) == 1 else base / f"table_{g}" for g in groups}
+    for g, runs in groups.items():
+        check_folder(folders[g])
+        if not overwrite:
+            check_targets(runs, folders[g])
+    written: list[Path] = []
+    for g, runs in groups.items():
+        written += write_figures(runs, folders[g], overwrite=True)
+    return written

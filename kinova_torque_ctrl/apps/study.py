@@ -85,19 +85,46 @@ def run_study(config: str | None = None, out_dir: str | None = "bags",
     return list(zip(runs, results, strict=True))
 
 
-def format_table(rows: list[tuple[StudyRun, dict[str, Any]]]) -> str:
+@dataclass
+class TableRow:
+    """One row of Tables I/II: ours (a run or a bag) beside the paper's figures."""
+
+    table: str  # "I", "II" or "other"
+    row: str  # the study's row name, or the case in words
+    bag: str
+    rmse_mm: dict[str, float]
+    paper_rmse_mm: dict[str, float] | None  # None: not a case of the paper
+
+    def as_json(self) -> dict[str, Any]:
+        return {"table": self.table, "row": self.row, "bag": self.bag,
+                "rmse_mm": self.rmse_mm, "paper_rmse_mm": self.paper_rmse_mm}
+
+
+TABLE_TITLES = {"I": "Table I: free motion", "II": "Table II: payload, not in the model",
+                "other": "Payload not known"}
+
+
+def format_rows(rows: list[TableRow]) -> str:
+    """Aligned text by table: ours beside the paper's (— where the case is not the paper's)."""
     lines = []
-    for table, title in (("I", "Table I: free motion"), ("II", "Table II: 1.25 kg payload, "
-                                                                 "not in the model")):
-        sel = [(r, res) for r, res in rows if r.table == table]
+    width = max([len(t.row) for t in rows] + [28])
+    for table, title in TABLE_TITLES.items():
+        sel = [t for t in rows if t.table == table]
         if not sel:
             continue
-        lines.append(f"{title}")
-        lines.append(f"  {'':28s} {'ours: x     y     z (mm)':>26s}   "
-                     f"{'paper: x     y     z (mm)':>27s}")
-        for r, res in sel:
-            o, p = res["rmse_mm"], r.paper_rmse_mm
-            lines.append(f"  {r.row:28s} {o['x']:8.1f} {o['y']:6.1f} {o['z']:6.1f}   "
-                         f"{p['x']:9.1f} {p['y']:6.1f} {p['z']:6.1f}")
+        lines += [title, f"  {'':{width}s} {'ours: x     y     z (mm)':>26s}   "
+                         f"{'paper: x     y     z (mm)':>27s}"]
+        for t in sel:
+            o, p = t.rmse_mm, t.paper_rmse_mm
+            paper = (f"{p['x']:9.1f} {p['y']:6.1f} {p['z']:6.1f}" if p is not None
+                     else f"{'—':>9s} {'—':>6s} {'—':>6s}")
+            lines.append(f"  {t.row:{width}s} {o['x']:8.1f} {o['y']:6.1f} {o['z']:6.1f}   "
+                         f"{paper}")
         lines.append("")
     return "\n".join(lines)
+
+
+def format_table(rows: list[tuple[StudyRun, dict[str, Any]]]) -> str:
+    """The study's runs (each with its result: `rmse_mm`, `bag`) as Tables I and II."""
+    return format_rows([TableRow(r.table, r.row, str(res.get("bag", "")), res["rmse_mm"],
+                                 r.paper_rmse_mm) for r, res in rows])

@@ -20,6 +20,7 @@ from .reader import (
     ReadReport,
     TopicSummary,
     bag_info,
+    decode,
     message_class,
     read_messages,
 )
@@ -57,6 +58,7 @@ __all__ = [
     "bag_info",
     "check_bag_dir",
     "check_bag_name",
+    "decode",
     "message_class",
     "message_type_name",
     "offered_qos_profiles_yaml",

@@ -478,6 +478,17 @@ def _deserialize(path: Path, topic: str, type_name: str, data: bytes, log_time: 
         ) from None
 
 
+def decode(message: BagMessage) -> Any:
+    """The message object of one read with ``decode=False`` (for the few a reader needs
+    decoded out of many it passes by).
+
+    Raises:
+        BagError: the class cannot be imported or the bytes do not decode (names the topic).
+    """
+    return _deserialize(Path("<bag>"), message.topic, message.type_name, message.cdr,
+                        message.log_time_ns)
+
+
 # -- validation ------------------------------------------------------------------------------
 def _os_reason(exc: OSError) -> str:
     return exc.strerror or str(exc)
@@ -580,8 +591,14 @@ def _inflate(chunk: Chunk) -> bytes:
     return data
 
 
-def _chunk_records(chunk: Chunk) -> list[Any]:
-    """Schemas, channels and messages of a chunk, or _DamageError (nothing of a bad chunk)."""
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")
+
+
+def _chunk_records(chunk: Chunk, wanted: set[int] | None = None) -> list[Any]:
+    """Schemas, channels and messages of a chunk, or _DamageError (nothing of a bad chunk).
+    With `wanted`, only the messages on those channel ids (the others are still bounded,
+    not parsed). A message record is read with one struct call, not mcap's record parser:
+    it is most of a bag, and the parser is most of the time a read takes."""
     try:
         data = _inflate(chunk)
     except _DamageError:
@@ -595,9 +612,19 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
         opcode, length = struct.unpack_from("<BQ", data, pos)
         if length > end - pos - 9:
             raise _DamageError("a record longer than the chunk")
-        rec = _parse(opcode, data[pos + 9 : pos + 9 + length])
-        if rec is not None:
-            out.append(rec)
+        if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD:
+                raise _DamageError(f"a message record of {length} bytes")
+            channel_id, sequence, log_time, publish_time = \
+                _MESSAGE_FIELDS.unpack_from(data, pos + 9)
+            if wanted is None or channel_id in wanted:
+                out.append(Message(channel_id=channel_id, sequence=sequence,
+                                   log_time=log_time, publish_time=publish_time,
+                                   data=data[pos + 9 + _MESSAGE_HEAD : pos + 9 + length]))
+        else:
+            rec = _parse(opcode, data[pos + 9 : pos + 9 + length])
+            if rec is not None:
+                out.append(rec)
         pos += 9 + length
     return out
 
@@ -745,7 +772,8 @@ def _header(f: IO[bytes], path: Path, size: int) -> tuple[Header, int]:
     return header, len(MAGIC) + 9 + len(got[1])
 
 
-def _chunk_at(f: IO[bytes], ci: ChunkIndex, size: int) -> list[Any]:
+def _chunk_at(f: IO[bytes], ci: ChunkIndex, size: int,
+              wanted: set[int] | None = None) -> list[Any]:
     got = _read_record(f, ci.chunk_start_offset, size)
     if isinstance(got, str):
         raise _DamageError(got)
@@ -753,7 +781,7 @@ def _chunk_at(f: IO[bytes], ci: ChunkIndex, size: int) -> list[Any]:
     if opcode != Opcode.CHUNK or 9 + len(body) != ci.chunk_length:
         raise _DamageError(f"no chunk record where the index says (opcode {opcode:#04x})")
     chunk = _parse(Opcode.CHUNK, body)
-    return _chunk_records(chunk)
+    return _chunk_records(chunk, wanted)
 
 
 @dataclass
@@ -830,7 +858,7 @@ def _indexed(f: IO[bytes], path: Path, size: int, summary: _Summary, wanted: set
                     and not wanted.intersection(ci.message_index_offsets):
                 continue  # no wanted topic in this chunk
             try:
-                records = _chunk_at(f, ci, size)
+                records = _chunk_at(f, ci, size, wanted)
             except _DamageError as exc:
                 report.bad_chunks += 1
                 report.bad_bytes += ci.chunk_length

@@ -17,6 +17,7 @@ import errno
 import json
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -116,10 +117,24 @@ def cmd_bag_info(a: argparse.Namespace) -> int:
 
 def cmd_analyse(a: argparse.Namespace) -> int:
     """Each bag in turn: a bag that cannot be analysed is one error line, the others go on.
-    Exit 2 if any could not be analysed, else 1 if any was damaged (warned), else 0."""
+    --table lays the analysed bags out as Tables I and II; --plots DIR writes the figures of
+    all of them (one folder a table when they span both). Exit 2 if any could not be
+    analysed, else 1 if any was damaged (warned), else 0."""
     from ..apps.analysis import analyse_bag, csv_text
     from ..bag import BagError
 
+    if a.window is not None:
+        from ..apps.analysis import parse_window
+
+        try:  # a value that is no window: one error, before any bag is read
+            parse_window(a.window)
+        except ValueError as exc:
+            error(str(exc))
+            return 2
+    if a.plots is not None:
+        from ..apps.figures import check_folder
+
+        check_folder(a.plots)  # a file where the folder should be: refused before any work
     out = []
     failed = False
     for path in a.bags:
@@ -138,10 +153,27 @@ def cmd_analyse(a: argparse.Namespace) -> int:
             print(r.text(), flush=True)
             for w in r.warnings:
                 print(f"  warning: {w}")
+    rows = None
+    if a.table:
+        from ..apps.paper_table import format_table, table_csv, table_rows
+
+        rows = table_rows(out)
     if a.json:
-        print(json.dumps([r.as_json() for r in out]))
+        items = [r.as_json() for r in out]
+        if rows is not None:
+            print(json.dumps({"bags": items, "table": [t.as_json() for t in rows]}))
+        else:
+            print(json.dumps(items))
     elif a.csv:
-        sys.stdout.write(csv_text(out))
+        sys.stdout.write(table_csv(rows) if rows is not None else csv_text(out))
+    elif rows is not None and rows:
+        print()
+        print(format_table(rows))
+    if a.plots is not None and out:
+        from ..apps.figures import write_grouped
+
+        for p in write_grouped(out, rows, a.plots, overwrite=a.force):
+            print(f"figure: {p}", file=sys.stderr if (a.json or a.csv) else sys.stdout)
     return 2 if failed else (1 if any(r.warnings for r in out) else 0)
 
 
@@ -239,7 +271,16 @@ def build_parser() -> argparse.ArgumentParser:
     fmt.add_argument("--json", action="store_true", help="a JSON list, one object a bag")
     fmt.add_argument("--csv", action="store_true",
                      help="CSV: a header, then one row a bag (per-axis RMSE and max error "
-                          "in mm, samples, per-joint torque RMS and peak in N m)")
+                          "in mm, samples, per-joint torque RMS and peak in N m, timing, "
+                          "energy, residual); with --table, the table's rows")
+    an.add_argument("--table", action="store_true",
+                    help="lay the bags out as Tables I and II (rows by compensator and "
+                         "payload, from each bag's metadata), the paper's RMSE beside")
+    an.add_argument("--plots", metavar="DIR", type=Path, default=None,
+                    help="write the figures (PNG and SVG: path, error, torque, residual, "
+                         "energy) of all the bags into DIR, one folder a table when they "
+                         "span both")
+    an.add_argument("--force", action="store_true", help="replace existing figures")
     an.set_defaults(func=cmd_analyse)
 
     pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")

@@ -202,20 +202,41 @@ class Diagnostics:
     qdd_c_age: float  # s
 
 
-def read_diagnostics(msg: Float64MultiArray) -> Diagnostics:
-    """Raises ValueError: not DIAGNOSTICS_SIZE values (another layout), or a stamp that is
-    not two exact integers."""
-    d = np.asarray(msg.data, dtype=float)
+#: The values after the stamp: all a bag written before diagnostics had a stamp holds.
+DIAGNOSTICS_VALUES = DIAGNOSTICS_SIZE - 2
+_COMPENSATOR_NAMES = {v: k for k, v in COMPENSATOR_CODES.items()}
+
+
+def diagnostics_stamp(d: np.ndarray) -> int:
+    """The stamp (ns) in data[0:2] of a DIAGNOSTICS_SIZE array.
+
+    Raises ValueError: another size, or a stamp that is not two exact integers."""
     if d.shape != (DIAGNOSTICS_SIZE,):
         raise ValueError(f"diagnostics: expected {DIAGNOSTICS_SIZE} values, got {d.shape}")
     sec, nanosec = float(d[0]), float(d[1])
     if not (sec.is_integer() and nanosec.is_integer() and 0 <= nanosec < 1e9):
         raise ValueError(f"diagnostics: the stamp ({sec}, {nanosec}) is not sec, nanosec")
-    names = {v: k for k, v in COMPENSATOR_CODES.items()}
-    d = d[2:]
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
+def diagnostics_values(stamp_ns: int, d: np.ndarray) -> Diagnostics:
+    """The DIAGNOSTICS_VALUES values after the stamp, decoded (ValueError: another size or
+    an unknown compensator code)."""
+    if d.shape != (DIAGNOSTICS_VALUES,):
+        raise ValueError(f"diagnostics: expected {DIAGNOSTICS_VALUES} values, got {d.shape}")
+    try:
+        compensator = _COMPENSATOR_NAMES[float(d[0])]
+    except KeyError:
+        raise ValueError(f"diagnostics: unknown compensator code {d[0]}") from None
     return Diagnostics(
-        stamp_ns=int(sec) * 1_000_000_000 + int(nanosec),
-        compensator=names[float(d[0])], V=float(d[1]), s_K_s=float(d[2]), s_u_fb=float(d[3]),
-        fallback=bool(d[4]), blend=float(d[5]), saturated=bool(d[6]), s=d[7:14],
-        u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]), qdd_c_age=float(d[29]),
+        stamp_ns=stamp_ns, compensator=compensator, V=float(d[1]), s_K_s=float(d[2]),
+        s_u_fb=float(d[3]), fallback=bool(d[4]), blend=float(d[5]), saturated=bool(d[6]),
+        s=d[7:14], u_fb=d[14:21], u_r=d[21:28], qp_ok=bool(d[28]), qdd_c_age=float(d[29]),
     )
+
+
+def read_diagnostics(msg: Float64MultiArray) -> Diagnostics:
+    """Raises ValueError: not DIAGNOSTICS_SIZE values (another layout), or a stamp that is
+    not two exact integers."""
+    d = np.asarray(msg.data, dtype=float)
+    return diagnostics_values(diagnostics_stamp(d), d[2:])
