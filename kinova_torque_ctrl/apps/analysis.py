@@ -32,7 +32,8 @@ Per window:
   with the RMSE of each segment between switches;
 - u_r (the diagnostics) against the payload's known external torque Jₚᵀ m g when the bag's
   metadata gives a payload (the static part of u_d: eq. 7's filter input without the
-  payload's own acceleration, friction or other disturbances);
+  payload's own acceleration, friction or other disturbances), against 0 when it says
+  there is none;
 - V and sᵀKs (the diagnostics, eqs. 20–21): mean and peak.
 
 A truncated or damaged bag is analysed from what reads back, with a warning that says so:
@@ -51,7 +52,6 @@ import errno
 import io
 import json
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -85,10 +85,14 @@ class ErrorStats:
     max_norm: float = 0.0
 
     def add(self, e: np.ndarray) -> None:
-        self.n += 1
-        self.sum_sq += e * e
-        np.maximum(self.max_abs, np.abs(e), out=self.max_abs)
-        self.max_norm = max(self.max_norm, float(np.sqrt(e @ e)))
+        """Rows e (k, 3) m."""
+        if not len(e):
+            return
+        sq = e * e
+        self.n += len(e)
+        self.sum_sq += sq.sum(axis=0)
+        np.maximum(self.max_abs, np.abs(e).max(axis=0), out=self.max_abs)
+        self.max_norm = max(self.max_norm, float(np.sqrt(sq.sum(axis=1).max())))
 
     def rmse_mm(self) -> dict[str, float]:
         """√(Σe²/n) per axis, mm."""
@@ -112,9 +116,12 @@ class VectorStats:
         self.sum_sq, self.peak = np.zeros(self.width), np.zeros(self.width)
 
     def add(self, x: np.ndarray) -> None:
-        self.n += 1
-        self.sum_sq += x * x
-        np.maximum(self.peak, np.abs(x), out=self.peak)
+        """Rows x (k, width)."""
+        if not len(x):
+            return
+        self.n += len(x)
+        self.sum_sq += (x * x).sum(axis=0)
+        np.maximum(self.peak, np.abs(x).max(axis=0), out=self.peak)
 
     def rms(self) -> list[float]:
         return np.sqrt(self.sum_sq / max(self.n, 1)).tolist()
@@ -132,13 +139,18 @@ class Histogram:
         self.total_sq = 0.0
         self.max = 0
 
-    def add(self, v: int) -> None:
-        k = v // self.bin_ns
-        self.counts[k] = self.counts.get(k, 0) + 1
-        self.n += 1
-        self.total += v
-        self.total_sq += float(v) * v
-        self.max = max(self.max, v)
+    def add(self, v: np.ndarray) -> None:
+        """Durations v (k,) ns."""
+        if not len(v):
+            return
+        keys, counts = np.unique(v // self.bin_ns, return_counts=True)
+        for k, c in zip(keys.tolist(), counts.tolist(), strict=True):
+            self.counts[k] = self.counts.get(k, 0) + c
+        f = v.astype(float)
+        self.n += len(v)
+        self.total += float(f.sum())
+        self.total_sq += float((f * f).sum())
+        self.max = max(self.max, int(v.max()))
 
     def quantile(self, p: float) -> float:
         """The p-quantile (ns, the middle of its bin)."""
@@ -343,24 +355,50 @@ def parse_window(text: str) -> tuple[float, float]:
 
 
 # -- the pass ---------------------------------------------------------------------------------
-class _Tick:
-    """The messages of one stamp, gathered until the sample is decided."""
+#: Messages gathered before a block of them is decoded and decided.
+BLOCK = 16_384
+_STREAMS = {m.TASK_REFERENCE: ("ref", "pose"), m.TASK_STATE: ("state", "pose"),
+            m.JOINT_STATES: ("js", "joint_state"), m.EFFORT_COMMAND: ("tau", "joint_state"),
+            m.DIAGNOSTICS: ("diag", "float64_array")}
 
-    __slots__ = ("cmd_pub", "diag", "js_pub", "log", "pos", "q", "ref", "tau")
 
-    def __init__(self, log: int) -> None:
-        self.log = log
-        self.ref: np.ndarray | None = None
-        self.pos: np.ndarray | None = None
-        self.q: np.ndarray | None = None  # (7,) rad; empty when not needed (stamp only)
-        self.js_pub: int | None = None
-        self.tau: np.ndarray | None = None
-        self.cmd_pub: int | None = None
-        self.diag: m.Diagnostics | None = None
+@dataclass
+class _Rows:
+    """Decoded messages of one stream, in arrival order: their stamps (ns), log times (ns),
+    publish times (ns), arrival numbers and values (k, width)."""
+
+    stamp: np.ndarray
+    log: np.ndarray
+    pub: np.ndarray
+    arrival: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def empty(cls, width: int) -> _Rows:
+        z = np.zeros(0, dtype=np.int64)
+        return cls(z, z, z, z, np.zeros((0, width)))
+
+    def take(self, sel: np.ndarray) -> _Rows:
+        return _Rows(self.stamp[sel], self.log[sel], self.pub[sel], self.arrival[sel],
+                     self.values[sel])
+
+    def then(self, other: _Rows) -> _Rows:
+        return _Rows(*(np.concatenate([a, b]) for a, b in
+                       ((self.stamp, other.stamp), (self.log, other.log),
+                        (self.pub, other.pub), (self.arrival, other.arrival),
+                        (self.values, other.values))))
+
+
+_WIDTH = {"ref": 3, "state": 3, "js": NV, "tau": NV, "diag": m.DIAGNOSTICS_VALUES}
 
 
 class _Pass:
-    """The sums of one bag's analysis, fed its messages in log-time order."""
+    """The sums of one bag's analysis, fed its messages in log-time order.
+
+    Messages are gathered raw and decoded a block at a time (`wire.decode_batch`); a block's
+    stamps whose first message is older than DECIDE_AFTER_NS (log time) are decided together
+    in stamp order with numpy, the others wait for the next block.
+    """
 
     def __init__(self, path: Path, window: tuple[int, int] | None, whole_run: bool,
                  meta: dict[str, str], capacity: int) -> None:
@@ -370,16 +408,28 @@ class _Pass:
             self.parameters = json.loads(meta.get(KTC_PARAMETERS, "{}")) or {}
         except ValueError:
             pass
+        if not isinstance(self.parameters, dict):
+            self.parameters = {}
         try:
             self.payload_kg: float | None = float(meta[KTC_PAYLOAD_KG])
         except (KeyError, ValueError):
             self.payload_kg = None
+        if self.payload_kg is not None and not (math.isfinite(self.payload_kg)
+                                                and self.payload_kg >= 0):
+            self.payload_kg = None
         offset = ((self.parameters.get("plant") or {}).get("payload") or {}).get("offset")
-        self.payload_offset = np.asarray(offset if offset else (0.0, 0.0, 0.0), dtype=float)
+        try:
+            self.payload_offset = np.asarray(offset if offset else (0.0, 0.0, 0.0),
+                                             dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            self.payload_offset = np.zeros(3)
         self.initial_compensator = meta.get(KTC_COMPENSATOR) or "?"
         self._model: Any = None
-        self.pending: dict[int, _Tick] = {}
-        self.order: deque[int] = deque()
+        self.raw: dict[str, tuple[list[int], list[int], list[int], list[bytes]]] = {
+            t: ([], [], [], []) for t in _STREAMS}
+        self.buffered = 0
+        self.arrival = 0
+        self.carry = {name: _Rows.empty(w) for name, w in _WIDTH.items()}
         self.phases: list[tuple[int, str]] = []
         self.events: list[tuple[int, str, str]] = []  # (stamp, node, compensator)
         self.seen = dict.fromkeys(_TOPICS, 0)
@@ -394,8 +444,8 @@ class _Pass:
         self.prev_pair: int | None = None
         self.pair_steps = Histogram(1_000)
         # the window's sums
-        self.error = ErrorStats()
         self.in_window = {m.TASK_REFERENCE: 0, m.TASK_STATE: 0}
+        self.error = ErrorStats()
         self.first_in: int | None = None
         self.last_in: int | None = None
         self.torque = VectorStats(NV)
@@ -418,92 +468,164 @@ class _Pass:
         self.s_tau = DecimatedSeries(NV, capacity)
         self.s_diag = DecimatedSeries(2 + 2 * NV, capacity)
 
-    # -- the model, only when FK or Jₚ is needed
     @property
     def model(self) -> Any:
+        """The arm's model, loaded when FK or Jₚ is first needed."""
         if self._model is None:
             from ..model.robot_model import RobotModel
 
             self._model = RobotModel()
         return self._model
 
-    @property
-    def wants_q(self) -> bool:
-        return (self.seen[m.TASK_STATE] == 0
-                or (self.payload_kg is not None and self.payload_kg > 0))
-
     # -- feeding
-    def _tick(self, stamp: int, log: int) -> _Tick:
-        self.last_stamp = stamp
-        t = self.pending.get(stamp)
-        if t is None:
-            t = self.pending[stamp] = _Tick(log)
-            self.order.append(stamp)
-        return t
-
     def feed(self, rec: BagMessage) -> None:
-        topic, log = rec.topic, rec.log_time_ns
-        try:
-            self._feed(rec, topic, log)
-        except (wire.WireError, BagError, ValueError, IndexError, KeyError) as exc:
-            self.bad[topic] = self.bad.get(topic, 0) + 1
-            if not self.first_bad:
-                self.first_bad = f"{topic} at log time {log} ns: {exc}"
-        horizon = log - DECIDE_AFTER_NS
-        while self.order and self.pending[self.order[0]].log < horizon:
-            s = self.order.popleft()
-            self._decide(s, self.pending.pop(s))
-
-    def _feed(self, rec: BagMessage, topic: str, log: int) -> None:
+        topic = rec.topic
         self.seen[topic] += 1
-        if topic in (m.TASK_STATE, m.TASK_REFERENCE):
-            pose = wire.decode_pose_stamped(rec.cdr)
-            t = self._tick(pose.stamp_ns, log)
-            if topic == m.TASK_STATE:
-                t.pos = pose.position
-            else:
-                t.ref = pose.position
-            self.last_any = max(self.last_any or pose.stamp_ns, pose.stamp_ns)
-        elif topic == m.JOINT_STATES:
-            js = wire.decode_joint_state(rec.cdr)
-            t = self._tick(js.stamp_ns, log)
-            q = js.arrays()[0] if self.wants_q else np.zeros(0)
-            t.q, t.js_pub = q, rec.publish_time_ns
-        elif topic == m.EFFORT_COMMAND:
-            js = wire.decode_joint_state(rec.cdr)
-            effort = js.arrays()[2]
-            if effort.shape == (NV,):
-                t = self._tick(js.stamp_ns, log)
-                t.tau, t.cmd_pub = effort, rec.publish_time_ns
-                self.last_cmd_stamp = js.stamp_ns
-        elif topic == m.DIAGNOSTICS:
-            d = wire.decode_float64_array(rec.cdr)
-            if d.size == m.DIAGNOSTICS_VALUES:
-                # No stamp (a bag from before it had one): the tick's whose /effort_command
-                # the inner loop sent just before (else the last stamp seen: a tick off).
-                stamp = self.last_cmd_stamp if self.last_cmd_stamp is not None \
-                    else self.last_stamp
-                if stamp is not None:
-                    self._tick(stamp, log).diag = m.diagnostics_values(stamp, d)
-            else:
-                stamp = m.diagnostics_stamp(d)
-                self._tick(stamp, log).diag = m.diagnostics_values(stamp, d[2:])
-        elif topic == m.TASK_PHASE:
-            stamp, name = wire.decode_header(rec.cdr)
-            self.phases.append((stamp, name))
-        elif topic == PARAMETER_EVENTS:
-            ev = decode(rec)
-            for p in list(ev.new_parameters) + list(ev.changed_parameters):
-                if p.name == "compensator" and p.value.string_value:
-                    self.events.append((m.time_to_ns(ev.stamp), ev.node,
-                                        p.value.string_value))
+        self.arrival += 1
+        if topic in self.raw:
+            arr, log, pub, cdr = self.raw[topic]
+            arr.append(self.arrival)
+            log.append(rec.log_time_ns)
+            pub.append(rec.publish_time_ns)
+            cdr.append(rec.cdr)
+            self.buffered += 1
+            if self.buffered >= BLOCK:
+                self._block(rec.log_time_ns - DECIDE_AFTER_NS)
+            return
+        try:
+            if topic == m.TASK_PHASE:
+                self.phases.append(wire.decode_header(rec.cdr))
+            elif topic == PARAMETER_EVENTS:
+                ev = decode(rec)
+                for p in list(ev.new_parameters) + list(ev.changed_parameters):
+                    if p.name == "compensator" and p.value.string_value:
+                        self.events.append((m.time_to_ns(ev.stamp), ev.node,
+                                            p.value.string_value))
+        except (wire.WireError, BagError) as exc:
+            self._bad(topic, 1, f"at log time {rec.log_time_ns} ns: {exc}")
 
     def finish(self) -> None:
-        while self.order:
-            s = self.order.popleft()
-            self._decide(s, self.pending.pop(s))
+        self._block(None)
 
-    # -- the window
+    def _bad(self, topic: str, n: int, what: str) -> None:
+        self.bad[topic] = self.bad.get(topic, 0) + n
+        if not self.first_bad:
+            self.first_bad = f"{topic} {what}"
+
+    # -- decoding a block
+    def _decode(self) -> dict[str, _Rows]:
+        out = {}
+        for topic, (name, kind) in _STREAMS.items():
+            arr, log, pub, cdr = self.raw[topic]
+            if not cdr:
+                out[name] = _Rows.empty(_WIDTH[name])
+                continue
+            batch = wire.decode_batch(kind, cdr)
+            if batch.errors:
+                i, why = batch.errors[0]
+                self._bad(topic, len(batch.errors), f"at log time {log[i]} ns: {why}")
+            k = batch.index
+            rows = _Rows(batch.stamp, np.asarray(log, dtype=np.int64)[k],
+                         np.asarray(pub, dtype=np.int64)[k],
+                         np.asarray(arr, dtype=np.int64)[k], np.zeros((len(k), 0)))
+            if name in ("ref", "state"):
+                rows.values = batch.fields["position"]
+            elif name == "js":
+                q = batch.fields["position"]
+                rows.values = q if q.shape[1] == NV else np.full((len(k), NV), np.nan)
+            elif name == "tau":
+                effort = batch.fields["effort"]
+                if effort.shape[1] != NV:  # no effort in these commands: nothing to sum
+                    rows = _Rows.empty(NV)
+                else:
+                    rows.values = effort
+            else:
+                rows = self._diagnostics(rows, batch.fields["data"], out)
+            out[name] = rows
+            for lst in self.raw[topic]:
+                lst.clear()
+        self.buffered = 0
+        return out
+
+    def _diagnostics(self, rows: _Rows, d: np.ndarray, out: dict[str, _Rows]) -> _Rows:
+        """Stamps and the values after them; a bag from before the stamp: the stamp of the
+        tick whose /effort_command the inner loop sent just before (else the last stamp)."""
+        if d.shape[1] == m.DIAGNOSTICS_VALUES:
+            tau = out["tau"]
+            stamped = [r for r in out.values() if r.stamp.size]
+            every_stamp = np.concatenate([r.stamp for r in stamped] or [np.zeros(0, int)])
+            every_arrival = np.concatenate([r.arrival for r in stamped]
+                                           or [np.zeros(0, int)])
+            order = np.argsort(every_arrival)
+            stamps = np.full(len(d), -1, dtype=np.int64)
+            # in this order: a command before it in the block, one before the block, any
+            # stamped message before it in the block, any before the block
+            for src_stamp, src_arrival, carry in (
+                    (tau.stamp, tau.arrival, self.last_cmd_stamp),
+                    (every_stamp[order], every_arrival[order], self.last_stamp)):
+                k = np.searchsorted(src_arrival, rows.arrival) - 1
+                if src_stamp.size:
+                    stamps = np.where((stamps < 0) & (k >= 0), src_stamp[np.maximum(k, 0)],
+                                      stamps)
+                if carry is not None:
+                    stamps = np.where(stamps < 0, carry, stamps)
+            keep = stamps >= 0
+            rows = rows.take(keep)
+            rows.stamp, rows.values = stamps[keep], d[keep]
+        else:
+            sec, nsec = d[:, 0], d[:, 1]
+            ok = ((np.floor(sec) == sec) & (np.floor(nsec) == nsec) & (nsec >= 0)
+                  & (nsec < 1e9))
+            if not ok.all():
+                self._bad(m.DIAGNOSTICS, int((~ok).sum()),
+                          "with a stamp that is not two integers (sec, nanosec)")
+            rows = rows.take(ok)
+            rows.stamp = sec[ok].astype(np.int64) * _NS + nsec[ok].astype(np.int64)
+            rows.values = d[ok, 2:]
+        codes = rows.values[:, 0] if rows.values.size else np.zeros(0)
+        known = np.isin(codes, list(m.COMPENSATOR_CODES.values()))
+        if not known.all():
+            self._bad(m.DIAGNOSTICS, int((~known).sum()), "with an unknown compensator code")
+            rows = rows.take(known)
+        return rows
+
+    # -- deciding
+    def _block(self, horizon: int | None) -> None:
+        new = self._decode()
+        rows = {n: self.carry[n].then(new[n]) for n in self.carry}
+        tau = new["tau"]
+        if tau.stamp.size:
+            self.last_cmd_stamp = int(tau.stamp[-1])
+        stamped = [r for r in new.values() if r.stamp.size]
+        if stamped:
+            last = max(stamped, key=lambda r: r.arrival[-1])
+            self.last_stamp = int(last.stamp[-1])
+        if horizon is None:
+            ready = rows
+            self.carry = {n: _Rows.empty(w) for n, w in _WIDTH.items()}
+        else:  # a stamp is decided once its first message is older than the horizon
+            st = np.concatenate([r.stamp for r in rows.values()])
+            lg = np.concatenate([r.log for r in rows.values()])
+            uniq, inv = np.unique(st, return_inverse=True)
+            first = np.full(uniq.size, np.iinfo(np.int64).max)
+            np.minimum.at(first, inv, lg)
+            due = uniq[first < horizon]
+            ready, self.carry = {}, {}
+            for n, r in rows.items():
+                sel = np.isin(r.stamp, due)
+                ready[n], self.carry[n] = r.take(sel), r.take(~sel)
+        self._decide(ready)
+
+    def _in(self, U: np.ndarray) -> np.ndarray:
+        if self.window is not None:
+            return (U >= self.window[0]) & (U < self.window[1])
+        if self.whole_run:
+            return np.ones(U.size, dtype=bool)
+        lo, hi = self.track_bounds()
+        if lo is None:
+            return np.zeros(U.size, dtype=bool)
+        return (U >= lo) & (U < (hi if hi is not None else np.iinfo(np.int64).max))
+
     def track_bounds(self) -> tuple[int | None, int | None]:
         """The first tracking phase's [start, end) stamps (None: not in the bag)."""
         starts = [t for t, p in self.phases if p == "track"]
@@ -512,81 +634,119 @@ class _Pass:
         after = [t for t, p in self.phases if t > starts[0] and p != "track"]
         return starts[0], (min(after) if after else None)
 
-    def _in_window(self, s: int) -> bool:
-        if self.window is not None:
-            return self.window[0] <= s < self.window[1]
-        if self.whole_run:
-            return True
-        lo, hi = self.track_bounds()
-        return lo is not None and s >= lo and (hi is None or s < hi)
+    def _compensators(self, U: np.ndarray, diag: np.ndarray, has: np.ndarray) -> list[str]:
+        """The compensator at each stamp: its diagnostics', else the last /parameter_events
+        switch at or before it, else the one the bag says the run started with."""
+        ev = sorted((t, c) for t, _, c in self.events)
+        ev_t = np.array([t for t, _ in ev], dtype=np.int64)
+        k = np.searchsorted(ev_t, U, side="right") - 1
+        names = {v: n for n, v in m.COMPENSATOR_CODES.items()}
+        return [names[float(diag[j, 0])] if h else (ev[i][1] if i >= 0
+                                                    else self.initial_compensator)
+                for j, (h, i) in enumerate(zip(has.tolist(), k.tolist(), strict=True))]
 
-    def _compensator(self, s: int, tick: _Tick) -> str:
-        if tick.diag is not None:
-            return tick.diag.compensator
-        ev = [c for t, _, c in self.events if t <= s]
-        return ev[-1] if ev else self.initial_compensator
-
-    def _decide(self, s: int, tick: _Tick) -> None:
-        pos = tick.pos
-        if pos is None and tick.q is not None and tick.q.shape == (NV,) \
-                and self.seen[m.TASK_STATE] == 0:
-            pos = self.model.tool_position(tick.q)
-        paired = tick.ref is not None and pos is not None
-        if paired:
-            if self.prev_pair is not None and s > self.prev_pair:
-                self.pair_steps.add(s - self.prev_pair)
-            self.prev_pair = s
-            self.pair_lo = s if self.pair_lo is None else min(self.pair_lo, s)
-            self.pair_hi = s if self.pair_hi is None else max(self.pair_hi, s)
-        if not self._in_window(s):
+    def _decide(self, r: dict[str, _Rows]) -> None:
+        U = np.unique(np.concatenate([x.stamp for x in r.values()]))
+        if not U.size:
             return
-        t_s = s / _NS
-        self.in_window[m.TASK_REFERENCE] += tick.ref is not None
-        self.in_window[m.TASK_STATE] += pos is not None
-        if paired:
-            assert tick.ref is not None and pos is not None
-            e = pos - tick.ref
+
+        def place(x: _Rows) -> tuple[np.ndarray, np.ndarray]:
+            """(present (n,), values (n, w)) at each stamp of U; a repeat: the later one."""
+            at = np.full(U.size, -1)
+            at[np.searchsorted(U, x.stamp)] = np.arange(x.stamp.size)
+            has = at >= 0
+            vals = np.full((U.size, x.values.shape[1]), np.nan)
+            vals[has] = x.values[at[has]]
+            return has, vals
+
+        def pub_at(x: _Rows) -> np.ndarray:
+            at = np.zeros(U.size, dtype=np.int64)
+            at[np.searchsorted(U, x.stamp)] = x.pub
+            return at
+
+        has_ref, ref = place(r["ref"])
+        has_pos, pos = place(r["state"])
+        has_js, q = place(r["js"])
+        has_tau, tau = place(r["tau"])
+        has_dg, dg = place(r["diag"])
+        for x in (r["ref"], r["state"]):
+            if x.stamp.size:
+                self.last_any = max(self.last_any or 0, int(x.stamp.max()))
+        if self.seen[m.TASK_STATE] == 0:  # no /task/state: the tool by FK of the joints
+            fk = has_js & np.isfinite(q[:, 0])
+            for j in np.flatnonzero(fk):
+                pos[j] = self.model.tool_position(q[j])
+            has_pos = fk
+        paired = has_ref & has_pos
+        P = U[paired]
+        if P.size:
+            steps = np.diff(P if self.prev_pair is None else np.concatenate([[self.prev_pair],
+                                                                              P]))
+            self.pair_steps.add(steps[steps > 0])
+            self.prev_pair = int(P[-1])
+            self.pair_lo = int(P[0]) if self.pair_lo is None else min(self.pair_lo, int(P[0]))
+            self.pair_hi = int(P[-1]) if self.pair_hi is None else max(self.pair_hi,
+                                                                       int(P[-1]))
+        inw = self._in(U)
+        self.in_window[m.TASK_REFERENCE] += int((has_ref & inw).sum())
+        self.in_window[m.TASK_STATE] += int((has_pos & inw).sum())
+        t_s = U / _NS
+        sel = paired & inw
+        if sel.any():
+            e = pos[sel] - ref[sel]
             self.error.add(e)
-            self.first_in = s if self.first_in is None else self.first_in
-            self.last_in = s
-            comp = self._compensator(s, tick)
-            if not self.segments or self.segments[-1].compensator != comp:
-                self.segments.append(Segment(comp, s, s))
-            seg = self.segments[-1]
-            seg.error.add(e)
-            seg.end_ns = s
-            self.s_err.append(t_s, np.concatenate([tick.ref, pos]))
-        if tick.tau is not None:
-            self.torque.add(tick.tau)
-            self.s_tau.append(t_s, tick.tau)
-        if tick.js_pub is not None:
-            self.states += 1
-            if self.prev_state is not None:
-                if s > self.prev_state:
-                    self.periods.add(s - self.prev_state)
-                else:
-                    self.out_of_order += 1
-            self.prev_state = s
-            if tick.tau is None:
-                self.held += 1
-            elif tick.cmd_pub is not None and tick.cmd_pub >= tick.js_pub:
-                self.latency.add(tick.cmd_pub - tick.js_pub)
-        if tick.diag is not None:
-            d = tick.diag
-            self.diag_n += 1
-            V, sKs, u_r = d.V, d.s_K_s, d.u_r
-            self.V[0] += V
-            self.V[1] = max(self.V[1], V)
-            self.sKs[0] += sKs
-            self.sKs[1] = max(self.sKs[1], sKs)
-            self.safe += d.fallback
+            S = U[sel]
+            self.first_in = int(S[0]) if self.first_in is None else self.first_in
+            self.last_in = int(S[-1])
+            comps = self._compensators(S, dg[sel], has_dg[sel])
+            start = 0
+            for k in range(1, len(comps) + 1):
+                if k < len(comps) and comps[k] == comps[start]:
+                    continue
+                if not self.segments or self.segments[-1].compensator != comps[start]:
+                    self.segments.append(Segment(comps[start], int(S[start]), int(S[start])))
+                seg = self.segments[-1]
+                seg.error.add(e[start:k])
+                seg.end_ns = int(S[k - 1])
+                start = k
+            self.s_err.extend(t_s[sel], np.hstack([ref[sel], pos[sel]]))
+        tsel = has_tau & inw
+        self.torque.add(tau[tsel])
+        self.s_tau.extend(t_s[tsel], tau[tsel])
+        jsel = has_js & inw
+        if jsel.any():
+            S = U[jsel]
+            d = np.diff(S if self.prev_state is None else np.concatenate([[self.prev_state],
+                                                                           S]))
+            self.periods.add(d[d > 0])
+            self.out_of_order += int((d <= 0).sum())
+            self.prev_state = int(S[-1])
+            self.states += int(S.size)
+            self.held += int((jsel & ~has_tau).sum())
+            both = jsel & has_tau
+            lat = pub_at(r["tau"])[both] - pub_at(r["js"])[both]
+            self.latency.add(lat[lat >= 0])
+        dsel = has_dg & inw
+        if dsel.any():
+            D = dg[dsel]
+            V, sKs, u_r = D[:, 1], D[:, 2], D[:, 21:28]
+            self.diag_n += len(D)
+            self.V = [self.V[0] + float(V.sum()), max(self.V[1], float(V.max()))]
+            self.sKs = [self.sKs[0] + float(sKs.sum()), max(self.sKs[1], float(sKs.max()))]
+            self.safe += int((D[:, 4] != 0).sum())
             self.u_r.add(u_r)
-            tau_ext = np.full(NV, np.nan)
-            if self.payload_kg and tick.q is not None and tick.q.shape == (NV,):
-                tau_ext = self.model.weight_torque(tick.q, self.payload_kg, self.payload_offset)
-                self.tau_ext.add(tau_ext)
-                self.res_err.add(u_r - tau_ext)
-            self.s_diag.append(t_s, np.concatenate([[V, sKs], u_r, tau_ext]))
+            tau_ext = np.full((len(D), NV), np.nan)  # not known: no payload in the metadata
+            if self.payload_kg == 0.0:  # known to be none
+                tau_ext[:] = 0.0
+            elif self.payload_kg:
+                qs = q[dsel]
+                for j in np.flatnonzero(np.isfinite(qs[:, 0])):
+                    tau_ext[j] = self.model.weight_torque(qs[j], self.payload_kg,
+                                                          self.payload_offset)
+            known = np.isfinite(tau_ext[:, 0])
+            self.tau_ext.add(tau_ext[known])
+            self.res_err.add(u_r[known] - tau_ext[known])
+            self.s_diag.extend(t_s[dsel], np.hstack([V[:, None], sKs[:, None], u_r, tau_ext]))
 
 
 # -- the analysis -----------------------------------------------------------------------------

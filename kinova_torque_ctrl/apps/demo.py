@@ -2,7 +2,10 @@
 
 Each run of config/study.yaml starts the graph (sim bridge, task QP, inner loop, recorder)
 as separate processes in lockstep, records it to bags/, and the table is then read back
-from the bags alone (`analysis.analyse_bag`), beside Tables I and II.
+from the bags alone (`analysis.analyse_bag`, each bag's case from its metadata:
+`paper_table`), beside Tables I and II. The figures of the bags (the paper's Figs. 1–6 and
+the torques, residual and energy) are written beside them, in a new
+`figures_<YYYYmmdd_HHMMSS>` folder a demo, and the folder is printed.
 
 In lockstep the bridge's watchdog counts the steps the graph failed to answer (sim time), so
 a slow tick on a busy machine changes nothing and every run is the deterministic one; a step
@@ -22,9 +25,11 @@ from typing import Any
 
 from ..bag import bag_info, check_bag_dir
 from ..core.config import load_setup
-from .analysis import analyse_bag
+from .analysis import BagAnalysis, analyse_bag
 from .bringup import Graph, GraphOptions
-from .study import format_table, load_study
+from .figures import write_grouped
+from .paper_table import format_table, table_rows
+from .study import load_study
 
 
 def demo_main(argv: list[str] | None = None) -> int:
@@ -34,7 +39,7 @@ def demo_main(argv: list[str] | None = None) -> int:
     p.add_argument("--bag-dir", type=Path, default=Path("bags"))
     a = p.parse_args(argv)
     check_bag_dir(a.bag_dir)  # a file or an unwritable folder: refused before any graph runs
-    rows = []
+    results: list[BagAnalysis] = []
     wall0 = time.monotonic()
     sim_total = 0.0
     for run in load_study():
@@ -91,8 +96,13 @@ def demo_main(argv: list[str] | None = None) -> int:
             print(f"  warning: {w}")
         sim_total += duration
         print(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
-        rows.append((run, {"rmse_mm": res.rmse_mm, "bag": str(graph.bag)}))
+        results.append(res)
+    rows = table_rows(results)
     print("\nSection V through the ROS graph (lockstep), RMSE read back from the bags\n")
     print(format_table(rows))
+    figures = a.bag_dir / time.strftime("figures_%Y%m%d_%H%M%S")
+    written = write_grouped(results, rows, figures)
+    print(f"{len(written)} figures (PNG and SVG) in {figures}: `ktc analyse "
+          f"{a.bag_dir}/*.mcap --table --plots DIR` makes them again")
     print(f"{sim_total:.0f} s simulated in {time.monotonic() - wall0:.0f} s")
     return 0

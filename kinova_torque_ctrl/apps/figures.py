@@ -6,8 +6,8 @@ returning the paths it wrote (none when no run has the figure's data):
 - `path_figure`: the y–z path against the reference circle (the paper's Figs. 1 and 4);
 - `error_figure`: the error per axis against time, x/y/z stacked (Figs. 2, 5 and 6);
 - `torque_figure`: the seven joint torques against time;
-- `residual_figure`: the residual u_r (solid) against the payload's true external torque
-  τ_ext (dashed), per joint; only runs that have both;
+- `residual_figure`: the residual u_r (solid) against the payload's weight torque
+  τ_ext = Jₚᵀ m g (dashed), per joint; only runs that have both;
 - `energy_figure`: V (J) and sᵀKs (W) against time.
 
 A run keeps one colour in every figure (its place in `runs`), and its legend entry is its
@@ -172,16 +172,23 @@ def _residual(runs: list[RunSeries]) -> Figure:
 
     return _time_panels(runs, _has_residual, lines,
                         [f"joint {j + 1} (N m)" for j in range(JOINTS)],
-                        "Residual u_r (solid) against the true external torque τ_ext "
-                        "(dashed), per joint")
+                        "Residual u_r (solid) against the payload's weight torque "
+                        "τ_ext = Jₚᵀ m g (dashed), per joint")
 
 
 def _energy(runs: list[RunSeries]) -> Figure:
-    return _time_panels(
+    fig = _time_panels(
         runs, _has_energy,
         lambda r: [(0, r.t_diag, r.V, "-", r.label), (1, r.t_diag, r.s_K_s, "-", r.label)],
         ["V (J)", "sᵀKs (W)"],
         "Lyapunov function V and dissipation sᵀKs against time")
+    for ax in fig.axes:  # ID's V is 10³× PF's: on a linear axis PF would be a flat line
+        y = np.concatenate([np.asarray(ln.get_ydata(), dtype=float) for ln in ax.lines]
+                           or [np.empty(0)])
+        y = y[np.isfinite(y)]
+        if y.size and y.min() > 0 and y.max() > 100 * y.min():
+            ax.set_yscale("log")
+    return fig
 
 
 #: name -> (which runs it draws, what builds it); the files are name.png and name.svg.

@@ -34,21 +34,30 @@ class DecimatedSeries:
 
     def append(self, t: float, values) -> None:
         """Offer one row: `t` (s), `values` (width,)."""
-        keep = self._seen % self._stride == 0
-        self._seen += 1
-        if not keep:
-            return
-        if self._n == self.capacity:
-            half = self.capacity // 2
-            self._t[:half] = self._t[0::2]
-            self._v[:half] = self._v[0::2]
-            self._n = half
-            self._stride *= 2
-            if (self._seen - 1) % self._stride:
-                return
-        self._t[self._n] = t
-        self._v[self._n] = values
-        self._n += 1
+        self.extend(np.array([t], dtype=float), np.asarray(values, dtype=float).reshape(1, -1))
+
+    def extend(self, t: np.ndarray, values: np.ndarray) -> None:
+        """Offer rows in order: `t` (k,) s, `values` (k, width)."""
+        i, k = 0, len(t)
+        while i < k:
+            first = i + (-self._seen) % self._stride  # the next row kept (offer index)
+            if first >= k:
+                break
+            if self._n == self.capacity:  # full: keep every other, from now on half as many
+                half = self.capacity // 2
+                self._t[:half] = self._t[0::2]
+                self._v[:half] = self._v[0::2]
+                self._n = half
+                self._stride *= 2
+                continue
+            count = min(self.capacity - self._n, (k - 1 - first) // self._stride + 1)
+            rows = first + self._stride * np.arange(count)
+            self._t[self._n:self._n + count] = t[rows]
+            self._v[self._n:self._n + count] = values[rows]
+            self._n += count
+            self._seen += int(rows[-1]) + 1 - i
+            i = int(rows[-1]) + 1
+        self._seen += k - i
 
     def __len__(self) -> int:
         return self._n

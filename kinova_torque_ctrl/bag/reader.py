@@ -20,8 +20,10 @@ import dataclasses
 import heapq
 import importlib
 import io
+import itertools
 import json
 import math
+import operator
 import os
 import struct
 import zlib
@@ -592,6 +594,7 @@ def _inflate(chunk: Chunk) -> bytes:
 
 
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")
+_LOG_TIME = operator.attrgetter("log_time")
 
 
 def _chunk_records(chunk: Chunk, wanted: set[int] | None = None) -> list[Any]:
@@ -845,39 +848,58 @@ class _State:
 def _indexed(f: IO[bytes], path: Path, size: int, summary: _Summary, wanted: set[int] | None,
              report: ReadReport) -> Iterator[tuple[Channel, Message]]:
     """Messages in log-time order through the chunk index (a k-way merge of the chunks,
-    each sorted); a chunk that fails a check is skipped and counted."""
+    each sorted; a chunk whose time span no other chunk shares is sorted alone, with no
+    merge: a recorder's chunks follow one another); a chunk that fails a check is skipped
+    and counted."""
     chunks = sorted(summary.chunk_indexes,
                     key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    ends = list(itertools.accumulate((c.message_end_time for c in chunks), max))
     heap: list[tuple[int, int, int, Message]] = []
+
+    def messages(ci: ChunkIndex) -> list[Message]:
+        if wanted is not None and ci.message_index_offsets \
+                and not wanted.intersection(ci.message_index_offsets):
+            return []  # no wanted topic in this chunk
+        try:
+            records = _chunk_at(f, ci, size, wanted)
+        except _DamageError as exc:
+            report.bad_chunks += 1
+            report.bad_bytes += ci.chunk_length
+            report._first("damaged chunks skipped", "damaged chunks skipped (first at byte "
+                          f"{ci.chunk_start_offset}: {exc})")
+            return []
+        return [rec for rec in records
+                if isinstance(rec, Message) and (wanted is None or rec.channel_id in wanted)]
+
+    def delivered(msg: Message) -> Channel | None:
+        channel = summary.channels.get(msg.channel_id)
+        if channel is None:
+            report.orphans += 1
+            report._problem("messages on channels the summary does not list were skipped")
+        return channel
+
     i = 0
     while i < len(chunks) or heap:
+        if not heap and (i + 1 == len(chunks)
+                         or chunks[i + 1].message_start_time > ends[i]):
+            msgs = messages(chunks[i])  # nothing before it waits, nothing after overlaps
+            i += 1
+            msgs.sort(key=_LOG_TIME)  # stable: the chunk's order within one log time
+            for msg in msgs:
+                channel = delivered(msg)
+                if channel is not None:
+                    yield channel, msg
+            continue
         while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
             ci = chunks[i]
             i += 1
-            if wanted is not None and ci.message_index_offsets \
-                    and not wanted.intersection(ci.message_index_offsets):
-                continue  # no wanted topic in this chunk
-            try:
-                records = _chunk_at(f, ci, size, wanted)
-            except _DamageError as exc:
-                report.bad_chunks += 1
-                report.bad_bytes += ci.chunk_length
-                report._first("damaged chunks skipped", "damaged chunks skipped (first at byte "
-                              f"{ci.chunk_start_offset}: {exc})")
-                continue
-            n = 0
-            for rec in records:
-                if isinstance(rec, Message) and (wanted is None or rec.channel_id in wanted):
-                    heapq.heappush(heap, (rec.log_time, ci.chunk_start_offset, n, rec))
-                    n += 1
+            for n, rec in enumerate(messages(ci)):
+                heapq.heappush(heap, (rec.log_time, ci.chunk_start_offset, n, rec))
         if heap:
             msg = heapq.heappop(heap)[3]
-            channel = summary.channels.get(msg.channel_id)
-            if channel is None:
-                report.orphans += 1
-                report._problem("messages on channels the summary does not list were skipped")
-                continue
-            yield channel, msg
+            channel = delivered(msg)
+            if channel is not None:
+                yield channel, msg
     report.data_complete = True
 
 

@@ -409,3 +409,131 @@ def decode_float64_array(buf: bytes) -> np.ndarray:
         r.u32()
     r.u32()  # layout.data_offset
     return r.f64_seq()
+
+
+# -- many messages of one type at once ---------------------------------------------------------
+@dataclass
+class Batch:
+    """Messages of one type decoded together: `index` (k,) their places in the input, `stamp`
+    (k,) ns, and per field an array (k, n); `errors` the (place, reason) of those that are
+    not valid messages of the type."""
+
+    index: np.ndarray
+    stamp: np.ndarray
+    fields: dict[str, np.ndarray]
+    errors: list[tuple[int, str]]
+
+
+def _layout_pose(r: _Reader) -> dict[str, tuple[int, int]]:
+    r.time_ns()
+    r.string()
+    off = _pad(r.off, 8)
+    r.off = off + 56
+    return {"position": (off, 3), "orientation": (off + 24, 4)}
+
+
+def _layout_joint_state(r: _Reader) -> dict[str, tuple[int, int]]:
+    r.time_ns()
+    r.string_bytes()
+    names = _names(r)
+    if names is not None:  # another joint order: each message on its own (`arrays`)
+        raise WireError("not the canonical joint names")
+    out = {}
+    for name in ("position", "velocity", "effort"):
+        start = _pad(r.off, 4)
+        seq = r.f64_seq()
+        out[name] = (r.off - 8 * seq.size, seq.size) if seq.size else (start, 0)
+    return out
+
+
+def _layout_float64_array(r: _Reader) -> dict[str, tuple[int, int]]:
+    for _ in range(r.u32()):
+        r.string_bytes()
+        r.u32()
+        r.u32()
+    r.u32()
+    seq = r.f64_seq()
+    return {"data": (r.off - 8 * seq.size, seq.size)}
+
+
+_LAYOUTS = {"pose": _layout_pose, "joint_state": _layout_joint_state,
+            "float64_array": _layout_float64_array}
+_SINGLE = {"pose": lambda b: (lambda p: (p.stamp_ns, {"position": p.position,
+                                                      "orientation": p.orientation}))(
+               decode_pose_stamped(b)),
+           "joint_state": lambda b: (lambda js: (js.stamp_ns, dict(zip(
+               ("position", "velocity", "effort"), js.arrays(), strict=True))))(
+               decode_joint_state(b)),
+           "float64_array": lambda b: (0, {"data": decode_float64_array(b)})}
+
+
+def decode_batch(kind: str, bufs: Sequence[bytes]) -> Batch:
+    """Decode many messages of one kind ("pose": geometry_msgs/PoseStamped, "joint_state":
+    sensor_msgs/JointState with the arrays in joint_1..7 order, "float64_array":
+    std_msgs/Float64MultiArray, whose `stamp` is 0) into arrays.
+
+    Messages of one length whose bytes outside the stamp and the numbers equal the first's
+    (the same frame, names and array lengths: every message a node of this package sends)
+    share its layout and are read with numpy in one go; any other is decoded on its own
+    (the single-message decoders' rules), and one that does not decode is in `errors`.
+    A field whose length differs between messages is not returned for those messages
+    (its arrays would not stack): such messages are in `errors` too.
+    """
+    layout_of, single = _LAYOUTS[kind], _SINGLE[kind]
+    groups: dict[int, list[int]] = {}
+    for i, b in enumerate(bufs):
+        groups.setdefault(len(b), []).append(i)
+    index: list[np.ndarray] = []
+    stamps: list[np.ndarray] = []
+    fields: dict[str, list[np.ndarray]] = {}
+    errors: list[tuple[int, str]] = []
+    widths: dict[str, int] = {}
+    loose: list[int] = []
+    for length, rows in groups.items():
+        try:
+            lay = layout_of(_Reader(bufs[rows[0]]))
+        except WireError:
+            loose += rows
+            continue
+        m = np.frombuffer(b"".join(bufs[i] for i in rows), np.uint8).reshape(len(rows), length)
+        fixed = np.ones(length, dtype=bool)
+        fixed[4:12] = kind == "float64_array"  # the stamp changes (a header's first field)
+        for off, n in lay.values():
+            fixed[off:off + 8 * n] = False
+        same = (m[:, fixed] == m[0, fixed]).all(axis=1)
+        loose += [rows[k] for k in np.flatnonzero(~same)]
+        m = m[same]
+        idx = np.asarray(rows)[same]
+        if kind == "float64_array":
+            stamp = np.zeros(len(idx), dtype=np.int64)
+        else:
+            stamp = (m[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * NS
+                     + m[:, 8:12].copy().view("<u4")[:, 0])
+        got = {f: m[:, off:off + 8 * n].copy().view(_F64).reshape(len(idx), n)
+               for f, (off, n) in lay.items()}
+        if any(widths.setdefault(f, a.shape[1]) != a.shape[1] for f, a in got.items()):
+            errors += [(int(i), "its arrays' lengths differ from the others'") for i in idx]
+            continue
+        index.append(idx)
+        stamps.append(stamp)
+        for f, a in got.items():
+            fields.setdefault(f, []).append(a)
+    for i in loose:
+        try:
+            stamp_ns, vals = single(bufs[i])
+        except WireError as exc:
+            errors.append((i, str(exc)))
+            continue
+        if any(widths.setdefault(f, a.size) != a.size for f, a in vals.items()):
+            errors.append((i, "its arrays' lengths differ from the others'"))
+            continue
+        index.append(np.array([i]))
+        stamps.append(np.array([stamp_ns], dtype=np.int64))
+        for f, a in vals.items():
+            fields.setdefault(f, []).append(a.reshape(1, -1))
+    if not index:
+        return Batch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                     {f: np.zeros((0, w)) for f, w in widths.items()}, errors)
+    order = np.argsort(np.concatenate(index), kind="stable")
+    return Batch(np.concatenate(index)[order], np.concatenate(stamps)[order],
+                 {f: np.concatenate(a)[order] for f, a in fields.items()}, errors)
