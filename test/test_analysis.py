@@ -354,3 +354,36 @@ def test_the_compensator_from_the_bag_metadata_without_diagnostics(tmp_path, cap
     both = write_bag(tmp_path / "both.mcap", 100, phases=[(0.0, "track")], compensator=1.0,
                      custom_data={"ktc.compensator": "ET"})
     assert analyse_bag(both).compensator == "PF"  # what the inner loop said it ran
+
+
+def flat(x, key: str = "") -> dict:
+    """A JSON value as {path: leaf}."""
+    if isinstance(x, dict):
+        return {k2: v for k, v1 in x.items() for k2, v in flat(v1, f"{key}.{k}").items()}
+    if isinstance(x, list):
+        return {k2: v for i, v1 in enumerate(x) for k2, v in flat(v1, f"{key}[{i}]").items()}
+    return {key: x}
+
+
+@pytest.mark.parametrize("block", [1, 7, 250])
+def test_the_figures_do_not_depend_on_the_blocks(tmp_path, monkeypatch, block):
+    """The pass decodes and decides a block of messages at a time, a stamp once its first
+    message is DECIDE_AFTER_NS old: blocks of 1, 7 or 250 messages (a tick's messages split
+    between blocks, samples decided a few at a time) give the figures of one block."""
+    import kinova_torque_ctrl.apps.analysis as analysis
+
+    bag = write_bag(tmp_path / "blocks.mcap", 3000, offset=lambda t: (0.001 * t, 0.0, -0.002),
+                    torque=sine, compensator=1.0,
+                    phases=[(0.0, "settle"), (0.5, "track"), (2.5, "done")])
+    whole = analyse_bag(bag)
+    monkeypatch.setattr(analysis, "BLOCK", block)
+    monkeypatch.setattr(analysis, "DECIDE_AFTER_NS", 3_000_000)  # 3 ticks
+    split = analyse_bag(bag)
+    a, b = flat(split.as_json()), flat(whole.as_json())
+    assert a.keys() == b.keys()
+    for k, v in a.items():  # sums in another order: equal to rounding
+        assert v == (pytest.approx(b[k], rel=1e-12, abs=1e-15)
+                     if isinstance(v, float) else b[k]), k
+    np.testing.assert_array_equal(split.series.t, whole.series.t)
+    np.testing.assert_array_equal(split.series.position, whole.series.position)
+    np.testing.assert_array_equal(split.series.torque, whole.series.torque)

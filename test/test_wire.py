@@ -196,3 +196,65 @@ def test_read_diagnostics_refuses_another_size_or_a_non_integer_stamp():
     bad[1] = 0.5
     with pytest.raises(ValueError, match="stamp"):
         m.read_diagnostics(m.float_array(bad))
+
+
+# -- many messages at once -----------------------------------------------------------------------
+def _single(kind: str, buf: bytes):
+    """(stamp, fields) by the one-message decoders: what decode_batch must agree with."""
+    if kind == "pose":
+        p = wire.decode_pose_stamped(buf)
+        return p.stamp_ns, {"position": p.position, "orientation": p.orientation}
+    if kind == "joint_state":
+        js = wire.decode_joint_state(buf)
+        return js.stamp_ns, dict(zip(("position", "velocity", "effort"), js.arrays(),
+                                     strict=True))
+    return 0, {"data": wire.decode_float64_array(buf)}
+
+
+_kinds = st.sampled_from(["pose", "joint_state", "float64_array"])
+
+
+@st.composite
+def _messages(draw, kind: str) -> bytes:
+    """A message of `kind`: mostly the package's own layout, sometimes another (other
+    frames, joint orders, array lengths), sometimes damaged bytes."""
+    t = draw(stamps)
+    shape = draw(st.sampled_from(["ours", "ours", "ours", "other", "damaged"]))
+    if kind == "pose":
+        msg = m.pose_stamped(t, draw(st.lists(finite, min_size=3, max_size=3)))
+        if shape == "other":
+            msg.header.frame_id = draw(st.text(max_size=6))
+    elif kind == "joint_state":
+        msg = m.joint_state(t, draw(vec7), draw(vec7), draw(vec7))
+        if shape == "other":
+            msg.name = list(reversed(JOINT_NAMES))
+    else:
+        n = 30 if shape != "other" else draw(st.integers(0, 5))
+        msg = m.float_array(draw(st.lists(finite, min_size=n, max_size=n)))
+    buf = serialize(msg)
+    if shape == "damaged":
+        buf = buf[: draw(st.integers(0, len(buf) - 1))]
+    return buf
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), kind=_kinds)
+def test_decode_batch_equals_the_single_decoders(data, kind):
+    """Every message decode_batch returns has the values the one-message decoder gives
+    it, every one it refuses is refused alone too or has arrays of another length than the
+    batch's, and none is lost or duplicated."""
+    bufs = data.draw(st.lists(_messages(kind), min_size=1, max_size=25))
+    batch = wire.decode_batch(kind, bufs)
+    refused = dict(batch.errors)
+    assert sorted([*batch.index.tolist(), *refused]) == list(range(len(bufs)))
+    for row, i in enumerate(batch.index.tolist()):
+        stamp, fields = _single(kind, bufs[i])
+        assert kind == "float64_array" or batch.stamp[row] == stamp
+        for name, value in fields.items():
+            np.testing.assert_array_equal(batch.fields[name][row], value)
+    for i, why in refused.items():
+        try:
+            _, fields = _single(kind, bufs[i])
+        except wire.WireError:
+            continue
+        assert "lengths differ" in why, why

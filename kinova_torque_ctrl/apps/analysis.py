@@ -59,11 +59,10 @@ from typing import Any
 import numpy as np
 
 from ..bag import BagError, BagMessage, ReadReport, bag_custom_data, decode, read_messages
-from ..bag.writer import KTC_COMPENSATOR, KTC_PARAMETERS, KTC_PAYLOAD_KG
+from ..bag.writer import KTC_COMPENSATOR, KTC_PARAMETERS, KTC_PAYLOAD_KG, PROTOCOL_METADATA
 from ..core.gen3 import JOINT_NAMES, NV
 from ..interfaces import messages as m
 from ..interfaces import wire
-from .experiment import PROTOCOL_METADATA
 from .series import DEFAULT_CAPACITY, DecimatedSeries, RunSeries, Switch
 
 PARAMETER_EVENTS = "/parameter_events"

@@ -26,6 +26,7 @@ from ..bag import (
     check_bag_name,
     run_description,
 )
+from ..bag.writer import PROTOCOL_METADATA
 from ..control import InnerLoop, TaskController
 from ..core.config import ConfigError, SetupConfig, deep_merge, load_setup
 from ..interfaces import messages as m
@@ -33,7 +34,6 @@ from ..model import RobotModel
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
 
-PROTOCOL_METADATA = "kinova_torque_ctrl"  # the bag's metadata record of the run's protocol
 # The latched topics (/task/phase: on change only, late joiners need the last value).
 LATCHED_QOS = QosProfile(reliability=m.LATCHED_QOS.reliability,
                          durability=m.LATCHED_QOS.durability, depth=m.LATCHED_QOS.depth)

@@ -92,6 +92,8 @@ DEFAULT_CHUNK_SIZE = RecorderConfig.chunk_size  # bytes: the recorder's default,
 MAX_NAME_BYTES = 200  # a name plus "_YYYYmmdd_HHMMSS_NNN.mcap" fits a 255-byte file name
 #: The early copy of the rosbag2 metadata's custom_data (a cut bag has no rosbag2 record).
 CUSTOM_DATA_METADATA = "custom_data"
+#: The headless run's metadata record of its protocol (`tracking_samples`, `rate_hz`).
+PROTOCOL_METADATA = "kinova_torque_ctrl"
 # The keys of a bag's custom_data that describe the run (see run_description).
 KTC_PARAMETERS = "ktc.parameters"
 KTC_VERSION = "ktc.version"

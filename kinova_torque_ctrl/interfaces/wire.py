@@ -491,8 +491,12 @@ def decode_batch(kind: str, bufs: Sequence[bytes]) -> Batch:
     loose: list[int] = []
     for length, rows in groups.items():
         try:
-            lay = layout_of(_Reader(bufs[rows[0]]))
+            r = _Reader(bufs[rows[0]])
+            lay = layout_of(r)
         except WireError:
+            loose += rows
+            continue
+        if r.off != length:  # short or with bytes after it: each on its own
             loose += rows
             continue
         m = np.frombuffer(b"".join(bufs[i] for i in rows), np.uint8).reshape(len(rows), length)
