@@ -31,7 +31,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -78,9 +78,9 @@ class BagError(KtcError, ValueError):
     """A bag cannot be read; the message names the file and the problem."""
 
 
-@dataclass(frozen=True)
-class BagMessage:
-    """One message read from a bag.
+class BagMessage(NamedTuple):
+    """One message read from a bag (a named tuple: a bag is millions of them, and a tuple
+    is made 10× faster than a frozen dataclass).
 
     Attributes:
         topic: The topic name.
@@ -96,7 +96,12 @@ class BagMessage:
     message: Any
     log_time_ns: int
     publish_time_ns: int
-    cdr: bytes = field(repr=False)
+    cdr: bytes
+
+    def __repr__(self) -> str:
+        return (f"BagMessage(topic={self.topic!r}, type_name={self.type_name!r}, "
+                f"message={self.message!r}, log_time_ns={self.log_time_ns}, "
+                f"publish_time_ns={self.publish_time_ns})")
 
 
 @dataclass
