@@ -115,7 +115,9 @@ class CyclicFeedback:
     position (7,) deg in [0, 360); velocity (7,) deg/s; torque (7,) N m (measured; its sign
     is reported reversed on real arms: check it against gravity); current_motor (7,) A;
     command_id (7,) the last command id each actuator took; fault/warning banks (7,) per
-    actuator and base_fault_bank_a/b of the base; active_state the base's ArmState value.
+    actuator and base_fault_bank_a/b of the base; active_state the base's ArmState value;
+    per actuator status_flags (7,), jitter_comm (7,) µs (the actuator's communication
+    jitter), voltage (7,) V, temperature_motor and temperature_core (7,) °C.
     """
 
     position: np.ndarray = field(default_factory=_zeros)
@@ -130,6 +132,11 @@ class CyclicFeedback:
     base_fault_bank_a: int = 0
     base_fault_bank_b: int = 0
     active_state: int = 0
+    status_flags: np.ndarray = field(default_factory=_izeros)
+    jitter_comm: np.ndarray = field(default_factory=_izeros)
+    voltage: np.ndarray = field(default_factory=_zeros)
+    temperature_motor: np.ndarray = field(default_factory=_zeros)
+    temperature_core: np.ndarray = field(default_factory=_zeros)
 
     def faults(self) -> list[str]:
         """Every non-zero fault bank, as 'actuator 3 fault_bank_a=0x4' strings."""
@@ -373,4 +380,9 @@ def _from_pb(fb: Any) -> CyclicFeedback:
         base_fault_bank_a=int(fb.base.fault_bank_a),
         base_fault_bank_b=int(fb.base.fault_bank_b),
         active_state=int(fb.base.active_state),
+        status_flags=col("status_flags", np.int64),
+        jitter_comm=col("jitter_comm", np.int64),
+        voltage=col("voltage"),
+        temperature_motor=col("temperature_motor"),
+        temperature_core=col("temperature_core"),
     )
