@@ -14,7 +14,9 @@ so that the bridge and the emulation never depend on `kortex_api`.
 
 from __future__ import annotations
 
+import concurrent.futures
 import enum
+import threading
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -25,7 +27,17 @@ from ..core.errors import KtcError
 from ..core.gen3 import NV
 
 SERVO_ENABLE = 1  # ActuatorCommand.flags bit: the actuator follows this command
-DEVICE_IDS: tuple[int, ...] = tuple(range(1, NV + 1))  # actuator device ids start at 1
+#: The bridge's actuator numbers 1..7 (the emulated arm's device ids too). The real arm's
+#: device ids are discovered (`KortexApiArm.device_ids`, DeviceManagerClient.ReadAllDevices);
+#: on a Gen3 they also start at 1, but this client never assumes it.
+DEVICE_IDS: tuple[int, ...] = tuple(range(1, NV + 1))
+#: Common.DeviceTypes names of actuators (Kinova's example keeps BIG and SMALL, the Gen3's).
+ACTUATOR_DEVICE_TYPES = ("BIG_ACTUATOR", "SMALL_ACTUATOR", "MEDIUM_ACTUATOR", "XBIG_ACTUATOR")
+#: What a call without an answer raises: Kinova's generated stubs wait with
+#: `future.result(options.getTimeoutInSecond())` on a concurrent.futures.Future, which raises
+#: concurrent.futures.TimeoutError; before Python 3.11 that is not the builtin TimeoutError.
+REPLY_TIMEOUTS: tuple[type[BaseException], ...] = (concurrent.futures.TimeoutError,
+                                                   TimeoutError)
 FRAME_ID_MODULO = 65536  # frame_id is 16 bits
 
 INSTALL_HINT = (
@@ -112,8 +124,9 @@ class CyclicCommand:
 class CyclicFeedback:
     """BaseCyclic.Feedback, the fields the bridge reads, Kortex units.
 
-    position (7,) deg in [0, 360); velocity (7,) deg/s; torque (7,) N m (measured; its sign
-    is reported reversed on real arms: check it against gravity); current_motor (7,) A;
+    position (7,) deg in [0, 360); velocity (7,) deg/s; torque (7,) N m, raw: the arm's
+    ActuatorFeedback.torque exactly as sent, no sign changed (see `_from_pb`; the bridge's
+    `measured_torque_sign` makes it the ROS/URDF sign); current_motor (7,) A;
     command_id (7,) the last command id each actuator took; fault/warning banks (7,) per
     actuator and base_fault_bank_a/b of the base; active_state the base's ArmState value;
     per actuator status_flags (7,), jitter_comm (7,) µs (the actuator's communication
@@ -193,10 +206,14 @@ def import_kortex_api() -> dict[str, Any]:
         )
         from kortex_api.autogen.client_stubs.BaseClientRpc import BaseClient
         from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
+        from kortex_api.autogen.client_stubs.DeviceManagerClientRpc import (
+            DeviceManagerClient,
+        )
         from kortex_api.autogen.messages import (
             ActuatorConfig_pb2,
             Base_pb2,
             BaseCyclic_pb2,
+            Common_pb2,
             Session_pb2,
         )
         from kortex_api.Exceptions.KClientException import KClientException
@@ -209,8 +226,9 @@ def import_kortex_api() -> dict[str, Any]:
         raise KortexUnavailableError(f"{INSTALL_HINT} (import failed: {exc})") from exc
     return {
         "ActuatorConfigClient": ActuatorConfigClient, "BaseClient": BaseClient,
-        "BaseCyclicClient": BaseCyclicClient, "ActuatorConfig_pb2": ActuatorConfig_pb2,
-        "Base_pb2": Base_pb2, "BaseCyclic_pb2": BaseCyclic_pb2, "Session_pb2": Session_pb2,
+        "BaseCyclicClient": BaseCyclicClient, "DeviceManagerClient": DeviceManagerClient,
+        "ActuatorConfig_pb2": ActuatorConfig_pb2, "Base_pb2": Base_pb2,
+        "BaseCyclic_pb2": BaseCyclic_pb2, "Common_pb2": Common_pb2, "Session_pb2": Session_pb2,
         "KClientException": KClientException, "KServerException": KServerException,
         "RouterClient": RouterClient, "RouterClientSendOptions": RouterClientSendOptions,
         "SessionManager": SessionManager, "TCPTransport": TCPTransport,
@@ -233,13 +251,26 @@ class ConnectionConfig:
                                                doc="ms: the arm ends an idle session")
     connection_inactivity_timeout_ms: int = param(2000, lo=1,
                                                   doc="ms: the arm drops a silent connection")
+    call_retries: int = param(3, lo=1, hi=100,
+                              doc="attempts at RefreshFeedback and SetControlMode before "
+                                  "giving up (Kinova's SendCallWithRetry: 3)")
+    feedback_timeout_ms: int = param(1000, lo=1, hi=60000,
+                                     doc="ms: a RefreshFeedback's reply timeout (Kortex's "
+                                         "default, 10 s, is the send options')")
+    action_timeout_ms: int = param(20000, lo=1, hi=600000,
+                                   doc="ms: move_home waits this long for the Home action's "
+                                       "END (Kinova's example: 20 s)")
 
 
 class KortexApiArm:
     """`KortexArm` over Kinova's kortex_api: two routers (TCP config, UDP cyclic), sessions.
 
-    Construction connects and logs in; `close()` closes both sessions and disconnects, and is
-    safe to call on every exit path. Needs the kortex_api wheel (see INSTALL_HINT).
+    Construction connects and logs in on both routers, then discovers the actuators
+    (DeviceManagerClient.ReadAllDevices: the handles of actuator type, ordered by `order`;
+    exactly 7 or KortexError); the bridge's actuator k (1..7) is device `device_ids[k - 1]`.
+    RefreshFeedback and SetControlMode are tried `call_retries` times, as Kinova's example's
+    SendCallWithRetry does. `close()` closes both sessions, then disconnects both transports,
+    and is safe to call on every exit path. Needs the kortex_api wheel (see INSTALL_HINT).
     """
 
     def __init__(self, conn: ConnectionConfig) -> None:
@@ -248,6 +279,7 @@ class KortexApiArm:
         self.conn = conn
         self._closed = False
         self._links: list[tuple[Any, Any]] = []  # (transport, session manager | None)
+        self._errors = (k["KServerException"], k["KClientException"], *REPLY_TIMEOUTS)
         try:
             self._router = self._connect(k["TCPTransport"](), conn.tcp_port)
             self._router_rt = self._connect(k["UDPTransport"](), conn.udp_port)
@@ -258,11 +290,18 @@ class KortexApiArm:
                 f"UDP {conn.udp_port}) as {conn.username!r}: {exc}") from exc
         self.base = k["BaseClient"](self._router)
         self.actuator_config = k["ActuatorConfigClient"](self._router)
+        self.device_manager = k["DeviceManagerClient"](self._router)
         self.base_cyclic = k["BaseCyclicClient"](self._router_rt)
+        try:
+            self.device_ids = self._discover()
+        except BaseException:
+            self.close()
+            raise
         self._cmd = k["BaseCyclic_pb2"].Command()
         for _ in range(NV):
             self._cmd.actuators.add()
         self._send_opts: dict[float, Any] = {}
+        self._feedback_opts = self._make_options(conn.feedback_timeout_ms)
 
     def _connect(self, transport: Any, port: int) -> Any:
         k, c = self._k, self.conn
@@ -270,6 +309,7 @@ class KortexApiArm:
         # the unbound `RouterClient.basicErrorCallback`, as Kinova's utilities do, would call
         # it with the exception as `self`).
         router = k["RouterClient"](transport, None)
+        self._links.append((transport, None))  # connect may fail half-way: disconnect anyway
         transport.connect(c.ip, port)
         info = k["Session_pb2"].CreateSessionInfo()
         info.username = c.username
@@ -277,32 +317,58 @@ class KortexApiArm:
         info.session_inactivity_timeout = c.session_inactivity_timeout_ms
         info.connection_inactivity_timeout = c.connection_inactivity_timeout_ms
         session = k["SessionManager"](router)
-        self._links.append((transport, None))
         session.CreateSession(info)
         self._links[-1] = (transport, session)
         return router
 
+    def _discover(self) -> tuple[int, ...]:
+        """The actuators' device ids, by device type as Kinova's example finds them."""
+        handles = self._call("ReadAllDevices", self.device_manager.ReadAllDevices)
+        common = self._k["Common_pb2"]
+        kinds = {getattr(common, n) for n in ACTUATOR_DEVICE_TYPES if hasattr(common, n)}
+        acts = sorted((h for h in handles.device_handle if h.device_type in kinds),
+                      key=lambda h: h.order)
+        ids = tuple(int(h.device_identifier) for h in acts)
+        if len(ids) != NV or len(set(ids)) != NV:
+            raise KortexError(
+                f"the arm at {self.conn.ip} reports {len(ids)} actuators (device ids "
+                f"{list(ids)}), this bridge drives a {NV}-actuator Gen3: refused")
+        return ids
+
+    def _make_options(self, timeout_ms: int) -> Any:
+        opts = self._k["RouterClientSendOptions"]()
+        opts.andForget = False
+        opts.delay_ms = 0
+        opts.timeout_ms = int(timeout_ms)
+        return opts
+
     def _options(self, timeout: float) -> Any:
         opts = self._send_opts.get(timeout)
         if opts is None:
-            opts = self._k["RouterClientSendOptions"]()
-            opts.andForget = False
-            opts.delay_ms = 0
-            opts.timeout_ms = max(1, round(timeout * 1e3))
-            self._send_opts[timeout] = opts
+            opts = self._send_opts[timeout] = self._make_options(max(1, round(timeout * 1e3)))
         return opts
 
-    def _call(self, what: str, fn, *args) -> Any:
-        try:
-            return fn(*args)
-        except self._k["KServerException"] as exc:
-            raise KortexCommandError(f"{what}: the arm refused: {exc}") from exc
-        except (self._k["KClientException"], TimeoutError) as exc:
-            raise KortexCommandError(f"{what}: no answer: {exc}") from exc
+    def _call(self, what: str, fn, *args, attempts: int = 1) -> Any:
+        """fn(*args), tried `attempts` times on a Kortex error or no answer (Kinova's
+        SendCallWithRetry retries on any failure); the last one as KortexCommandError."""
+        for attempt in range(1, attempts + 1):
+            try:
+                return fn(*args)
+            except self._errors as exc:
+                if attempt < attempts:
+                    continue
+                tries = f" ({attempts} attempts)" if attempts > 1 else ""
+                if isinstance(exc, self._k["KServerException"]):
+                    raise KortexCommandError(f"{what}: the arm refused{tries}: {exc}") from exc
+                raise KortexCommandError(
+                    f"{what}: no answer{tries}: {type(exc).__name__} {exc}") from exc
+        raise AssertionError("unreachable")
 
     # -- KortexArm -------------------------------------------------------------------------
     def refresh_feedback(self) -> CyclicFeedback:
-        return _from_pb(self._call("RefreshFeedback", self.base_cyclic.RefreshFeedback))
+        fb = self._call("RefreshFeedback", self.base_cyclic.RefreshFeedback, 0,
+                        self._feedback_opts, attempts=self.conn.call_retries)
+        return _from_pb(fb)
 
     def set_servoing_mode(self, mode: ServoingMode) -> None:
         info = self._k["Base_pb2"].ServoingModeInformation()
@@ -310,12 +376,15 @@ class KortexApiArm:
         self._call(f"SetServoingMode({mode.name})", self.base.SetServoingMode, info)
 
     def set_control_mode(self, actuator: int, mode: ControlMode) -> None:
+        """Actuator `actuator` (1..7) -> its discovered device id."""
         if actuator not in DEVICE_IDS:
-            raise ValueError(f"actuator device id must be in 1..{NV}, got {actuator}")
+            raise ValueError(f"actuator must be in 1..{NV}, got {actuator}")
+        device = self.device_ids[actuator - 1]
         info = self._k["ActuatorConfig_pb2"].ControlModeInformation()
         info.control_mode = int(mode)
-        self._call(f"SetControlMode({actuator}, {mode.name})",
-                   self.actuator_config.SetControlMode, info, actuator)
+        self._call(f"SetControlMode(actuator {actuator}, device {device}, {mode.name})",
+                   self.actuator_config.SetControlMode, info, device,
+                   attempts=self.conn.call_retries)
 
     def send(self, command: CyclicCommand, timeout: float) -> CyclicFeedback:
         cmd = self._cmd
@@ -329,9 +398,10 @@ class KortexApiArm:
             a.current_motor = float(command.current_motor[k])
         try:
             fb = self.base_cyclic.Refresh(cmd, 0, self._options(timeout))
-        except (self._k["KClientException"], TimeoutError) as exc:
+        except (self._k["KClientException"], *REPLY_TIMEOUTS) as exc:
             raise ReplyTimeoutError(
-                f"Refresh: no reply within {timeout * 1e3:.1f} ms: {exc}") from exc
+                f"Refresh: no reply within {timeout * 1e3:.1f} ms: "
+                f"{type(exc).__name__} {exc}") from exc
         except self._k["KServerException"] as exc:
             raise KortexCommandError(f"Refresh: the arm refused: {exc}") from exc
         return _from_pb(fb)
@@ -339,27 +409,91 @@ class KortexApiArm:
     def clear_faults(self) -> None:
         self._call("ClearFaults", self.base.ClearFaults)
 
+    # -- beyond KortexArm ------------------------------------------------------------------
+    def move_home(self, timeout: float | None = None) -> None:
+        """Kinova's MoveToHomePosition: single-level servoing, the REACH_JOINT_ANGLES action
+        named "Home", executed; returns at its ACTION_END, KortexCommandError on
+        ACTION_ABORT, on no such action or when nothing ends it within `timeout` s
+        (default: action_timeout_ms). Not while torque control runs."""
+        pb = self._k["Base_pb2"]
+        wait = self.conn.action_timeout_ms * 1e-3 if timeout is None else timeout
+        self.set_servoing_mode(ServoingMode.SINGLE_LEVEL_SERVOING)
+        req = pb.RequestedActionType()
+        req.action_type = pb.REACH_JOINT_ANGLES
+        actions = self._call("ReadAllActions", self.base.ReadAllActions, req)
+        handle = None
+        for action in actions.action_list:
+            if action.name == "Home":
+                handle = action.handle
+        if handle is None:
+            raise KortexCommandError(
+                "the arm has no REACH_JOINT_ANGLES action named 'Home' (the factory one)")
+        done = threading.Event()
+        events: list[int] = []
+
+        def on_action(notification: Any) -> None:
+            if notification.action_event in (pb.ACTION_END, pb.ACTION_ABORT):
+                events.append(notification.action_event)
+                done.set()
+
+        sub = self._call("OnNotificationActionTopic", self.base.OnNotificationActionTopic,
+                         on_action, pb.NotificationOptions())
+        try:
+            self._call("ExecuteActionFromReference(Home)",
+                       self.base.ExecuteActionFromReference, handle)
+            finished = done.wait(wait)
+        finally:
+            try:
+                self.base.Unsubscribe(sub)
+            except Exception:  # the outcome below matters more than a failed unsubscribe
+                pass
+        if not finished:
+            raise KortexCommandError(f"Home: no ACTION_END within {wait:.1f} s")
+        if events[0] != pb.ACTION_END:
+            raise KortexCommandError("Home: the arm aborted the action (ACTION_ABORT)")
+
     def close(self) -> None:
+        """Close both sessions, then disconnect both transports; each step tried even if one
+        before failed. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        for transport, session in reversed(self._links):
+        links, self._links = self._links, []
+        for _transport, session in reversed(links):
+            if session is None:
+                continue
             try:
-                if session is not None:
-                    opts = self._k["RouterClientSendOptions"]()
-                    opts.timeout_ms = 1000
-                    session.CloseSession(opts)
+                session.CloseSession(self._make_options(1000))
             except Exception:  # closing on an exit path: a dead link must not hide the cause
                 pass
+        for transport, _session in reversed(links):
             try:
                 transport.disconnect()
             except Exception:
                 pass
-        self._links.clear()
 
 
 def _from_pb(fb: Any) -> CyclicFeedback:
-    """BaseCyclic_pb2.Feedback -> CyclicFeedback (first 7 actuators)."""
+    """BaseCyclic_pb2.Feedback -> CyclicFeedback (first 7 actuators).
+
+    The torque is raw: `ActuatorFeedback.torque` as the arm sends it, no sign changed here.
+    Its sign against the joint's positive direction (the URDF's, which `torque_joint`
+    commands use) is contested in public sources:
+    - Kinova's api_python/examples/108-Gen3_torque_control/01-torque_control_cyclic.py,
+      RunCyclic: `init_first_torque = -self.base_feedback.actuators[0].torque  # Torque
+      measure is reversed compared to actuator direction`; yet its InitCyclic sends the first
+      frame with `torque_joint = self.base_feedback.actuators[0].torque`, unnegated;
+    - peanut-robotics/ros_kortex, kortex_driver/src/non-generated/hardware_interface.cpp
+      (a ros_control interface for torque control): `eff[i] = -current_state.actuators(i).
+      torque()`;
+    - Kinovarobotics/ros2_kortex, kortex_driver/src/hardware_interface.cpp (Kinova's ROS 2
+      driver, position/velocity only): `arm_efforts_[i] = feedback_.actuators(i).torque()`,
+      unnegated;
+    - Kinovarobotics/Kinova-kortex2_Gen3_G3L issue #98: a constant +2 N m commanded on a
+      joint read back between -1.8 and -0.9 N m.
+    So raw here means the arm's own convention; `BridgeConfig.measured_torque_sign`
+    (bridge_core) turns it into the joint's, and must be checked against gravity on the arm.
+    """
     acts = list(fb.actuators)[:NV]
     if len(acts) != NV:
         raise KortexCommandError(f"feedback has {len(acts)} actuators, expected {NV}")
@@ -370,7 +504,7 @@ def _from_pb(fb: Any) -> CyclicFeedback:
     return CyclicFeedback(
         position=col("position"),
         velocity=col("velocity"),
-        torque=col("torque"),
+        torque=col("torque"),  # raw (docstring)
         current_motor=col("current_motor"),
         command_id=col("command_id", np.int64),
         fault_bank_a=col("fault_bank_a", np.int64),
