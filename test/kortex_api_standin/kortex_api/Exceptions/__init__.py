@@ -1,0 +1,1 @@
+"""kortex_api.Exceptions: KException and its two kinds."""

@@ -1,0 +1,1 @@
+"""kortex_api.autogen: client stubs and messages."""

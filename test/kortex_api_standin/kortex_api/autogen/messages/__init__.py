@@ -1,0 +1,1 @@
+"""Generated protobuf modules (here: plain-Python stand-ins, see _pb)."""
