@@ -341,3 +341,14 @@ def test_move_home_abort_and_timeout_are_errors(rig, outcome, words):
     with pytest.raises(KortexCommandError, match=words):
         arm.move_home(timeout=0.3)
     assert server.log[-1][1] == "Unsubscribe"
+
+
+def test_move_home_is_refused_while_torque_control_runs(rig, model):
+    emu, server, arm, bridge = rig(devices=None)
+    run_gravity(bridge, model, bridge.start(0.0), 10)
+    mark = len(server.log)
+    with pytest.raises(KortexCommandError, match=r"actuators \[1, 2, 3, 4, 5, 6, 7\] are not"):
+        arm.move_home()
+    assert len(server.log) == mark  # nothing was asked of the arm
+    bridge.close()
+    assert_safe_exit(server, emu, arm)

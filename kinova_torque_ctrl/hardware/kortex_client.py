@@ -301,6 +301,7 @@ class KortexApiArm:
         for _ in range(NV):
             self._cmd.actuators.add()
         self._send_opts: dict[float, Any] = {}
+        self._not_position: set[int] = set()  # actuators this client put out of POSITION
         self._feedback_opts = self._make_options(conn.feedback_timeout_ms)
 
     def _connect(self, transport: Any, port: int) -> Any:
@@ -385,6 +386,10 @@ class KortexApiArm:
         self._call(f"SetControlMode(actuator {actuator}, device {device}, {mode.name})",
                    self.actuator_config.SetControlMode, info, device,
                    attempts=self.conn.call_retries)
+        if mode == ControlMode.POSITION:
+            self._not_position.discard(actuator)
+        else:
+            self._not_position.add(actuator)
 
     def send(self, command: CyclicCommand, timeout: float) -> CyclicFeedback:
         cmd = self._cmd
@@ -414,7 +419,12 @@ class KortexApiArm:
         """Kinova's MoveToHomePosition: single-level servoing, the REACH_JOINT_ANGLES action
         named "Home", executed; returns at its ACTION_END, KortexCommandError on
         ACTION_ABORT, on no such action or when nothing ends it within `timeout` s
-        (default: action_timeout_ms). Not while torque control runs."""
+        (default: action_timeout_ms). Refused while an actuator this client switched is
+        out of POSITION mode (torque control runs: stop the bridge first)."""
+        if self._not_position:
+            raise KortexCommandError(
+                f"move_home: actuators {sorted(self._not_position)} are not in POSITION mode "
+                "(stop torque control first)")
         pb = self._k["Base_pb2"]
         wait = self.conn.action_timeout_ms * 1e-3 if timeout is None else timeout
         self.set_servoing_mode(ServoingMode.SINGLE_LEVEL_SERVOING)
