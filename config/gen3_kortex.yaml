@@ -29,12 +29,17 @@ kortex_bridge:
     session_inactivity_timeout_ms: 60000
     connection_inactivity_timeout_ms: 2000
     effort_limit: [39.0, 39.0, 39.0, 39.0, 9.0, 9.0, 9.0]   # N m, every torque clipped to it
-    velocity_limit: [1.3963, 1.3963, 1.3963, 1.3963, 1.2218, 1.2218, 1.2218]  # rad/s -> hold
+    velocity_limit: [1.3963, 1.3963, 1.3963, 1.3963, 1.2218, 1.2218, 1.2218]  # rad/s -> ends
+    position_soft_margin: 0.05        # rad inside the URDF limits of joints 2, 4, 6 -> ends
     watchdog_timeout: 0.010           # s without /effort_command -> safe hold (gravity + damping)
+    watchdog_exit_timeout: 0.100      # s without /effort_command (once begun) -> ends
     hold_damping: 5.0                 # N m s/rad, damping of the safe hold
     reply_timeout: 0.003              # s, a Refresh's timeout (Kinova's example: 3 ms)
     max_missed_replies: 20            # missed replies in a row -> torque control ends
-    measured_torque_sign: 1.0         # -1 if the arm's torque feedback is reversed (check it!)
+    measured_torque_sign: -1.0        # the Gen3 reports its torque reversed (Kinova's example)
+    control_mode: torque              # torque | current (current_motor = tau / (gear x kt))
+    gear_ratio: [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0]  # current mode (mc_kinova)
+    torque_constant: [0.11, 0.11, 0.11, 0.11, 0.076, 0.076, 0.076]  # N m/A, current mode
     effort_source: commanded          # /joint_states effort: commanded | measured
     duration: 0.0                     # s of torque control, then a clean stop (0: until Ctrl-C)
     # The 1 kHz exchange runs in a ROS-free child process (SCHED_FIFO rt_priority + 1):

@@ -1,19 +1,31 @@
-"""KortexBridge against the emulated Kortex arm (the project's only test double)."""
+"""KortexBridge against the emulated Kortex arm (the project's only test double).
+
+Every exit path is driven through the bridge and bounded in emulated time (plant ticks: one
+per Refresh, 1 ms each) and must end with every actuator in POSITION mode under
+SINGLE_LEVEL_SERVOING, the reason in the bridge's events."""
 
 import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from kinova_torque_ctrl.control.safety import SafeHold
-from kinova_torque_ctrl.core.config import DEFAULT_RATE_HZ
+from kinova_torque_ctrl.core.config import DEFAULT_RATE_HZ, ConfigError
 from kinova_torque_ctrl.hardware.bridge_core import (
     BridgeConfig,
     BridgeState,
     KortexBridge,
     KortexBridgeError,
 )
-from kinova_torque_ctrl.hardware.emulated_arm import FOLLOWING_ERROR_BIT, EmulatedKortexArm
+from kinova_torque_ctrl.hardware.emulated_arm import (
+    DEVICE_ID_SHIFT,
+    FOLLOWING_ERROR_BIT,
+    SUPPORTED_MODES,
+    EmulatedKortexArm,
+    EmulationConfig,
+)
 from kinova_torque_ctrl.hardware.kortex_client import (
     ControlMode,
     CyclicCommand,
@@ -21,7 +33,7 @@ from kinova_torque_ctrl.hardware.kortex_client import (
     KortexUnavailableError,
     ServoingMode,
 )
-from kinova_torque_ctrl.hardware.kortex_units import rad_to_deg360
+from kinova_torque_ctrl.hardware.kortex_units import rad_to_deg360, torque_to_current
 from kinova_torque_ctrl.model import NV, RobotModel
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
@@ -42,9 +54,9 @@ def make(model):
     a test that closes its bridge itself, to check what closing does, may)."""
     bridges: list[KortexBridge] = []
 
-    def make_bridge(plant_config=None, **bridge_kw):
+    def make_bridge(plant_config=None, emulation=None, **bridge_kw):
         plant = MujocoPlant(plant_config if plant_config is not None else PlantConfig.ideal())
-        arm = EmulatedKortexArm(plant)
+        arm = EmulatedKortexArm(plant, emulation)
         bridge = KortexBridge(arm, SafeHold(model, 5.0), BridgeConfig(**bridge_kw),
                               log=lambda level, msg: None)
         bridges.append(bridge)
@@ -59,6 +71,20 @@ def assert_back_in_position_mode(arm):
     assert arm.modes == POSITION_ALL
     assert arm.servoing == ServoingMode.SINGLE_LEVEL_SERVOING
     assert arm.violations == 0, [e for e in arm.events if e.kind == "violation"]
+
+
+def assert_exit(arm, bridge, reason):
+    """Torque control ended for `reason` (a substring): in the bridge's state, its fault,
+    its "torque_control_ended" event; the arm in POSITION mode, single-level servoing, and
+    the exit's events in their order."""
+    assert bridge.state == BridgeState.STOPPED and not bridge.active
+    assert reason in bridge.fault, bridge.fault
+    ended = [e for e in bridge.events if e.kind == "torque_control_ended"]
+    assert len(ended) == 1 and reason in ended[0].detail, ended
+    kinds = bridge.event_kinds()
+    assert kinds.index("torque_control_ended") < kinds.index("shutdown") < kinds.index("stopped")
+    assert bridge.events[-1].detail.startswith("all actuators back in POSITION mode")
+    assert_back_in_position_mode(arm)
 
 
 def run_gravity(bridge, model, fb, n, t0=0.0, extra=None):
@@ -198,7 +224,9 @@ def test_watchdog_trips_within_the_timeout_then_recovers(model, make):
 @pytest.mark.parametrize("bad", [np.full(7, np.nan), np.array([0, 0, np.inf, 0, 0, 0, 0.0]),
                                  np.zeros(6), np.array([1.0, 2.0, np.nan, 0, 0, 0, 0])])
 def test_nan_command_never_reaches_the_arm(model, make, bad):
-    arm, bridge = make()
+    # the full plant: the hold's 5 N m s/rad is unstable on the ideal plant's bare wrist
+    # rotor-less joint 7 at 1 ms (which the velocity limit then catches: an exit)
+    arm, bridge = make(PlantConfig())
     fb = bridge.start(0.0)
     fb = run_gravity(bridge, model, fb, 5)
     for i in range(30):
@@ -211,37 +239,31 @@ def test_nan_command_never_reaches_the_arm(model, make, bad):
 
 
 def test_torque_clipped_to_effort_limits(make):
-    arm, bridge = make()
+    arm, bridge = make(PlantConfig())  # armature: one ms of 9 N m leaves joint 7 slow
     fb = bridge.start(0.0)
     fb = bridge.step(np.full(7, 100.0), DT)
     np.testing.assert_array_equal(fb.tau_command, [39.0] * 4 + [9.0] * 3)
     assert bridge.stats.clipped == 1
 
 
-def test_velocity_over_the_limit_holds_and_reports(model, make):
+def test_velocity_over_the_limit_ends_torque_control(model, make):
     arm, bridge = make(PlantConfig(),  # armature: joint 7 speeds up over ~0.1 s
                        velocity_limit=(1.3963,) * 4 + (1.2218,) * 2 + (0.5,))
     fb = bridge.start(0.0)
     push = np.array([0, 0, 0, 0, 0, 0, 2.5])
-    over_at = first_over = None
     for i in range(400):
+        prev = fb
         fb = bridge.step(model.gravity(fb.q) + push, (i + 1) * DT)
-        if fb.status == "hold":
-            over_at = i
+        if fb.status != "command":
             break
-        if first_over is None and abs(fb.qd[6]) > 0.5:
-            first_over = i
-    # the first cycle answering a state beyond the limit holds
-    assert first_over is not None and over_at == first_over + 1
-    assert "velocity limit" in fb.fault and "joint_7" in fb.fault
-    peak = fb.qd[6]
-    for i in range(300):  # the controller keeps pushing; the hold ignores it
-        prev = (fb.q.copy(), fb.qd.copy())
-        fb = bridge.step(model.gravity(fb.q) + push, 1.0 + i * DT)
-        assert fb.status == "hold"
-    np.testing.assert_allclose(fb.tau_command, SafeHold(model, 5.0).torque(*prev), atol=1e-9)
-    assert abs(fb.qd[6]) < 0.5 * peak  # damped, not driven
-    assert bridge.active  # the hold needs torque mode: it stays on
+    # the very cycle whose reply is beyond the limit ends torque control (the one before
+    # was within it), with the plant's velocity at that reply in the reason
+    assert fb.status == "stopped" and abs(prev.qd[6]) <= 0.5
+    assert_exit(arm, bridge, "velocity limit: joint_7 at +0.5")
+    assert i < 400 and arm.tick == i + 3  # start's Refresh, i + 1 cycles, the exit's command
+    sends = arm.sends
+    assert bridge.step(model.gravity(fb.q) + push, 1.0).status == "stopped"
+    assert arm.sends == sends  # nothing is sent after the exit
 
 
 def test_fault_bank_ends_torque_control(model, make):
@@ -392,3 +414,324 @@ def test_bridge_default_limits_are_the_urdf_limits(model):
 
     assert np.allclose(GEN3_EFFORT, model.limits.effort)
     assert np.allclose(GEN3_VELOCITY, model.limits.velocity)
+
+
+# -- the exit paths, each bounded in plant ticks ----------------------------------------------
+def test_commands_that_stop_hold_from_10_ms_and_end_by_100_ms(model, make):
+    arm, bridge = make(PlantConfig())  # armature: the hold is stable on every joint
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 50)  # the last command at t = 0.050
+    tick_last = arm.tick
+    statuses = []
+    for i in range(1, 200):
+        fb = bridge.step(None, 0.050 + i * DT)
+        statuses.append(fb.status)
+        if fb.status == "stopped":
+            break
+    # still the last command up to 10 ms, the hold from 11 ms, the exit at 101 ms
+    assert statuses[:10] == ["command"] * 10
+    assert statuses[10:100] == ["hold"] * 90
+    assert statuses[100] == "stopped" and len(statuses) == 101
+    assert_exit(arm, bridge, "commands stopped for 101.0 ms")
+    assert "watchdog exit timeout 100.0 ms" in bridge.fault
+    # 100 held or commanded cycles, then the exit's own position command: no cycle on top
+    assert arm.tick - tick_last == 100 + 1
+    assert bridge.stats.watchdog_trips == 1
+
+
+@settings(max_examples=12, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(hold_ms=st.integers(2, 30), extra_ms=st.integers(1, 120), gap_ms=st.integers(0, 40))
+def test_property_the_exit_comes_exactly_watchdog_exit_timeout_after_the_last_command(
+        model, make, hold_ms, extra_ms, gap_ms):
+    """Whatever the two timeouts and however the commands stop (after a gap that does or
+    does not trip the hold first), the hold starts past watchdog_timeout and the exit comes
+    at the first cycle past watchdog_exit_timeout, counted from the last valid command."""
+    timeout, exit_timeout = hold_ms * DT, (hold_ms + extra_ms) * DT
+    arm, bridge = make(PlantConfig(), watchdog_timeout=timeout,
+                       watchdog_exit_timeout=exit_timeout)
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 5)
+    t = 5 * DT
+    for _ in range(min(gap_ms, hold_ms + extra_ms - 1)):  # a gap shorter than the exit
+        t += DT
+        fb = bridge.step(None, t)
+    fb = bridge.step(model.gravity(fb.q), t + DT)  # commands again: no exit
+    t_last = t = t + DT
+    assert fb.status == "command"
+    first_hold = stop = None
+    while stop is None and t < t_last + 1.0:
+        t += DT
+        fb = bridge.step(None, t)
+        if fb.status == "hold" and first_hold is None:
+            first_hold = t
+        if fb.status == "stopped":
+            stop = t
+    assert first_hold is not None and stop is not None
+    assert round((first_hold - t_last) / DT) == hold_ms + 1
+    assert round((stop - t_last) / DT) == hold_ms + extra_ms + 1
+    assert_exit(arm, bridge, "commands stopped for")
+
+
+def test_no_command_yet_holds_without_ending(model, make):
+    """Before the first command (the controller still starting) the hold goes on: the exit
+    timeout counts from the last command, and there was none."""
+    arm, bridge = make(PlantConfig())
+    fb = bridge.start(0.0)
+    for i in range(300):
+        fb = bridge.step(None, (i + 1) * DT)
+    assert fb.status == "hold" and bridge.active
+    fb = bridge.step(model.gravity(fb.q), 0.301)
+    assert fb.status == "command"
+
+
+def test_replies_that_stop_end_torque_control_at_max_missed_replies(model, make):
+    arm, bridge = make(max_missed_replies=20)
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 10)
+    arm.drop_replies(1000)  # the link is gone for good
+    cycles = 0
+    while bridge.active and cycles < 100:
+        fb = bridge.step(model.gravity(fb.q), (11 + cycles) * DT)
+        cycles += 1
+    assert cycles == 20 and fb.status == "stopped" and not fb.fresh
+    assert_exit(arm, bridge, "lost link: 20 missed replies in a row")
+    # the exit's position command was lost too; the TCP mode changes ran anyway
+    assert "position_command_failed" in bridge.event_kinds()
+
+
+@settings(max_examples=15, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(actuator=st.integers(1, 7), bank=st.sampled_from(["a", "b"]),
+       bit=st.integers(0, 31), after=st.integers(0, 30))
+def test_property_a_fault_bank_set_mid_run_ends_torque_control_in_that_cycle(
+        model, make, actuator, bank, bit, after):
+    arm, bridge = make()
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, after)
+    arm.inject_fault(actuator, 1 << bit, bank=bank)
+    tick = arm.tick
+    fb = bridge.step(model.gravity(fb.q), (after + 1) * DT)
+    assert fb.status == "stopped"
+    assert_exit(arm, bridge, f"actuator {actuator} fault_bank_{bank}=0x{1 << bit:x}")
+    assert arm.tick == tick + 1 + 1  # the faulted cycle, then the exit's position command
+
+
+def test_a_following_error_ends_torque_control(model, make):
+    """The joint slips 6° between two frames: the actuator's following-error safety trips
+    (fault bank A, FOLLOWING_ERROR) on the next command, and that cycle ends torque
+    control; a 4° slip only warns."""
+    arm, bridge = make()
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 10)
+    arm.slip(2, 4.0)
+    fb = run_gravity(bridge, model, fb, 5, t0=0.010)  # the command's position follows it
+    assert bridge.active and arm.warning_bank_a[1] & FOLLOWING_ERROR_BIT
+    arm.slip(3, 6.0)
+    tick = arm.tick
+    fb = bridge.step(model.gravity(fb.q), 0.016)
+    assert fb.status == "stopped" and arm.tick == tick + 2
+    assert arm.fault_bank_a[2] == FOLLOWING_ERROR_BIT
+    assert_exit(arm, bridge, f"actuator 3 fault_bank_a=0x{FOLLOWING_ERROR_BIT:x}")
+
+
+@pytest.mark.parametrize("exc", [RuntimeError("cable pulled"), KortexCommandError("refused"),
+                                 KeyboardInterrupt()], ids=["runtime", "kortex", "ctrl-c"])
+def test_an_exception_inside_send_ends_torque_control_then_propagates(model, make, exc):
+    arm, bridge = make()
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 10)
+    arm.fail_next_send(exc)
+    tick = arm.tick
+    with pytest.raises(type(exc)):
+        bridge.step(model.gravity(fb.q), 0.011)
+    assert_exit(arm, bridge, "exception in the cycle")
+    assert repr(exc) in bridge.fault
+    assert arm.tick == tick + 1  # the failed Refresh never reached the arm; the exit's did
+
+
+def test_an_exception_inside_the_cycle_itself_ends_torque_control(model, make):
+    """Not only send: the hold law raising (say) runs the exit sequence as well."""
+    arm, bridge = make()
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 3)
+
+    def broken(q, qd):
+        raise FloatingPointError("model blew up")
+
+    bridge.hold.torque = broken
+    with pytest.raises(FloatingPointError):
+        for i in range(20):  # the watchdog trips at 11 ms: the hold is computed
+            bridge.step(None, 0.003 + (i + 1) * DT)
+    assert_exit(arm, bridge, "FloatingPointError")
+    assert "position_command_failed" in bridge.event_kinds()  # its hold torque raised too
+
+
+def test_entering_the_soft_position_zone_ends_torque_control(model, make):
+    """joint_2 pushed up towards its +2.24 rad limit, with a margin of 1.84 rad: the soft
+    bound is 0.40 rad (joint_2 starts at 0.26): the cycle that reads it past 0.40 ends
+    torque control."""
+    margin = (0.05, 2.24 - 0.40, 0.05, 0.05, 0.05, 0.05, 0.05)
+    arm, bridge = make(PlantConfig(), position_soft_margin=margin)
+    fb = bridge.start(0.0)
+    push = np.array([0, 6.0, 0, 0, 0, 0, 0])
+    for i in range(2000):
+        prev = fb
+        fb = bridge.step(model.gravity(fb.q) + push, (i + 1) * DT)
+        if fb.status != "command":
+            break
+    assert fb.status == "stopped" and prev.q[1] <= 0.40
+    assert_exit(arm, bridge, "soft position limit: joint_2 at +0.40")
+    assert "of its limit +2.240 rad" in bridge.fault
+    assert arm.tick == i + 3  # no cycle late
+
+
+def test_start_is_refused_inside_the_soft_zone(make):
+    arm, bridge = make(position_soft_margin=(0.05, 0.05, 0.05, 0.35, 0.05, 0.05, 0.05))
+    with pytest.raises(KortexBridgeError, match="soft position limit: joint_4"):
+        bridge.start(0.0)  # joint_4 at -2.269 rad, the bound -2.57 + 0.35 = -2.22 rad
+    assert arm.sends == 0
+    assert_back_in_position_mode(arm)
+
+
+def test_continuous_joints_have_no_soft_zone(model, make):
+    arm, bridge = make(position_soft_margin=3.0)  # would cover all of joints 2, 4, 6
+    with pytest.raises(KortexBridgeError, match="joint_2"):
+        bridge.start(0.0)
+    assert not any(np.isfinite(bridge._soft_lo[k]) for k in (0, 2, 4, 6))
+
+
+# -- the torque sign, the first command, command_id ------------------------------------------
+class Recorder:
+    """Wraps the emulated arm's send to keep a copy of every command."""
+
+    def __init__(self, arm):
+        self.sent = []
+        self._send = arm.send
+        arm.send = self
+
+    def __call__(self, command, timeout):
+        self.sent.append(CyclicCommand(
+            frame_id=command.frame_id, command_id=command.command_id.copy(),
+            flags=command.flags.copy(), position=command.position.copy(),
+            velocity=command.velocity.copy(), torque_joint=command.torque_joint.copy(),
+            current_motor=command.current_motor.copy()))
+        return self._send(command, timeout)
+
+
+def test_default_torque_sign_matches_a_real_gen3_in_both_bridge_and_emulator(model, make):
+    assert BridgeConfig().measured_torque_sign == -1.0
+    assert EmulationConfig().measured_torque_sign == -1.0
+    assert BridgeConfig.from_dict({}).measured_torque_sign == -1.0
+    arm, bridge = make()
+    rec = Recorder(arm)
+    raw = arm.refresh_feedback()
+    fb = bridge.start(0.0)
+    g = model.gravity(fb.q)
+    # the arm reports the torque reversed (as a real Gen3), the bridge reports it upright
+    np.testing.assert_allclose(raw.torque, -g, atol=1e-6)
+    np.testing.assert_allclose(fb.tau_measured, g, atol=1e-6)
+    # the first command copies the raw measured torque and current (Kinova's example)
+    np.testing.assert_array_equal(rec.sent[0].torque_joint, raw.torque)
+    np.testing.assert_array_equal(rec.sent[0].current_motor, raw.current_motor)
+    # the commands that follow are the controller's, in the actuator's direction, and hold
+    fb = run_gravity(bridge, model, fb, 200)
+    np.testing.assert_array_equal(rec.sent[-1].torque_joint, fb.tau_command)
+    np.testing.assert_allclose(fb.tau_measured, fb.tau_command, atol=1e-9)
+    assert np.max(np.abs(fb.q - arm.plant.true_state().q)) < 1e-9
+
+
+def test_a_sign_of_plus_one_reports_the_raw_torque(model, make):
+    arm, bridge = make(emulation=EmulationConfig(measured_torque_sign=1.0),
+                       measured_torque_sign=1.0)
+    fb = bridge.start(0.0)
+    np.testing.assert_allclose(fb.tau_measured, model.gravity(fb.q), atol=1e-6)
+    with pytest.raises(ConfigError, match="must be 1 or -1"):
+        BridgeConfig.from_dict({"measured_torque_sign": 0.5})
+
+
+def test_the_arm_echoes_command_id_with_its_device_id_in_the_upper_bytes(model, make):
+    arm, bridge = make(first_frame_id=65533)
+    fb = bridge.start(0.0)
+    run_gravity(bridge, model, fb, 5)
+    raw = arm.refresh_feedback()
+    frame = (65533 + 6) % 65536
+    np.testing.assert_array_equal(raw.command_id >> DEVICE_ID_SHIFT, np.arange(1, 8))
+    np.testing.assert_array_equal(raw.command_id & 0xFFFF, frame)
+    assert arm.frame_errors == 0
+    # a command_id carrying the device id in its upper bytes is as valid as a bare one
+    cmd = CyclicCommand(frame_id=(frame + 1) % 65536, position=raw.position.copy(),
+                        torque_joint=-raw.torque)
+    cmd.command_id[:] = (np.arange(1, 8) << DEVICE_ID_SHIFT) | cmd.frame_id
+    arm.send(cmd, 0.003)
+    assert arm.frame_errors == 0
+    cmd.frame_id = (cmd.frame_id + 1) % 65536
+    cmd.command_id[:] = (9 << DEVICE_ID_SHIFT) | cmd.frame_id  # no such device
+    arm.send(cmd, 0.003)
+    assert arm.frame_errors == 1
+
+
+# -- CURRENT mode -----------------------------------------------------------------------------
+def test_current_mode_holds_still_and_sends_currents(model, make):
+    assert ControlMode.CURRENT in SUPPORTED_MODES
+    arm, bridge = make(PlantConfig(), control_mode="current")
+    rec = Recorder(arm)
+    raw = arm.refresh_feedback()
+    fb = bridge.start(0.0)
+    assert arm.modes == [ControlMode.CURRENT] * NV
+    assert f"{NV} actuators in CURRENT mode" in bridge.events[-1].detail
+    np.testing.assert_array_equal(rec.sent[0].current_motor, raw.current_motor)
+    q0 = fb.q.copy()
+    fb = run_gravity(bridge, model, fb, 500)
+    assert fb.status == "command" and np.max(np.abs(fb.q - q0)) < 1e-2
+    cfg = bridge.config
+    np.testing.assert_allclose(rec.sent[-1].current_motor,
+                               torque_to_current(fb.tau_command, cfg.gear_ratio,
+                                                 cfg.torque_constant), rtol=1e-12)
+    # the arm applied the torque the currents stand for, and reports it (reversed, raw)
+    np.testing.assert_allclose(fb.tau_measured, fb.tau_command, atol=1e-9)
+    # joint 1 at 1 A is 11 N m: the currents are of the expected size
+    np.testing.assert_allclose(rec.sent[-1].current_motor[1],
+                               fb.tau_command[1] / 11.0, rtol=1e-12)
+
+
+def test_current_mode_exit_sequence(model, make):
+    arm, bridge = make(control_mode="current")
+    fb = bridge.start(0.0)
+    fb = run_gravity(bridge, model, fb, 10)
+    arm.inject_fault(6, bank="b")
+    fb = bridge.step(model.gravity(fb.q), 0.011)
+    assert fb.status == "stopped"
+    assert_exit(arm, bridge, "actuator 6 fault_bank_b=0x2")
+
+
+def test_current_mode_is_refused_out_of_order_by_the_emulator():
+    arm = EmulatedKortexArm(MujocoPlant(PlantConfig.ideal()))
+    with pytest.raises(KortexCommandError, match="CURRENT mode needs LOW_LEVEL"):
+        arm.set_control_mode(1, ControlMode.CURRENT)
+    assert arm.violations == 1
+
+
+# -- the configuration ------------------------------------------------------------------------
+def test_new_fields_defaults_and_checks():
+    c = BridgeConfig.from_dict({})
+    assert c.watchdog_exit_timeout == 0.100 and c.watchdog_timeout == 0.010
+    assert c.position_soft_margin == (0.05,) * NV and c.control_mode == "torque"
+    assert c.gear_ratio == (100.0,) * NV
+    assert c.torque_constant == (0.11,) * 4 + (0.076,) * 3
+    c = BridgeConfig.from_dict({"position_soft_margin": 0.1, "control_mode": "current",
+                                "watchdog_exit_timeout": 0.2})
+    assert c.position_soft_margin == (0.1,) * NV and c.control_mode == "current"
+    with pytest.raises(ConfigError, match=r"watchdog_exit_timeout.*must be > watchdog_timeout"):
+        BridgeConfig.from_dict({"watchdog_exit_timeout": 0.01})
+    with pytest.raises(ConfigError, match="control_mode"):
+        BridgeConfig.from_dict({"control_mode": "velocity"})
+    with pytest.raises(ConfigError, match="position_soft_margin"):
+        BridgeConfig.from_dict({"position_soft_margin": -0.1})
+
+
+def test_the_bridge_refuses_an_exit_timeout_below_the_hold_timeout(model):
+    arm = EmulatedKortexArm(MujocoPlant(PlantConfig.ideal()))
+    with pytest.raises(ConfigError, match="watchdog_exit_timeout"):
+        KortexBridge(arm, SafeHold(model, 5.0),
+                     BridgeConfig(watchdog_timeout=0.02, watchdog_exit_timeout=0.02))

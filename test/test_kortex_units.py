@@ -4,16 +4,22 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from kinova_torque_ctrl.core.config import HOME_Q
 from kinova_torque_ctrl.hardware.kortex_units import (
     CONTINUOUS,
+    GEN3_GEAR_RATIO,
+    GEN3_TORQUE_CONSTANT,
     JointUnwrapper,
     command_position_deg,
+    current_to_torque,
     deg360_to_rad,
     degps_to_radps,
     rad_to_deg360,
     radps_to_degps,
+    torque_to_current,
     wrap_deg180,
     wrap_pi,
 )
@@ -116,3 +122,36 @@ def test_unwrap_random_walks_crossing_the_wrap():
         cont = np.array(CONTINUOUS)
         first = np.round((q[0, cont] - out[0, cont]) / (2 * math.pi))
         np.testing.assert_allclose(out[:, cont] + 2 * math.pi * first, q[:, cont], atol=1e-9)
+
+
+# -- CURRENT mode: τ = i · N · kt ------------------------------------------------------------
+def test_torque_current_against_hand_figures():
+    """The reference's figures: N = 100, kt = 0.11 N m/A (joints 1-4), 0.076 (joints 5-7)."""
+    assert GEN3_GEAR_RATIO == (100.0,) * 7
+    assert GEN3_TORQUE_CONSTANT == (0.11,) * 4 + (0.076,) * 3
+    tau = np.array([11.0, -11.0, 39.0, 0.0, 7.6, -9.0, 0.76])
+    i = torque_to_current(tau, GEN3_GEAR_RATIO, GEN3_TORQUE_CONSTANT)
+    # 11 N m / (100 · 0.11 N m/A) = 1 A; 39 N m = 3.5454... A; 7.6 N m / 7.6 = 1 A
+    np.testing.assert_allclose(i, [1.0, -1.0, 39.0 / 11.0, 0.0, 1.0, -9.0 / 7.6, 0.1],
+                               rtol=1e-12)
+    np.testing.assert_allclose(current_to_torque([1.0] * 7, GEN3_GEAR_RATIO,
+                                                 GEN3_TORQUE_CONSTANT),
+                               [11.0] * 4 + [7.6] * 3, rtol=1e-12)
+    assert current_to_torque(2.0, 100.0, 0.11) == pytest.approx(22.0)  # scalars too
+
+
+_finite = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@given(tau=st.lists(_finite, min_size=7, max_size=7),
+       gear=st.lists(st.floats(1.0, 1000.0), min_size=7, max_size=7),
+       kt=st.lists(st.floats(1e-3, 10.0), min_size=7, max_size=7))
+def test_property_torque_current_round_trip(tau, gear, kt):
+    i = torque_to_current(tau, gear, kt)
+    np.testing.assert_allclose(current_to_torque(i, gear, kt), tau, rtol=1e-12, atol=1e-12)
+    # the current has the torque's sign (a subnormal torque may round to 0 A), and scales as
+    # 1 / (N kt)
+    normal = np.abs(np.asarray(tau)) > 1e-300
+    assert np.all(np.sign(i)[normal] == np.sign(tau)[normal])
+    np.testing.assert_allclose(i * np.asarray(gear) * np.asarray(kt), tau, rtol=1e-12,
+                               atol=1e-12)

@@ -5,17 +5,25 @@
 - `start()`: the safe sequence of Kinova's Kortex API docs and its torque-control example,
   step by step: single-level servoing; one RefreshFeedback (refused if a fault bank is set
   or the arm is moving); the first command
-  built from that feedback (position = measured, SERVO_ENABLE, torque = measured);
-  LOW_LEVEL_SERVOING; one Refresh with it; only then TORQUE mode for device ids 1..7;
+  built from that feedback (position = measured, SERVO_ENABLE, torque_joint = the RAW
+  measured torque, current_motor = the measured current, as Kinova's example copies them);
+  LOW_LEVEL_SERVOING; one Refresh with it; only then TORQUE (or CURRENT, `control_mode`)
+  mode for device ids 1..7;
 - `step(tau_cmd | None, now)`: one cycle. A finite (7,) command (N m) feeds the
   `CommandWatchdog`; None means "nothing new" and the last command stays in force until the
-  watchdog trips, then the `SafeHold` (gravity − damping) is sent until commands come back.
-  A non-finite or misshapen command is counted and never sent. A measured velocity beyond
-  `velocity_limit` latches the safe hold and a reported fault (torque control stays on: the
-  hold needs it). Every torque is clipped to the effort limits; the command's position is
+  watchdog trips (`watchdog_timeout`), then the `SafeHold` (gravity − damping) is sent until
+  commands come back; commands that stay away `watchdog_exit_timeout` (once they have
+  begun) end torque control. A non-finite or misshapen command is counted and never sent.
+  Every torque is clipped to the effort limits (in CURRENT mode then sent as
+  current_motor = τ / (N · kt), `kortex_units.torque_to_current`); the command's position is
   the measured one (following-error safety); frame_id advances modulo 65536 and is copied
-  into every command_id. `max_missed_replies` missed replies in a row (lost link) or any
-  non-zero fault bank end torque control through `shutdown()`;
+  into every command_id;
+- what ends torque control (through `shutdown()`, the reason in `fault`, in the
+  "torque_control_ended" event and in the log): commands stopped (`watchdog_exit_timeout`),
+  `max_missed_replies` missed replies in a row (lost link), any non-zero fault bank (a
+  following error among them), a measured velocity beyond `velocity_limit`, a limited joint
+  (2, 4, 6) within `position_soft_margin` of its URDF limit, and any exception inside the
+  cycle (shut down, then re-raised);
 - `shutdown()`: on every exit path (normal, exception, fault, lost link), idempotent: a valid
   position command, POSITION mode for every actuator, then SINGLE_LEVEL_SERVOING. Each call is
   tried even if the one before failed: a dead UDP link must not stop the TCP mode changes.
@@ -23,6 +31,14 @@
 The bridge is also a context manager (`with KortexBridge(...) as b:` starts it and shuts it
 down and closes the arm whatever happens). `events` logs every transition for the tests.
 Times are seconds on the caller's clock (a monotonic wall clock, or the emulation's ticks).
+
+Torque sign: Kinova's torque example says the measured torque is "reversed compared to
+actuator direction" (api_python/examples/108-Gen3_torque_control/01-torque_control_cyclic.py
+line 224, the C++ example's line 247), and public integrations negate it likewise. Commands
+go out in the actuator's direction, untouched; the torque reported upward
+(`JointFeedback.tau_measured`, then /joint_states) is `measured_torque_sign` × raw, -1 by
+default; only the first command copies the raw measured torque, as Kinova's example does
+(its line 183), so that nothing jumps. The emulated arm reports raw torques the same way.
 """
 
 from __future__ import annotations
@@ -39,7 +55,7 @@ import numpy as np
 
 from ..control.safety import SafeHold
 from ..control.watchdog import CommandWatchdog
-from ..core.config import DEFAULT_RATE_HZ, Fields, param, read_fields
+from ..core.config import DEFAULT_RATE_HZ, ConfigError, Fields, param, read_fields
 from ..core.gen3 import JOINT_NAMES, NV
 from ..model import urdf_limits
 from .kortex_client import (
@@ -54,7 +70,15 @@ from .kortex_client import (
     ReplyTimeoutError,
     ServoingMode,
 )
-from .kortex_units import CONTINUOUS, JointUnwrapper, command_position_deg, degps_to_radps
+from .kortex_units import (
+    CONTINUOUS,
+    GEN3_GEAR_RATIO,
+    GEN3_TORQUE_CONSTANT,
+    JointUnwrapper,
+    command_position_deg,
+    degps_to_radps,
+    torque_to_current,
+)
 
 #: (level, message) with level in {"info", "warning", "error"}.
 LogFn = Callable[[str, str], None]
@@ -63,6 +87,9 @@ _logger = logging.getLogger(__name__)
 _URDF_LIMITS = urdf_limits()  # the model layer's, from urdf/gen3.urdf (Pinocchio)
 GEN3_EFFORT: tuple[float, ...] = tuple(_URDF_LIMITS.effort.tolist())  # N m, peak effort
 GEN3_VELOCITY: tuple[float, ...] = tuple(_URDF_LIMITS.velocity.tolist())  # rad/s
+GEN3_LOWER: tuple[float, ...] = tuple(_URDF_LIMITS.lower.tolist())  # rad (continuous: -inf)
+GEN3_UPPER: tuple[float, ...] = tuple(_URDF_LIMITS.upper.tolist())  # rad (continuous: +inf)
+CONTROL_MODES = ("torque", "current")
 
 
 def _default_log(level: str, msg: str) -> None:
@@ -89,9 +116,17 @@ class BridgeConfig:
                                                 "URDF's limits by default)")
     velocity_limit: tuple[float, ...] = param(GEN3_VELOCITY, n=NV, broadcast=True,
                                               positive=True,
-                                              doc="rad/s: beyond it, the safe hold and a fault")
+                                              doc="rad/s: beyond it, torque control ends")
+    position_soft_margin: tuple[float, ...] = param(
+        (0.05,) * NV, n=NV, broadcast=True, nonneg=True,
+        doc="rad inside the URDF's position limits of the limited joints (2, 4, 6): a joint "
+            "entering that zone ends torque control (the continuous joints have none)")
     watchdog_timeout: float = param(0.010, positive=True,
                                     doc="s without a valid command -> the safe hold")
+    watchdog_exit_timeout: float = param(
+        0.100, positive=True,
+        doc="s without a valid command, once commands have begun -> torque control ends "
+            "(> watchdog_timeout)")
     reply_timeout: float = param(0.003, positive=True, hi=1.0,
                                  doc="s a Refresh may take (Kinova's example: 3 ms)")
     max_missed_replies: int = param(20, lo=1, doc="missed replies in a row -> the link is "
@@ -100,8 +135,25 @@ class BridgeConfig:
                                             "SendCallWithRetry)")
     start_velocity_tolerance: float = param(0.05, positive=True,
                                             doc="rad/s: the arm must be at rest to start")
-    measured_torque_sign: float = param(1.0, custom=True,
-                                        doc="1, or -1 if the arm's torque feedback is reversed")
+    # -1: Kinova's torque example, api_python/examples/108-Gen3_torque_control/
+    # 01-torque_control_cyclic.py line 224: "init_first_torque = -...actuators[0].torque
+    # # Torque measure is reversed compared to actuator direction" (C++ example, line 247).
+    measured_torque_sign: float = param(-1.0, custom=True,
+                                        doc="reported torque = sign x the arm's raw measured "
+                                            "torque: -1, the Gen3's torque feedback is "
+                                            "reversed (Kinova's torque example)")
+    control_mode: str = param("torque", choices=CONTROL_MODES,
+                              doc="the actuators' low-level mode: torque (torque_joint, N m) "
+                                  "or current (current_motor = tau / (gear_ratio x "
+                                  "torque_constant), A)")
+    gear_ratio: tuple[float, ...] = param(
+        GEN3_GEAR_RATIO, n=NV, broadcast=True, positive=True,
+        doc="gear ratio per actuator, current mode only (mc_kinova/mc_kortex figures, "
+            "shared/reference/README.md 'Drive-train figures'; Kinova publishes none)")
+    torque_constant: tuple[float, ...] = param(
+        GEN3_TORQUE_CONSTANT, n=NV, broadcast=True, positive=True,
+        doc="N m/A motor torque constant per actuator, current mode only (0.11 large, "
+            "0.076 small: shared/reference/README.md 'Drive-train figures')")
     unwrap_reference: tuple[float, ...] | None = param(
         None, custom=True, doc="rad: the branch of the continuous joints ([]: the first "
                                "feedback's)")
@@ -119,12 +171,16 @@ class BridgeConfig:
         reference = None
         if ref is not None and not (isinstance(ref, list | tuple) and len(ref) == 0):
             reference = tuple(f.vector("unwrap_reference", None, NV).tolist())
-        sign = f.number("measured_torque_sign", 1.0)
+        sign = f.number("measured_torque_sign", -1.0)
         if sign not in (1.0, -1.0):
             f.fail("measured_torque_sign", f"must be 1 or -1, got {sign}")
+        fields = read_fields(cls, f)
+        if not fields["watchdog_exit_timeout"] > fields["watchdog_timeout"]:
+            f.fail("watchdog_exit_timeout",
+                   f"must be > watchdog_timeout ({fields['watchdog_timeout']} s), got "
+                   f"{fields['watchdog_exit_timeout']} s")
         return cls(rate_hz=f.number("rate_hz", DEFAULT_RATE_HZ, lo=100.0, hi=4000.0),
-                   measured_torque_sign=sign, unwrap_reference=reference,
-                   **read_fields(cls, f))
+                   measured_torque_sign=sign, unwrap_reference=reference, **fields)
 
 
 @dataclass(frozen=True)
@@ -132,8 +188,9 @@ class JointFeedback:
     """One cycle's result in ROS units.
 
     t s (caller's clock); q (7,) rad, continuous joints unwrapped; qd (7,) rad/s;
-    tau_measured (7,) N m (sign-corrected feedback); tau_command (7,) N m, the torque sent
-    this cycle (zeros when nothing was sent); status "command" | "hold" | "stopped";
+    tau_measured (7,) N m (measured_torque_sign × the raw feedback); tau_command (7,) N m,
+    the torque sent this cycle (zeros when nothing was sent; in current mode the torque the
+    current stands for); status "command" | "hold" | "stopped";
     fault: the latched fault, or None; fresh: False when this cycle's reply was lost (the
     state is then the previous one).
     """
@@ -196,11 +253,27 @@ class KortexBridge:
         self.state = BridgeState.IDLE
         self.events: list[BridgeEvent] = []
         self.stats = BridgeStats()
+        if not c.watchdog_exit_timeout > c.watchdog_timeout:
+            raise ConfigError(f"watchdog_exit_timeout ({c.watchdog_exit_timeout} s) must be > "
+                              f"watchdog_timeout ({c.watchdog_timeout} s)")
+        if c.control_mode not in CONTROL_MODES:
+            raise ConfigError(f"control_mode must be one of {list(CONTROL_MODES)}, got "
+                              f"{c.control_mode!r}")
         self.watchdog = CommandWatchdog(c.watchdog_timeout)
-        self.fault: str | None = None  # latched: overspeed, or what ended torque control
+        self.fault: str | None = None  # what ended torque control
         self.stop_reason: str | None = None
+        #: the actuators' low-level mode (TORQUE, or CURRENT with config.control_mode)
+        self.mode = ControlMode.CURRENT if c.control_mode == "current" else ControlMode.TORQUE
         self._effort = np.asarray(c.effort_limit, dtype=float)
         self._vlim = np.asarray(c.velocity_limit, dtype=float)
+        self._gear = np.asarray(c.gear_ratio, dtype=float)
+        self._kt = np.asarray(c.torque_constant, dtype=float)
+        margin = np.broadcast_to(np.asarray(c.position_soft_margin, dtype=float), (NV,))
+        self._margin = margin
+        # the soft zone's bounds (rad): ±inf on the continuous joints, which have no limit
+        self._soft_lo = np.asarray(GEN3_LOWER) + margin
+        self._soft_hi = np.asarray(GEN3_UPPER) - margin
+        self._last_command_t: float | None = None  # when the latest valid command came
         ref = None if c.unwrap_reference is None else np.asarray(c.unwrap_reference)
         self._unwrap = JointUnwrapper(CONTINUOUS, ref)
         self._cmd = CyclicCommand()
@@ -208,7 +281,6 @@ class KortexBridge:
         self._tau_cmd = np.zeros(NV)  # the controller's latest valid command, N m
         self._tau = np.zeros(NV)  # what goes out this cycle
         self._missed = 0
-        self._overspeed = False
         self._low_level = False  # set before asking for LOW_LEVEL: the exit must undo it
         self._in_low_level = False  # the arm confirmed LOW_LEVEL: Refresh is allowed
         self._shut = False
@@ -240,8 +312,11 @@ class KortexBridge:
         self._last = last
         return last
 
-    def _next_command(self, raw: CyclicFeedback, torque: np.ndarray) -> CyclicCommand:
-        """The command for this cycle: measured position, the torque, the next frame id."""
+    def _next_command(self, raw: CyclicFeedback, torque: np.ndarray,
+                      current: np.ndarray | None = None) -> CyclicCommand:
+        """The command for this cycle: measured position, the torque (N m; in current mode
+        also as current_motor = τ / (N · kt) unless `current` (A) is given), the next frame
+        id."""
         cmd = self._cmd
         self._frame = (self._frame + 1) % FRAME_ID_MODULO
         cmd.frame_id = self._frame
@@ -250,6 +325,12 @@ class KortexBridge:
         cmd.position = command_position_deg(raw.position)
         cmd.velocity[:] = 0.0
         cmd.torque_joint[:] = torque
+        if current is not None:
+            cmd.current_motor[:] = current
+        elif self.mode == ControlMode.CURRENT:
+            cmd.current_motor[:] = torque_to_current(torque, self._gear, self._kt)
+        else:
+            cmd.current_motor[:] = 0.0
         return cmd
 
     def _result(self, status: str, fresh: bool = True) -> JointFeedback:
@@ -283,8 +364,13 @@ class KortexBridge:
                 names = [JOINT_NAMES[k] for k in np.flatnonzero(moving)]
                 raise KortexBridgeError(f"the arm is moving ({names}, qd={last.qd.round(3)}): "
                                         "torque control starts from rest only")
-            # Continuity: in torque mode the actuators start from the torque they measure.
-            first = self._next_command(raw, last.tau)
+            soft = self._soft_limit(last.q)
+            if soft is not None:
+                raise KortexBridgeError(f"{soft}: move the arm away from its limits first")
+            # Continuity, as Kinova's example (line 183): the first command carries the RAW
+            # measured torque (and current), not the sign-corrected one.
+            first = self._next_command(raw, np.asarray(raw.torque, dtype=float),
+                                       np.asarray(raw.current_motor, dtype=float))
             self._event("first_command", f"frame {first.frame_id}")
             self._low_level = True
             self.arm.set_servoing_mode(ServoingMode.LOW_LEVEL_SERVOING)
@@ -297,8 +383,8 @@ class KortexBridge:
                 raise KortexBridgeError("fault after the first low-level command: "
                                         + "; ".join(faults))
             for dev in DEVICE_IDS:
-                self.arm.set_control_mode(dev, ControlMode.TORQUE)
-                self._event("control_mode", f"{dev}:TORQUE")
+                self.arm.set_control_mode(dev, self.mode)
+                self._event("control_mode", f"{dev}:{self.mode.name}")
         except Exception as exc:
             self.fault = f"start failed: {exc}"
             self.shutdown(f"start failed: {exc}")
@@ -306,8 +392,8 @@ class KortexBridge:
                 raise
             raise KortexBridgeError(f"start failed: {exc}") from exc
         self.state = BridgeState.TORQUE
-        self._event("torque_control", f"{NV} actuators in TORQUE mode at {c.rate_hz:.0f} Hz",
-                    "info")
+        self._event("torque_control", f"{NV} actuators in {self.mode.name} mode at "
+                    f"{c.rate_hz:.0f} Hz", "info")
         return self._result("hold")
 
     def _first_refresh(self, first: CyclicCommand) -> CyclicFeedback:
@@ -320,7 +406,8 @@ class KortexBridge:
             except ReplyTimeoutError:
                 if attempt == c.start_retries:
                     raise
-                first = self._next_command(first_raw(first), first.torque_joint.copy())
+                first = self._next_command(first_raw(first), first.torque_joint.copy(),
+                                           first.current_motor.copy())
         raise AssertionError("unreachable")
 
     # -- the cycle -------------------------------------------------------------------------
@@ -333,9 +420,12 @@ class KortexBridge:
             return self._result("stopped", fresh=False)
         try:
             return self._cycle(tau_cmd, now)
-        except Exception as exc:
-            self.fault = self.fault or f"exception: {exc!r}"
-            self.shutdown(f"exception in the cycle: {exc!r}")
+        except BaseException as exc:  # Ctrl-C too: the exit sequence, then re-raise
+            reason = f"exception in the cycle: {exc!r}"
+            self.fault = self.fault or reason
+            if self.state == BridgeState.TORQUE:
+                self._event("torque_control_ended", reason, "error")
+            self.shutdown(reason)
             raise
 
     def _cycle(self, tau_cmd: np.ndarray | None, now: float) -> JointFeedback:
@@ -345,6 +435,7 @@ class KortexBridge:
             u = np.asarray(tau_cmd, dtype=float)
             if u.shape == (NV,) and math.isfinite(float(u.sum())):
                 self._tau_cmd[:] = u
+                self._last_command_t = now
                 if self.watchdog.feed(now) is not None:
                     self._event("watchdog_recover", f"commands again at t = {now:.3f} s",
                                 "info")
@@ -357,16 +448,14 @@ class KortexBridge:
             st.watchdog_trips += 1
             self._event("watchdog_trip", f"no command for {ev.silence * 1e3:.1f} ms: "
                         "safe hold", "warning")
-        if not self._overspeed:
-            over = np.abs(last.qd) > self._vlim
-            if over.any():
-                self._overspeed = True
-                k = int(np.flatnonzero(over)[0])
-                self.fault = (f"velocity limit: {JOINT_NAMES[k]} at {last.qd[k]:+.3f} rad/s, "
-                              f"limit {self._vlim[k]:.3f} rad/s")
-                self._event("overspeed", self.fault + ": safe hold (latched)", "error")
+        if self._last_command_t is not None:
+            silence = now - self._last_command_t
+            if silence > c.watchdog_exit_timeout + 1e-9:  # 1 ns of slack, as the watchdog's
+                self._end(f"commands stopped for {silence * 1e3:.1f} ms (watchdog exit "
+                          f"timeout {c.watchdog_exit_timeout * 1e3:.1f} ms)")
+                return self._result("stopped", fresh=False)
         tau = self._tau
-        if self._overspeed or self.watchdog.tripped:
+        if self.watchdog.tripped:
             tau[:] = self.hold.torque(last.q, last.qd)
             status = "hold"
             st.held += 1
@@ -399,7 +488,30 @@ class KortexBridge:
         if faults:
             self._end("fault bank set: " + "; ".join(faults))
             return self._result("stopped")
+        reason = self._overspeed(new.qd) or self._soft_limit(new.q)
+        if reason is not None:
+            self._end(reason)
+            return self._result("stopped")
         return self._result(status)
+
+    def _overspeed(self, qd: np.ndarray) -> str | None:
+        over = np.abs(qd) > self._vlim
+        if not over.any():
+            return None
+        k = int(np.flatnonzero(over)[0])
+        self._event("overspeed", f"{JOINT_NAMES[k]} at {qd[k]:+.3f} rad/s", "error")
+        return (f"velocity limit: {JOINT_NAMES[k]} at {qd[k]:+.3f} rad/s, limit "
+                f"{self._vlim[k]:.3f} rad/s")
+
+    def _soft_limit(self, q: np.ndarray) -> str | None:
+        inside = (q < self._soft_lo) | (q > self._soft_hi)
+        if not inside.any():
+            return None
+        k = int(np.flatnonzero(inside)[0])
+        limit = GEN3_UPPER[k] if q[k] > self._soft_hi[k] else GEN3_LOWER[k]
+        return (f"soft position limit: {JOINT_NAMES[k]} at {q[k]:+.3f} rad, within "
+                f"{abs(limit - q[k]):.3f} rad of its limit {limit:+.3f} rad (margin "
+                f"{self._margin[k]:.3f} rad)")
 
     def _end(self, reason: str) -> None:
         self.fault = reason
@@ -432,7 +544,7 @@ class KortexBridge:
             # Actuators still in TORQUE mode keep holding gravity until they switch.
             tau = np.clip(self.hold.torque(last.q, last.qd), -self._effort, self._effort)
             raw = self.arm.send(self._next_command(raw, tau), c.reply_timeout)
-            self._take(raw)
+            self._take(raw).tau_command = tau.copy()
             self._event("position_command", "measured position, hold torque")
         except Exception as exc:  # a lost link: the TCP mode changes below still run
             self._event("position_command_failed", repr(exc), "warning")

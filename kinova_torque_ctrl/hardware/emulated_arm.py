@@ -6,20 +6,29 @@ It speaks Kortex's units and semantics, so that the bridge meets what the real a
 - the base starts in SINGLE_LEVEL_SERVOING with every actuator in POSITION mode, and
   `send` (BaseCyclic.Refresh) is refused outside LOW_LEVEL_SERVOING;
 - a commanded torque takes effect only for an actuator in TORQUE mode under
-  LOW_LEVEL_SERVOING; TORQUE mode is refused before LOW_LEVEL_SERVOING and before the first
-  Refresh in it (the Kortex API's safe sequence, as `KortexBridge.start` follows it); an
-  actuator in POSITION mode holds the commanded position with a stiff PD on top of the
-  plant's own bias forces (the real actuators' position loop holds against gravity);
+  LOW_LEVEL_SERVOING (in CURRENT mode: its current_motor, as τ = i · N · kt with the
+  config's gear ratio N and torque constant kt); TORQUE and CURRENT modes are refused
+  before LOW_LEVEL_SERVOING and before the first Refresh in it (the Kortex API's safe
+  sequence, as `KortexBridge.start` follows it); an actuator in POSITION mode holds the
+  commanded position with a stiff PD on top of the plant's own bias forces (the real
+  actuators' position loop holds against gravity);
 - the following-error safety: a command position more than 3° from the measured one sets a
   warning bit, more than 5° a fault bit; a fault never clears by itself (`clear_faults`),
   and while one is set every actuator brakes (holds where it was) and ignores torques;
+- the measured torque is reported the way a real Gen3 reports it: reversed with respect to
+  the actuator's direction (`EmulationConfig.measured_torque_sign` = -1, Kinova's example);
+  the motor current in the actuator's direction (τ / (N · kt));
 - frame bookkeeping: frame_id must advance by one modulo 65536 and be copied into every
-  command_id; the feedback echoes command_id; mistakes are counted in `frame_errors`;
+  command_id (its low 2 bytes; the upper 2 may carry the device id); the feedback echoes
+  command_id as Kinova documents it, "first 2 bytes: device ID, last 2 bytes: sequence
+  number" (BaseCyclic.ActuatorFeedback): (device id << 16) | sequence; mistakes are counted
+  in `frame_errors`;
 - non-finite command fields are refused and counted in `nonfinite_commands`.
 
 Time is lockstep: each `send` advances the plant by one step (1 ms by default), nothing else
 does; while nobody sends, the base "holds" the arm and time stands still. Tests inject
-faults (`inject_fault`), dropped replies (`drop_replies`) and exceptions (`fail_next_send`).
+faults in bank A or B (`inject_fault`), a sudden displacement that the following-error
+safety catches (`slip`), dropped replies (`drop_replies`) and exceptions (`fail_next_send`).
 `events` logs every mode transition (and ordering violations) for the tests.
 """
 
@@ -45,15 +54,29 @@ from .kortex_client import (
     ReplyTimeoutError,
     ServoingMode,
 )
-from .kortex_units import DEG, rad_to_deg360, radps_to_degps, wrap_deg180
+from .kortex_units import (
+    DEG,
+    GEN3_GEAR_RATIO,
+    GEN3_TORQUE_CONSTANT,
+    current_to_torque,
+    rad_to_deg360,
+    radps_to_degps,
+    torque_to_current,
+    wrap_deg180,
+)
 
-#: The emulation's own fault/warning bit for the following error (Kinova's bit numbering is
-#: not needed: the bridge treats any non-zero fault bank as a fault).
+#: Fault/warning bank A bit of the following error: ActuatorConfig.SafetyIdentifierBankA
+#: FOLLOWING_ERROR = 0x1 (Kinova's API docs). Bank B's bits are not documented there: the
+#: emulation sets bank B only when a test injects a fault in it (`inject_fault(bank="b")`).
 FOLLOWING_ERROR_BIT = 0x1
-#: Bit used by `inject_fault` when the test gives none.
+#: Bit used by `inject_fault` when the test gives none (bank A's MAXIMUM_VELOCITY, 0x2).
 INJECTED_FAULT_BIT = 0x2
+#: Where the device id sits in an echoed command_id ("first 2 bytes: device ID").
+DEVICE_ID_SHIFT = 16
 
-SUPPORTED_MODES = (ControlMode.POSITION, ControlMode.TORQUE)
+SUPPORTED_MODES = (ControlMode.POSITION, ControlMode.TORQUE, ControlMode.CURRENT)
+#: The modes in which an actuator follows the command's torque (or current), not its position.
+_EFFORT_MODES = (ControlMode.TORQUE, ControlMode.CURRENT)
 
 
 @dataclass(frozen=True)
@@ -64,7 +87,14 @@ class EmulationConfig:
     following_error_deg: float = 5.0
     position_bandwidth: float = 100.0  # rad/s: natural frequency of the POSITION-mode PD
     position_damping_ratio: float = 1.0
-    measured_torque_sign: float = 1.0  # -1 emulates the reversed torque sign users report
+    #: raw feedback torque = sign × the torque applied: -1 as a real Gen3 reports it. Kinova's
+    #: api_python/examples/108-Gen3_torque_control/01-torque_control_cyclic.py, line 224:
+    #: "init_first_torque = -...actuators[0].torque  # Torque measure is reversed compared
+    #: to actuator direction" (the C++ example's line 247 says the same).
+    measured_torque_sign: float = -1.0
+    #: N and kt per actuator (CURRENT mode: τ = i · N · kt), the reference README's figures
+    gear_ratio: tuple[float, ...] = GEN3_GEAR_RATIO
+    torque_constant: tuple[float, ...] = GEN3_TORQUE_CONSTANT
 
 
 @dataclass(frozen=True)
@@ -107,7 +137,10 @@ class EmulatedKortexArm:
         self._tau = np.zeros(NV)
         self._drop = 0
         self._fail: BaseException | None = None
-        self._pending_faults: list[tuple[int, int]] = []
+        self._pending_faults: list[tuple[int, int, str]] = []
+        self._slip = np.zeros(NV)  # rad added to the measured positions (`slip`)
+        self._gear = np.asarray(self.config.gear_ratio, dtype=float)
+        self._kt = np.asarray(self.config.torque_constant, dtype=float)
         st = self.plant.true_state()
         self._target = st.q.copy()  # rad, position the POSITION-mode PD holds
         # Gains from the inertia at the start pose: one bandwidth for every joint, so the
@@ -120,10 +153,21 @@ class EmulatedKortexArm:
         self._measured_torque = self.plant.bias_forces()
 
     # -- test hooks ------------------------------------------------------------------------
-    def inject_fault(self, actuator: int, bits: int = INJECTED_FAULT_BIT) -> None:
-        """Set fault_bank_a of device id `actuator` on the next Refresh."""
+    def inject_fault(self, actuator: int, bits: int = INJECTED_FAULT_BIT,
+                     bank: str = "a") -> None:
+        """Set `bits` in fault bank `bank` ("a" or "b") of device id `actuator` on the next
+        Refresh."""
         self._check_id(actuator)
-        self._pending_faults.append((actuator, bits))
+        if bank not in ("a", "b"):
+            raise ValueError(f"fault bank must be 'a' or 'b', got {bank!r}")
+        self._pending_faults.append((actuator, bits, bank))
+
+    def slip(self, actuator: int, deg: float) -> None:
+        """Device id `actuator` reads `deg` further from now on, as if it had been knocked
+        between two frames: the next command's position (the previous measurement) is then
+        `deg` away from the measured one, which the following-error safety catches."""
+        self._check_id(actuator)
+        self._slip[actuator - 1] += deg * DEG
 
     def drop_replies(self, n: int) -> None:
         """The next `n` Refresh calls reach the arm (it steps) but their replies are lost."""
@@ -165,9 +209,11 @@ class EmulatedKortexArm:
         if mode not in (ServoingMode.SINGLE_LEVEL_SERVOING, ServoingMode.LOW_LEVEL_SERVOING):
             raise KortexCommandError(f"emulation supports single- and low-level servoing, "
                                      f"not {mode.name}")
-        if mode == ServoingMode.SINGLE_LEVEL_SERVOING and ControlMode.TORQUE in self.modes:
+        if mode == ServoingMode.SINGLE_LEVEL_SERVOING and any(m in _EFFORT_MODES
+                                                             for m in self.modes):
             # The safe exit sets POSITION first; the base then takes the arm over anyway.
-            self._violation("SINGLE_LEVEL_SERVOING with actuators still in TORQUE mode")
+            self._violation("SINGLE_LEVEL_SERVOING with actuators still in TORQUE or CURRENT "
+                            "mode")
             self.modes = [ControlMode.POSITION] * NV
         if mode == ServoingMode.LOW_LEVEL_SERVOING:
             self._last_frame = None
@@ -182,14 +228,16 @@ class EmulatedKortexArm:
         self._check_id(actuator)
         mode = ControlMode(mode)
         if mode not in SUPPORTED_MODES:
-            raise KortexCommandError(f"emulation supports POSITION and TORQUE, not {mode.name}")
-        if mode == ControlMode.TORQUE:
+            raise KortexCommandError(f"emulation supports POSITION, TORQUE and CURRENT, not "
+                                     f"{mode.name}")
+        if mode in _EFFORT_MODES:
             if self.servoing != ServoingMode.LOW_LEVEL_SERVOING:
-                self._violation(f"TORQUE mode for actuator {actuator} outside LOW_LEVEL")
-                raise KortexCommandError("TORQUE mode needs LOW_LEVEL_SERVOING")
+                self._violation(f"{mode.name} mode for actuator {actuator} outside LOW_LEVEL")
+                raise KortexCommandError(f"{mode.name} mode needs LOW_LEVEL_SERVOING")
             if self._low_level_sends == 0:
-                self._violation(f"TORQUE mode for actuator {actuator} before the first Refresh")
-                raise KortexCommandError("TORQUE mode before any low-level command")
+                self._violation(f"{mode.name} mode for actuator {actuator} before the first "
+                                "Refresh")
+                raise KortexCommandError(f"{mode.name} mode before any low-level command")
         k = actuator - 1
         if mode == ControlMode.POSITION:
             self._target[k] = self.plant.true_state().q[k]
@@ -214,23 +262,29 @@ class EmulatedKortexArm:
         self._low_level_sends += 1
         state = self.plant.state()  # measured: what the actuators compare the command with
         was_faulted = self.faulted
-        self._following_error(command, state.q)
-        for actuator, bits in self._pending_faults:
-            self.fault_bank_a[actuator - 1] |= bits
-            self._log("fault", f"{actuator}:0x{bits:x} injected")
+        measured_deg = rad_to_deg360(state.q + self._slip)  # what the actuators read
+        self._following_error(command, measured_deg)
+        for actuator, bits, bank in self._pending_faults:
+            (self.fault_bank_a if bank == "a" else self.fault_bank_b)[actuator - 1] |= bits
+            self._log("fault", f"{actuator}:0x{bits:x} injected in bank {bank}")
         self._pending_faults.clear()
 
         servo = command.flags.astype(np.int64) & SERVO_ENABLE != 0
-        torque_mode = np.array([m == ControlMode.TORQUE for m in self.modes]) & servo
+        current_mode = np.array([m == ControlMode.CURRENT for m in self.modes]) & servo
+        torque_mode = np.array([m in _EFFORT_MODES for m in self.modes]) & servo
         if self.faulted:
             torque_mode[:] = False  # brake: every actuator holds where the fault caught it
             if not was_faulted:
                 self._target[:] = self.plant.true_state().q
         else:
-            self._torque[torque_mode] = command.torque_joint[torque_mode]
+            effort = np.where(current_mode,
+                              current_to_torque(command.current_motor, self._gear, self._kt),
+                              command.torque_joint)
+            self._torque[torque_mode] = effort[torque_mode]
             follow = ~torque_mode & servo
-            # The PD's target on the commanded degrees, taken the short way round.
-            dq = wrap_deg180(command.position - rad_to_deg360(state.q)) * DEG
+            # The PD's target on the commanded degrees, taken the short way round (from the
+            # actuator's own reading, `slip` included).
+            dq = wrap_deg180(command.position - measured_deg) * DEG
             self._target[follow] = state.q[follow] + dq[follow]
         self._log_send()
         tau = self._tau
@@ -242,7 +296,8 @@ class EmulatedKortexArm:
         self.plant.step(tau)
         self.tick += 1
         self._measured_torque = self.plant.state().tau_applied
-        self._command_id = command.command_id.astype(np.int64).copy()
+        seq = command.command_id.astype(np.int64) & 0xFFFF
+        self._command_id = (np.asarray(DEVICE_IDS, dtype=np.int64) << DEVICE_ID_SHIFT) | seq
         if self._drop > 0:
             self._drop -= 1
             raise ReplyTimeoutError(f"emulated: reply lost (timeout {timeout * 1e3:.1f} ms)")
@@ -267,12 +322,15 @@ class EmulatedKortexArm:
             self.frame_errors += 1
         elif self._last_frame is not None and fid != (self._last_frame + 1) % FRAME_ID_MODULO:
             self.frame_errors += 1
-        if np.any(command.command_id != fid):
+        cid = command.command_id.astype(np.int64)
+        device = cid >> DEVICE_ID_SHIFT
+        if np.any(cid & 0xFFFF != fid) or np.any((device != 0)
+                                                  & (device != np.asarray(DEVICE_IDS))):
             self.frame_errors += 1
         self._last_frame = fid
 
-    def _following_error(self, command: CyclicCommand, q: np.ndarray) -> None:
-        err = np.abs(wrap_deg180(command.position - rad_to_deg360(q)))
+    def _following_error(self, command: CyclicCommand, measured_deg: np.ndarray) -> None:
+        err = np.abs(wrap_deg180(command.position - measured_deg))
         worst = float(err.max())
         if math.isfinite(worst):
             self.max_following_error_deg = max(self.max_following_error_deg, worst)
@@ -295,9 +353,10 @@ class EmulatedKortexArm:
     def _feedback(self) -> CyclicFeedback:
         st = self.plant.state()
         return CyclicFeedback(
-            position=rad_to_deg360(st.q),
+            position=rad_to_deg360(st.q + self._slip),
             velocity=radps_to_degps(st.qd),
             torque=self.config.measured_torque_sign * np.asarray(self._measured_torque),
+            current_motor=torque_to_current(self._measured_torque, self._gear, self._kt),
             command_id=self._command_id.copy(),
             fault_bank_a=self.fault_bank_a.copy(),
             fault_bank_b=self.fault_bank_b.copy(),

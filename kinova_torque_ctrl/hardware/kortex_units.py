@@ -12,6 +12,12 @@ N m (Kinova's Kortex API docs, BaseCyclic.Feedback). The graph speaks rad, rad/s
 The command's `position` field is the *measured* position in Kortex degrees, copied as it
 came (`command_position_deg`): the actuators compare it with their own position and trip the
 following-error safety beyond 5°, so no round trip through radians may alter it.
+
+In CURRENT mode the actuators take a motor current (A) instead of a joint torque:
+τ = i · N · kt, with N the gear ratio and kt the motor's torque constant
+(`torque_to_current`, `current_to_torque`). Kinova does not publish either figure; the
+defaults (`GEN3_GEAR_RATIO`, `GEN3_TORQUE_CONSTANT`) are those of the mc_kinova / mc_kortex
+integration, as ../shared/reference/README.md ("Drive-train figures") gives them.
 """
 
 from __future__ import annotations
@@ -24,6 +30,11 @@ DEG = math.pi / 180.0  # rad per degree
 TWO_PI = 2.0 * math.pi
 #: Which Gen3 joints are continuous (joint_1, joint_3, joint_5, joint_7).
 CONTINUOUS: tuple[bool, ...] = (True, False, True, False, True, False, True)
+#: Gear ratio N of each actuator (joints 1-4 large, 5-7 small: 100 for both sizes), from the
+#: mc_kinova / mc_kortex integration (reference README, "Drive-train figures"; not Kinova's).
+GEN3_GEAR_RATIO: tuple[float, ...] = (100.0,) * 7
+#: Motor torque constant kt (N m/A), same source: 0.11 (large), 0.076 (small).
+GEN3_TORQUE_CONSTANT: tuple[float, ...] = (0.11,) * 4 + (0.076,) * 3
 
 
 def wrap_pi(x: np.ndarray | float) -> np.ndarray:
@@ -59,6 +70,20 @@ def degps_to_radps(v: np.ndarray | float) -> np.ndarray:
 def radps_to_degps(v: np.ndarray | float) -> np.ndarray:
     """rad/s -> deg/s."""
     return np.asarray(v, dtype=float) / DEG
+
+
+def torque_to_current(tau: np.ndarray | float, gear_ratio: np.ndarray | float,
+                      torque_constant: np.ndarray | float) -> np.ndarray:
+    """Joint torque (N m) -> motor current (A): i = τ / (N · kt)."""
+    return np.asarray(tau, dtype=float) / (np.asarray(gear_ratio, dtype=float)
+                                           * np.asarray(torque_constant, dtype=float))
+
+
+def current_to_torque(current: np.ndarray | float, gear_ratio: np.ndarray | float,
+                      torque_constant: np.ndarray | float) -> np.ndarray:
+    """Motor current (A) -> joint torque (N m): τ = i · N · kt."""
+    return (np.asarray(current, dtype=float) * np.asarray(gear_ratio, dtype=float)
+            * np.asarray(torque_constant, dtype=float))
 
 
 def command_position_deg(measured_deg: np.ndarray) -> np.ndarray:
