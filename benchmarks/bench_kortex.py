@@ -1,7 +1,9 @@
-"""The Kortex bridge against the emulated arm: the core's cycle time, and the 1 kHz cycle's
-period with the node running on the graph (prints only).
+"""The Kortex bridge against the emulated arm: the core's cycle time, the 1 kHz cycle's
+period with the node running on the graph, and its jitter, overruns and state→command
+latency with and without SCHED_FIFO (prints only).
 
-    .venv/bin/python benchmarks/bench_kortex.py [--cycles N] [--seconds S] [--core-only]
+    .venv/bin/python benchmarks/bench_kortex.py [--cycles N] [--seconds S]
+        [--jitter-seconds S] [--rt-priority P] [--parts core,designs,jitter] [--core-only]
 
 1. `KortexBridge.step` in this process, `cycles` 1 kHz cycles of gravity compensation: the
    whole step (bridge + emulated arm, i.e. + MuJoCo step and Kortex-unit conversions), the
@@ -19,6 +21,22 @@ period with the node running on the graph (prints only).
    process, and only that process). Also: the step time, the command age
    when the cycle takes it (from the state's stamp: the graph's round trip plus the wait for
    the next cycle), and the state's age when the controller gets it.
+3. The cyclic exchange's timing, `jitter-seconds` s (default 20) per configuration, normal
+   scheduler and SCHED_FIFO (`rt-priority`, default 80 as in config/gen3_kortex.yaml: the
+   node at P, its cyclic process at P + 1, the answering node at P), each beside its
+   baseline measured in the same run: a bare 1 kHz `Deadlines` sleep loop in a process of
+   its own at the same scheduling (what this machine's timer gives a Python loop). Per
+   configuration: the period jitter |period − 1 ms| (median, p99, worst, µs; every cycle,
+   from the state records the node receives: a wrapper of the node, `--recording-node`,
+   keeps them), overruns per 10,000 cycles (a deadline already past when the cycle went to
+   sleep) and cycles later than 1.5 ms, and the state→command latency through the graph
+   (kortex_bridge emulated + the minimal answering node below): the command's age when the
+   cycle takes it (from the state's stamp: the round trip plus the wait for the next
+   cycle), and in cycles, from the records' command stamps (1: answered at the next cycle;
+   states never answered: superseded on the way). The aim (SCHED_FIFO: p99 jitter ≤ 100 µs,
+   0 overruns per 10,000) is printed beside, with the margin by which it is met or missed.
+   SCHED_FIFO runs are bounded (every loop sleeps each cycle, and the run ends after S s);
+   where the system refuses FIFO the run says so and the figures are the normal scheduler's.
 """
 
 from __future__ import annotations
@@ -282,24 +300,282 @@ def report(design: str, stall: bool, s: dict) -> None:
           f"between states there {s['largest_state_gap'] * 1e3:.1f} ms")
 
 
+# -- 3. jitter, overruns and latency, with and without SCHED_FIFO ------------------------------
+AIM_P99_JITTER = 100e-6  # s, with SCHED_FIFO on this machine
+AIM_OVERRUNS = 0  # per 10,000 cycles, with SCHED_FIFO
+RECORD_FIELDS = ("seq", "t", "period", "step_time", "stamp_ns", "cmd_stamp_ns")
+
+
+def set_fifo(priority: int) -> str | None:
+    """SCHED_FIFO `priority` (0: the normal scheduler) for every thread of this process;
+    None, or why it was refused."""
+    from kinova_torque_ctrl.system.realtime import thread_ids
+
+    policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
+    try:
+        for tid in thread_ids():
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+    except OSError as exc:
+        return str(exc)
+    return None
+
+
+def bare_loop_main(seconds: float, priority: int, out: str) -> int:
+    """`--bare-loop`: a 1 kHz `Deadlines` loop that only sleeps (the cyclic process's loop
+    without the bridge, the pipes or ROS), at `priority`; its cycle starts into `out`."""
+    import gc
+
+    refused = set_fifo(priority) if priority else None
+    gc.disable()
+    period = 1e-3
+    t0 = time.monotonic()
+    deadlines = Deadlines(period, t0)
+    n = int(seconds / period) + 1
+    starts = np.empty(n)
+    overruns = 0
+    for i in range(n):
+        starts[i] = time.monotonic()
+        deadlines.advance()
+        if not deadlines.sleep():
+            overruns += 1
+    np.savez(out, t=starts, overruns=overruns, refused=refused or "")
+    return 0
+
+
+def recording_node_main(argv: list[str]) -> int:
+    """`--recording-node OUT`: the kortex_bridge node as it is, keeping the timing fields of
+    every state record it reads from its cyclic process (it publishes only the newest of a
+    batch) and saving them into OUT at exit."""
+    from kinova_torque_ctrl.nodes import kortex_bridge as kb
+
+    i = argv.index("--recording-node")
+    out = argv[i + 1]
+    argv = argv[:i] + argv[i + 2:]
+    kept: list[np.ndarray] = []
+    on_states = kb.KortexBridgeNode._on_states
+
+    def keep(self, records: np.ndarray) -> None:
+        kept.append(records[list(RECORD_FIELDS)].copy())
+        on_states(self, records)
+
+    kb.KortexBridgeNode._on_states = keep
+    code = kb.main(argv)
+    if kept:
+        np.save(out, np.concatenate(kept))
+    return code
+
+
+def jitter_figures(starts: np.ndarray) -> dict:
+    """Period jitter |period − 1 ms| of consecutive cycle starts (s)."""
+    jit = np.abs(np.diff(starts) - 1e-3)
+    return {"median": float(np.median(jit)), "p99": float(np.percentile(jit, 99)),
+            "worst": float(jit.max()), "n": len(jit)}
+
+
+def run_bare(seconds: float, priority: int) -> dict:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, "bare.npz")
+        subprocess.run([sys.executable, os.path.abspath(__file__), "--bare-loop",
+                        str(seconds), str(priority), out], check=True, timeout=seconds + 60)
+        z = np.load(out)
+        r = jitter_figures(z["t"])
+        r["overruns"] = int(z["overruns"])
+        r["cycles"] = len(z["t"])
+        r["refused"] = str(z["refused"])
+    return r
+
+
+def run_cycle(seconds: float, priority: int) -> dict:
+    """The node (emulated arm, its cyclic process at priority + 1) and the answering node in
+    this process at `priority`, `seconds` s of steady state."""
+    import gc
+    import tempfile
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(DOMAIN), PYTHONUNBUFFERED="1")
+    env.pop("KTC_KORTEX_TEST_STALL", None)
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, "records.npy")
+        cmd = [sys.executable, os.path.abspath(__file__), "--recording-node", out,
+               "--ros-args", "-p", "emulated:=true", "-p", f"rt_priority:={priority}"]
+        ctl = Controller()
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        refused = None
+        try:
+            ctl.spin_until(lambda: len(ctl.arrivals) > 100, 30.0)  # the graph is up
+            if priority:
+                refused = set_fifo(priority)
+            gc.disable()
+            n0 = len(ctl.ages)
+            t_begin = time.monotonic()
+            ctl.spin_for(seconds)
+            t_end = time.monotonic()
+        finally:
+            gc.enable()
+            if priority:
+                set_fifo(0)  # this process back to the normal scheduler
+            os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
+            text, _ = proc.communicate(timeout=30)
+            ctl.close()
+        marker = "cyclic process summary (json): "
+        line = next((ln for ln in text.splitlines() if marker in ln), None)
+        if line is None or not os.path.exists(out):
+            raise SystemExit(f"jitter run: no summary or records from the node:\n{text}")
+        s = json.loads(line.split(marker, 1)[1])
+        rec = np.load(out)
+    rec = rec[(rec["seq"] > 1) & (rec["t"] >= t_begin) & (rec["t"] <= t_end)]
+    rec = rec[np.argsort(rec["seq"])]
+    if len(rec) < 2:
+        raise SystemExit(f"jitter run: no cycles in the measured window:\n{text}")
+    r = jitter_figures(rec["t"])
+    step = rec["step_time"]
+    r["step"] = {"median": float(np.median(step)), "p99": float(np.percentile(step, 99)),
+                 "over_period": int(np.count_nonzero(step > 1e-3))}
+    r["cycles"] = int(s["cycles"])
+    r["overruns"] = int(s["overruns"])
+    r["late_cycles"] = int(s["late_cycles"])
+    r["watchdog_trips"] = int(s.get("watchdog_trips", 0))
+    r["missing"] = int(rec["seq"][-1] - rec["seq"][0] + 1 - len(rec))  # records not read
+    r["realtime"] = [f"node: {ln.split('real-time: ', 1)[1]}" for ln in text.splitlines()
+                     if "real-time: " in ln]
+    child = re.search(r"in the cyclic process \(pid \d+, ([^)]*)\)", text)
+    if child:
+        r["realtime"].append(f"cyclic process: {child.group(1)}")
+    r["refused"] = [ln for ln in text.splitlines() if "refused" in ln]
+    if refused:
+        r["refused"].append(f"answering node: {refused}")
+    # State -> command: the first cycle that took each state's answer.
+    offset = time.time() - time.monotonic()  # CLOCK_REALTIME stamps -> monotonic
+    stamps, cmds = rec["stamp_ns"], rec["cmd_stamp_ns"]
+    values, first = np.unique(cmds, return_index=True)
+    k = np.searchsorted(stamps, values)
+    ok = (values > 0) & (k < len(stamps))
+    ok[ok] &= stamps[k[ok]] == values[ok]
+    j, k = first[ok], k[ok]
+    r["latency_cycles"] = np.bincount(np.minimum(rec["seq"][j] - rec["seq"][k], 5),
+                                      minlength=6).tolist()
+    r["answered"] = len(k)
+    r["states"] = len(rec)
+    lat = rec["t"][j] - (stamps[k] * 1e-9 - offset)
+    r["latency"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99))}
+    ages = np.array(ctl.ages[n0:])
+    r["state_age"] = {"median": float(np.median(ages)), "p99": float(np.percentile(ages, 99))}
+    return r
+
+
+def versus(value: float, base: float) -> str:
+    return f"{value / base:.1f}x the baseline" if base > 0 else "baseline 0"
+
+
+def aim(name: str, value: float, limit: float, unit: str, scale: float) -> str:
+    gap = limit - value
+    if gap >= 0:
+        how = (f"met by {gap * scale:.0f} {unit}"
+               + (f" ({gap / limit:.0%} under)" if limit > 0 else ""))
+    else:
+        how = (f"missed by {-gap * scale:.0f} {unit}"
+               + (f" ({-gap / limit:.0%} over)" if limit > 0 else ""))
+    return f"    aim {name} ≤ {limit * scale:g} {unit}: {value * scale:.0f} {unit}, {how}"
+
+
+def report_jitter(label: str, cyc: dict, bare: dict) -> None:
+    us = 1e6
+    per10k = cyc["overruns"] / max(cyc["cycles"], 1) * 1e4
+    bare10k = bare["overruns"] / max(bare["cycles"], 1) * 1e4
+    print(f"  {label}: {cyc['n']} periods measured ({cyc['cycles']} cycles in the run)"
+          + (f"; {', '.join(cyc['realtime'])}" if cyc["realtime"] else ""))
+    for line in cyc["refused"] + ([f"bare loop: {bare['refused']}"] if bare["refused"] else []):
+        print(f"    REFUSED: {line}")
+    print(f"    period jitter |T − 1 ms|: median {cyc['median'] * us:5.1f} µs, p99 "
+          f"{cyc['p99'] * us:6.1f} µs, worst {cyc['worst'] * us:7.1f} µs "
+          f"(bare 1 kHz sleep loop: {bare['median'] * us:5.1f} / {bare['p99'] * us:6.1f} / "
+          f"{bare['worst'] * us:7.1f} µs; p99 {versus(cyc['p99'], bare['p99'])})")
+    print(f"    overruns: {per10k:.1f} per 10,000 cycles ({cyc['overruns']} in the cyclic "
+          f"process's {cyc['cycles']}, start-up included; bare loop {bare10k:.1f}); "
+          f"{cyc['late_cycles']} cycles > 1.5 ms, "
+          f"{cyc['watchdog_trips']} watchdog trips, {cyc['missing']} state records not read")
+    st = cyc["step"]
+    print(f"    step (bridge + emulated arm, in the cyclic process): median "
+          f"{st['median'] * us:.0f} µs, p99 {st['p99'] * us:.0f} µs; {st['over_period']} of "
+          f"{cyc['n']} steps alone longer than the 1 ms period")
+    lc = cyc["latency_cycles"]
+    share = ", ".join(f"{n if n < 5 else '≥5'}: {c / max(cyc['answered'], 1):.1%}"
+                      for n, c in enumerate(lc) if c)
+    print(f"    state→command through the graph: command age when the cycle takes it median "
+          f"{cyc['latency']['median'] * us:.0f} µs, p99 {cyc['latency']['p99'] * us:.0f} µs "
+          f"(state age at the answering node: median {cyc['state_age']['median'] * us:.0f} "
+          f"µs, p99 {cyc['state_age']['p99'] * us:.0f} µs); cycles from the state to the "
+          f"cycle applying its answer: {share}; "
+          f"{cyc['states'] - cyc['answered']} of {cyc['states']} states never answered")
+
+
+def bench_jitter(seconds: float, priority: int) -> dict:
+    print(f"3. the cyclic exchange at 1 kHz against the emulated arm, {seconds:g} s per "
+          f"configuration, load average {os.getloadavg()[0]:.2f} "
+          f"{os.getloadavg()[1]:.2f} on {os.cpu_count()} CPUs; baseline: a bare 1 kHz "
+          "sleep loop at the same scheduling")
+    results = {}
+    for prio in (0, priority):
+        label = (f"SCHED_FIFO (node {prio}, cyclic process {min(99, prio + 1)}, answering "
+                 f"node {prio})" if prio else "normal scheduler")
+        bare = run_bare(seconds, min(99, prio + 1) if prio else 0)
+        cyc = run_cycle(seconds, prio)
+        report_jitter(label, cyc, bare)
+        results[prio] = (cyc, bare)
+    if priority:
+        cyc, _ = results[priority]
+        per10k = cyc["overruns"] / max(cyc["cycles"], 1) * 1e4
+        print(f"  against the aim, with SCHED_FIFO (load average now "
+              f"{os.getloadavg()[0]:.2f}):")
+        print(aim("p99 period jitter", cyc["p99"], AIM_P99_JITTER, "µs", 1e6))
+        ok = per10k <= AIM_OVERRUNS
+        print(f"    aim overruns ≤ {AIM_OVERRUNS} per 10,000: {per10k:.1f}, "
+              + ("met" if ok else f"missed by {per10k - AIM_OVERRUNS:.1f} per 10,000"))
+        normal, _ = results[0]
+        print(f"    SCHED_FIFO against the normal scheduler: p99 jitter "
+              f"{normal['p99'] * 1e6:.0f} → {cyc['p99'] * 1e6:.0f} µs, worst "
+              f"{normal['worst'] * 1e6:.0f} → {cyc['worst'] * 1e6:.0f} µs, overruns "
+              f"{normal['overruns'] / max(normal['cycles'], 1) * 1e4:.1f} → {per10k:.1f} "
+              "per 10,000")
+    return results
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cycles", type=int, default=5000)
-    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--seconds", type=float, default=8.0,
+                    help="s per run of part 2 (the designs)")
+    ap.add_argument("--jitter-seconds", type=float, default=20.0,
+                    help="s per configuration of part 3 (jitter, overruns, latency)")
+    ap.add_argument("--rt-priority", type=int, default=80,
+                    help="part 3's SCHED_FIFO priority of the node (its cyclic process: +1)")
+    ap.add_argument("--parts", default="core,designs,jitter")
     ap.add_argument("--core-only", action="store_true")
     ap.add_argument("--designs", default="process,thread")
     args = ap.parse_args()
-    bench_core(args.cycles)
-    if args.core_only:
-        return
-    print(f"2. the 1 kHz cycle on the graph, {args.seconds:g} s each, load average "
-          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    for design in args.designs.split(","):
-        for stall in (False, True):
-            report(design, stall, run_graph(design, args.seconds, stall))
+    if not 1 <= args.rt_priority <= 98:
+        ap.error("--rt-priority: 1..98")
+    parts = {"core"} if args.core_only else set(args.parts.split(","))
+    if "core" in parts:
+        bench_core(args.cycles)
+    if "designs" in parts:
+        print(f"2. the 1 kHz cycle on the graph, {args.seconds:g} s each, load average "
+              f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+        for design in args.designs.split(","):
+            for stall in (False, True):
+                report(design, stall, run_graph(design, args.seconds, stall))
+    if "jitter" in parts:
+        bench_jitter(args.jitter_seconds, args.rt_priority)
 
 
 if __name__ == "__main__":
     if "--old-node" in sys.argv:
         raise SystemExit(old_node_main([a for a in sys.argv if a != "--old-node"]))
+    if "--recording-node" in sys.argv:
+        raise SystemExit(recording_node_main(sys.argv))
+    if len(sys.argv) == 5 and sys.argv[1] == "--bare-loop":
+        raise SystemExit(bare_loop_main(float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]))
     main()
