@@ -19,6 +19,7 @@ import argparse
 import os
 import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -70,20 +71,20 @@ class BagReplayNode(GraphNode):
         if waiting:
             print(f"ktc replay: waiting for subscribers of {', '.join(waiting)}",
                   file=sys.stderr, flush=True)
-        while waiting and rclpy.ok(context=self.context):
+        while waiting and rclpy.ok(context=self.context) and not _STOP.is_set():
             time.sleep(0.05)
             waiting = [t for t, p in self.pubs.items() if p.get_subscription_count() == 0]
-        time.sleep(SETTLE_S)
+        _STOP.wait(SETTLE_S)
 
     def _sleep_until(self, due: float) -> bool:
         """Sleep until the monotonic time `due`; False when the context went down."""
         while True:
-            if not rclpy.ok(context=self.context):
+            if _STOP.is_set() or not rclpy.ok(context=self.context):
                 return False
             left = due - time.monotonic()
             if left <= 0:
                 return True
-            time.sleep(min(left, _MAX_SLEEP_S))
+            _STOP.wait(min(left, _MAX_SLEEP_S))
 
     def replay_pass(self) -> bool:
         """One pass over the bag; False when it was cut short."""
@@ -114,7 +115,7 @@ class BagReplayNode(GraphNode):
     def run(self) -> None:
         if self.plan.wait_for_subscribers:
             self.wait_for_subscribers()
-        while self.replay_pass() and self.plan.loop:
+        while not _STOP.is_set() and self.replay_pass() and self.plan.loop:
             pass
 
     def summary(self) -> str:
@@ -123,8 +124,13 @@ class BagReplayNode(GraphNode):
                 f"(and {self.clocks} /clock)")
 
 
+#: Set by SIGINT/SIGTERM: the replay loop checks it between messages and in every wait, so
+#: a stop never lands as an exception inside rclpy or a `finally` (it did hang a loaded run).
+_STOP = threading.Event()
+
+
 def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
+    _STOP.set()
 
 
 def run_replay(a: argparse.Namespace) -> int:
@@ -135,18 +141,20 @@ def run_replay(a: argparse.Namespace) -> int:
     if plan.problems:
         _warn(f"{plan.path}: damaged: {'; '.join(plan.problems)}; replaying its readable part")
     choose_transport(os.environ)  # before the first participant exists (ConfigError)
-    # Ctrl-C (and SIGTERM) as KeyboardInterrupt: the summary is printed however it ends.
+    # Ctrl-C (and SIGTERM) set _STOP: the summary is printed however it ends.
     # No ROS arguments: argv is ours (an A:=B of --remap is no rcl remap rule).
     rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    _STOP.clear()
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     node: BagReplayNode | None = None
     try:
         node = BagReplayNode(plan)
         node.run()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a SIGINT before the handler was in place
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if node is not None:
             print(node.summary(), flush=True)
             node.destroy_node()
