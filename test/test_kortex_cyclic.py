@@ -12,6 +12,7 @@ import pytest
 
 from kinova_torque_ctrl.hardware.cyclic_process import (
     COMMAND,
+    EXIT_FAULT,
     EXIT_OK,
     STATE,
     CyclicConfig,
@@ -175,13 +176,14 @@ def test_duration_ends_torque_control_by_itself(model):
     link.stop(1.0)
 
 
-def test_overspeed_latches_the_hold_and_flags_the_records(model):
-    """A velocity beyond its limit: the safe hold (latched) and a fault, torque control
-    stays on (the hold needs it) until the stop; the flag travels in every record."""
+def test_overspeed_ends_torque_control_and_flags_the_records(model):
+    """A velocity beyond its limit ends torque control there and then (the exit sequence:
+    POSITION mode, single-level servoing), the child exits EXIT_FAULT by itself, and the
+    fault travels in the last record."""
     c = Collector(model, answer=False)
     p = emulated_params(velocity_limit=[1.3963] * 4 + [1.2218] * 2 + [0.3])
     link = c.start(p)
-    push = OFFSET * 5  # 2.5 N m on joint 7: it speeds past 0.3 rad/s -> latched hold
+    push = OFFSET * 5  # 2.5 N m on joint 7: it speeds past 0.3 rad/s
     stop = threading.Event()
 
     def drive():
@@ -193,16 +195,24 @@ def test_overspeed_latches_the_hold_and_flags_the_records(model):
 
     t = threading.Thread(target=drive)
     t.start()
-    time.sleep(1.0)
-    stop.set()
-    t.join()
-    assert link.stop(10.0) == EXIT_OK  # the hold keeps torque control on until the stop
+    try:
+        deadline = time.monotonic() + 10.0
+        while link.proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)  # the child ends by itself
+    finally:
+        stop.set()
+        t.join()
+    code = link.stop(5.0)
+    assert code == EXIT_FAULT, c.logs
     s = link.summary
     assert "velocity limit: joint_7" in s["fault"]
     rec = c.records()
-    assert rec["fault"][-1] == 1 and rec["status"][-1] == 1  # latched hold, flagged
-    assert ("error", f"overspeed: {s['fault']}: safe hold (latched)") in c.logs
-    assert s["held"] > 100
+    assert rec["fault"][-1] == 1
+    kinds = [msg.split(":")[0] for _, msg in c.logs]
+    assert "overspeed" in kinds and "torque_control_ended" in kinds
+    assert kinds.index("overspeed") < kinds.index("torque_control_ended")
+    assert s["arm"].startswith("emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators "
+                               "POSITION (")
 
 
 def test_refused_parameters_never_reach_the_child():
