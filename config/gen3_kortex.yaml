@@ -1,6 +1,8 @@
 # kinova_torque_ctrl: the Kortex low-level torque bridge (real Gen3 or its emulation), in ROS 2
 # params-file format:
-#   kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p ip:=192.168.1.10
+#   kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p kortex_bridge:ip:=192.168.1.10
+# (an override must name the node: a plain `-p ip:=...` is a /** value, and this file's
+# kortex_bridge section wins over /**)
 #   kortex_bridge --emulated --ros-args --params-file config/gen3_kortex.yaml   # no robot
 # The other nodes take their gains from config/gen3_sim.yaml and, on the arm, this file after
 # it (the later file wins): task_qp and inner_loop then run in real time at FIFO priority:
