@@ -128,6 +128,31 @@ def wait_for(pred, timeout: float, step: float = 0.05) -> bool:
     return bool(pred())
 
 
+def sim_clock(client) -> dict[str, int]:
+    """{"t": ns}: the latest /clock the `ParamClient`'s node has taken (−1 before the first);
+    it moves as that client's executor spins (`spin_until_sim_time`, `client.executor`)."""
+    from rosgraph_msgs.msg import Clock
+
+    from kinova_torque_ctrl.nodes.common import STREAM_QOS
+
+    now = {"t": -1}
+
+    def on_clock(msg) -> None:
+        now["t"] = m.time_to_ns(msg.clock)
+
+    client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
+    return now
+
+
+def spin_until_sim_time(client, now: dict[str, int], t_ns: float, timeout: float) -> bool:
+    """Spin the client until `now` (`sim_clock`) passes `t_ns`; False after `timeout` s."""
+    def reached() -> bool:
+        client.executor.spin_once(timeout_sec=0.05)
+        return now["t"] >= t_ns
+
+    return wait_for(reached, timeout, step=0)
+
+
 def stamped(bag: Path, topic: str, field) -> dict[int, np.ndarray]:
     """{stamp ns: field(message)} for one topic of a bag (the first message of a stamp)."""
     out: dict[int, np.ndarray] = {}

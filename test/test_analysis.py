@@ -18,33 +18,13 @@ import numpy as np
 import pytest
 from graph_helpers import module_domain, ros_env
 from mcap_ros2.writer import Writer
+from msgdefs import MSGDEFS
 
 from kinova_torque_ctrl.apps.analysis import CSV_FIELDS, analyse_bag, parse_window
 from kinova_torque_ctrl.bag import BagError
 from kinova_torque_ctrl.cli.main import main
 
 DOMAIN = module_domain(13)  # as test_cli_errors: `ktc analyse` starts no DDS participant
-SEP = "=" * 80 + "\n"
-TIME = SEP + "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
-HEADER = SEP + "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n" + TIME
-MSGDEFS = {
-    "geometry_msgs/msg/PoseStamped": (
-        "std_msgs/Header header\ngeometry_msgs/Pose pose\n" + HEADER
-        + SEP + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
-        + SEP + "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
-        + SEP + "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\n"
-        "float64 w 1\n"),
-    "sensor_msgs/msg/JointState": (
-        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
-        "float64[] effort\n" + HEADER),
-    "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n" + TIME,
-    "std_msgs/msg/Float64MultiArray": (
-        "MultiArrayLayout layout\nfloat64[] data\n"
-        + SEP + "MSG: std_msgs/MultiArrayLayout\nMultiArrayDimension[] dim\n"
-        "uint32 data_offset\n"
-        + SEP + "MSG: std_msgs/MultiArrayDimension\nstring label\nuint32 size\n"
-        "uint32 stride\n"),
-}
 TOPIC_TYPES = {
     "/task/state": "geometry_msgs/msg/PoseStamped",
     "/task/reference": "geometry_msgs/msg/PoseStamped",

@@ -18,6 +18,8 @@ import pinocchio as pin
 import pytest
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer
+from msgdefs import MSGDEFS as SHARED_MSGDEFS
+from msgdefs import PARAMETER_EVENT
 
 from kinova_torque_ctrl.apps.analysis import analyse_bag
 from kinova_torque_ctrl.apps.paper_table import table_rows
@@ -25,36 +27,8 @@ from kinova_torque_ctrl.apps.series import Switch
 from kinova_torque_ctrl.cli.main import main
 from kinova_torque_ctrl.core.paths import default_urdf
 
-# -- message definitions, written out by hand (as test_analysis.py) ---------------------------
-SEP = "=" * 80 + "\n"
-TIME = SEP + "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
-HEADER = SEP + "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n" + TIME
-MSGDEFS = {
-    "geometry_msgs/msg/PoseStamped": (
-        "std_msgs/Header header\ngeometry_msgs/Pose pose\n" + HEADER
-        + SEP + "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
-        + SEP + "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
-        + SEP + "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\n"
-        "float64 w 1\n"),
-    "sensor_msgs/msg/JointState": (
-        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
-        "float64[] effort\n" + HEADER),
-    "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n" + TIME,
-    "std_msgs/msg/Float64MultiArray": (
-        "MultiArrayLayout layout\nfloat64[] data\n"
-        + SEP + "MSG: std_msgs/MultiArrayLayout\nMultiArrayDimension[] dim\n"
-        "uint32 data_offset\n"
-        + SEP + "MSG: std_msgs/MultiArrayDimension\nstring label\nuint32 size\n"
-        "uint32 stride\n"),
-    "rcl_interfaces/msg/ParameterEvent": (
-        "builtin_interfaces/Time stamp\nstring node\nParameter[] new_parameters\n"
-        "Parameter[] changed_parameters\nParameter[] deleted_parameters\n" + TIME
-        + SEP + "MSG: rcl_interfaces/Parameter\nstring name\nParameterValue value\n"
-        + SEP + "MSG: rcl_interfaces/ParameterValue\nuint8 type\nbool bool_value\n"
-        "int64 integer_value\nfloat64 double_value\nstring string_value\n"
-        "byte[] byte_array_value\nbool[] bool_array_value\nint64[] integer_array_value\n"
-        "float64[] double_array_value\nstring[] string_array_value\n"),
-}
+# -- message definitions, written out by hand (test/msgdefs.py) -----------------------------
+MSGDEFS = {**SHARED_MSGDEFS, "rcl_interfaces/msg/ParameterEvent": PARAMETER_EVENT}
 TOPIC_TYPES = {
     "/task/state": "geometry_msgs/msg/PoseStamped",
     "/task/reference": "geometry_msgs/msg/PoseStamped",

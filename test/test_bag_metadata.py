@@ -193,12 +193,10 @@ def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
     compensator and the payload; and a run-time switch to ET is in /parameter_events. Its
     log times are the graph's sim time (`ktc.time_base` "sim"): every message is logged
     within a few ms before and 50 ms after its own sim time (its stamp)."""
-    from graph_helpers import make_graph, read_log, wait_for
-    from rosgraph_msgs.msg import Clock
+    from graph_helpers import make_graph, read_log, sim_clock, spin_until_sim_time
 
     from kinova_torque_ctrl.apps.param_client import ParamClient
     from kinova_torque_ctrl.interfaces import messages as m
-    from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
     domain = GRAPH_DOMAIN
     graph = make_graph(tmp_path, domain, compensator="PF", payload=0.3, duration=1.0,
@@ -206,18 +204,8 @@ def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
     graph.start()
     client = ParamClient(domain_id=domain)
     try:
-        now = {"t": -1}
-
-        def on_clock(msg):
-            now["t"] = m.time_to_ns(msg.clock)
-
-        client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
-
-        def reached():
-            client.executor.spin_once(timeout_sec=0.05)
-            return now["t"] >= 0.3e9
-
-        assert wait_for(reached, 120, step=0), read_log(graph, "sim_bridge")
+        now = sim_clock(client)
+        assert spin_until_sim_time(client, now, 0.3e9, 120), read_log(graph, "sim_bridge")
         result = client.set("inner_loop", "compensator", "ET")
         assert result.successful, result.reason
         first = graph.wait(120)

@@ -11,13 +11,18 @@ from __future__ import annotations
 import re
 
 import numpy as np
-from graph_helpers import make_graph, module_domain, read_log, stamped, wait_for
-from rosgraph_msgs.msg import Clock
+from graph_helpers import (
+    make_graph,
+    module_domain,
+    read_log,
+    sim_clock,
+    spin_until_sim_time,
+    stamped,
+)
 
 from kinova_torque_ctrl.apps.param_client import ParamClient
 from kinova_torque_ctrl.bag import read_messages
 from kinova_torque_ctrl.interfaces import messages as m
-from kinova_torque_ctrl.nodes.common import STREAM_QOS
 
 DOMAIN = module_domain(1)
 SWITCH_AT = 1.0  # s of sim time (the ramp phase of the short protocol)
@@ -41,18 +46,8 @@ def test_pf_to_et_switch_through_parameter_service(tmp_path):
     graph.start()
     client = ParamClient(domain_id=DOMAIN)
     try:
-        now = {"t": -1}
-
-        def on_clock(msg):
-            now["t"] = m.time_to_ns(msg.clock)
-
-        client.node.create_subscription(Clock, m.CLOCK, on_clock, STREAM_QOS)
-
-        def reached():
-            client.executor.spin_once(timeout_sec=0.05)
-            return now["t"] >= SWITCH_AT * 1e9
-
-        assert wait_for(reached, 120, step=0), read_log(graph, "sim_bridge")
+        now = sim_clock(client)
+        assert spin_until_sim_time(client, now, SWITCH_AT * 1e9, 120), read_log(graph, "sim_bridge")
         t_before = now["t"]
         result = client.set("inner_loop", "compensator", "ET")
         client.executor.spin_once(timeout_sec=0.01)
