@@ -38,6 +38,7 @@ kortex_bridge:
     hold_damping: 5.0                 # N m s/rad, damping of the safe hold
     reply_timeout: 0.003              # s, a Refresh's timeout (Kinova's example: 3 ms)
     max_missed_replies: 20            # missed replies in a row -> torque control ends
+    move_home: false                  # true: the arm's Home action first, then torque mode
     measured_torque_sign: -1.0        # the Gen3 reports its torque reversed (Kinova's example)
     control_mode: torque              # torque | current (current_motor = tau / (gear x kt))
     gear_ratio: [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0]  # current mode (mc_kinova)

@@ -4,6 +4,7 @@ Every exit path is driven through the bridge and bounded in emulated time (plant
 per Refresh, 1 ms each) and must end with every actuator in POSITION mode under
 SINGLE_LEVEL_SERVOING, the reason in the bridge's events."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -118,6 +119,31 @@ def test_safe_sequence_order_on_the_arm(make):
     assert_back_in_position_mode(arm)
     kinds = bridge.event_kinds()
     assert kinds.index("position_command") < kinds.index("stopped")
+
+
+def test_move_home_first_reaches_the_home_pose_then_the_safe_sequence(make):
+    """move_home: the Home action in single-level servoing (the arm, started 20° away on
+    every joint, is at Kinova's Home within 0.5° when torque control begins), then the safe
+    sequence as without it; Home out of single-level servoing is refused."""
+    from kinova_torque_ctrl.hardware.emulated_arm import HOME_DEG
+    from kinova_torque_ctrl.hardware.kortex_units import DEG, wrap_deg180
+
+    home = wrap_deg180(HOME_DEG) * DEG
+    # the full plant: the drives' rotor inertia, as on the arm (the ideal plant's bare wrist
+    # is too light for the emulated position servo's gains)
+    away = dataclasses.replace(PlantConfig(), initial_q=tuple(home + 20 * DEG))
+    arm, bridge = make(plant_config=away, move_home=True)
+    fb = bridge.start(0.0)
+    kinds = [e.kind for e in arm.events]
+    assert kinds[:4] == ["servoing", "home", "home", "refresh_feedback"]
+    assert [e.detail for e in arm.events if e.kind == "home"] == ["start", "end"]
+    assert np.max(np.abs(wrap_deg180((fb.q - home) / DEG))) < 0.5
+    assert bridge.state == BridgeState.TORQUE and arm.violations == 0
+    with pytest.raises(KortexCommandError, match="single-level"):
+        arm.move_home()  # low-level servoing, TORQUE mode: refused, and counted
+    assert arm.violations == 1
+    bridge.close()
+    assert arm.modes == POSITION_ALL and arm.servoing == ServoingMode.SINGLE_LEVEL_SERVOING
 
 
 def test_torque_applied_only_after_each_actuator_switched(model, make):

@@ -135,6 +135,8 @@ class BridgeConfig:
                                             "SendCallWithRetry)")
     start_velocity_tolerance: float = param(0.05, positive=True,
                                             doc="rad/s: the arm must be at rest to start")
+    move_home: bool = param(False, doc="move to the Home pose first (the arm's Home "
+                                       "action, single-level servoing), then torque control")
     # -1: Kinova's torque example, api_python/examples/108-Gen3_torque_control/
     # 01-torque_control_cyclic.py line 224: "init_first_torque = -...actuators[0].torque
     # # Torque measure is reversed compared to actuator direction" (C++ example, line 247).
@@ -349,6 +351,10 @@ class KortexBridge:
         try:
             self.arm.set_servoing_mode(ServoingMode.SINGLE_LEVEL_SERVOING)
             self._event("servoing", "SINGLE_LEVEL_SERVOING")
+            if c.move_home:  # a known pose first (Kinova's Home action), then torque control
+                self._event("home", "moving to the Home pose", "info")
+                self.arm.move_home()
+                self._event("home", "at the Home pose", "info")
             raw = self.arm.refresh_feedback()
             self._event("refresh_feedback")
             faults = raw.faults()

@@ -55,6 +55,7 @@ from .kortex_client import (
     ServoingMode,
 )
 from .kortex_units import (
+    CONTINUOUS,
     DEG,
     GEN3_GEAR_RATIO,
     GEN3_TORQUE_CONSTANT,
@@ -73,6 +74,11 @@ FOLLOWING_ERROR_BIT = 0x1
 INJECTED_FAULT_BIT = 0x2
 #: Where the device id sits in an echoed command_id ("first 2 bytes: device ID").
 DEVICE_ID_SHIFT = 16
+
+#: Kinova's factory Home pose (deg; the web app's "Home" action, Kinova's example
+#: 102-Movement_high_level moves there): the task's default home_q too.
+HOME_DEG = np.array([0.0, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0])
+HOME_MOVE_S = 3.0  # s: how long the emulated move takes (the real arm's speed is its own)
 
 SUPPORTED_MODES = (ControlMode.POSITION, ControlMode.TORQUE, ControlMode.CURRENT)
 #: The modes in which an actuator follows the command's torque (or current), not its position.
@@ -222,6 +228,41 @@ class EmulatedKortexArm:
             self._target = self.plant.true_state().q.copy()  # whoever servos holds it here
         self.servoing = mode
         self._log("servoing", mode.name)
+
+    def move_home(self, timeout: float | None = None) -> None:
+        """Kinova's Home action as the base runs it in single-level servoing: the POSITION
+        PD's target moves to HOME_DEG along a minimum-jerk path (HOME_MOVE_S), then holds
+        until the arm is within 0.5° and 0.01 rad/s of it. The plant steps here (this is the
+        one call besides `send` that advances emulated time). KortexCommandError outside
+        single-level servoing with every actuator in POSITION, or when the arm is not there
+        within `timeout` s of emulated time (default 20 s, Kinova's example's wait)."""
+        self._check_open()
+        if self.servoing != ServoingMode.SINGLE_LEVEL_SERVOING or any(
+                m != ControlMode.POSITION for m in self.modes):
+            self._violation("Home outside single-level servoing in POSITION mode")
+            raise KortexCommandError("Home needs single-level servoing, every actuator in "
+                                     "POSITION mode")
+        self._log("home", "start")
+        dt = self.plant.dt
+        start = self.plant.true_state().q.copy()
+        # continuous joints the short way round; the limited ones to the angle itself
+        short_way = start + wrap_deg180(HOME_DEG - rad_to_deg360(start)) * DEG
+        home = np.where(np.array(CONTINUOUS), short_way, wrap_deg180(HOME_DEG) * DEG)
+        limit = 20.0 if timeout is None else timeout
+        for k in range(int(limit / dt)):
+            x = min(1.0, k * dt / HOME_MOVE_S)
+            self._target = start + (home - start) * x**3 * (10 - 15 * x + 6 * x * x)
+            true = self.plant.true_state()
+            if x >= 1.0 and np.max(np.abs(true.q - home)) < 0.5 * DEG \
+                    and np.max(np.abs(true.qd)) < 0.01:
+                self._measured_torque = self.plant.state().tau_applied
+                self._log("home", "end")
+                return
+            self.plant.step(self.plant.bias_forces() + self._kp * (self._target - true.q)
+                            - self._kd * true.qd)
+            self.tick += 1
+        self._log("home", "timeout")
+        raise KortexCommandError(f"Home: not reached within {limit:.1f} s")
 
     def set_control_mode(self, actuator: int, mode: ControlMode) -> None:
         self._check_open()

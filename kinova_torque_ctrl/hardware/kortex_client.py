@@ -185,6 +185,11 @@ class KortexArm(Protocol):
         """Base.ClearFaults."""
         ...
 
+    def move_home(self, timeout: float | None = None) -> None:
+        """The arm's Home action in single-level servoing (every actuator in POSITION);
+        returns when it is there, KortexCommandError if it aborts or times out."""
+        ...
+
     def close(self) -> None:
         """Close the sessions and disconnect (idempotent)."""
         ...
