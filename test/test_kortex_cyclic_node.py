@@ -148,7 +148,9 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
     """The node's publish path holds the GIL for 200 ms once (as a stalled rcl_publish
     does): /joint_states stops, the cyclic process keeps its period throughout, its
     watchdog holds the arm while no command comes, and our commands resume after."""
-    node = NodeProc(env={"KTC_KORTEX_TEST_STALL": "1.0,0.2"})
+    # The watchdog's exit (commands gone that long end torque control) beyond the stall.
+    node = NodeProc("-p", "watchdog_exit_timeout:=5.0",
+                    env={"KTC_KORTEX_TEST_STALL": "1.0,0.2"})
     try:
         node.child_pid()
         peer.spin_until(lambda: any("the cyclic process ran" in ln for _, ln in node.lines),
@@ -192,7 +194,8 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
 
 
 def test_a_sigkilled_node_leaves_the_arm_in_position_mode_within_orphan_timeout(peer):
-    node = NodeProc("-p", "orphan_timeout:=0.5")
+    # The watchdog's exit beyond orphan_timeout: here the orphan timeout ends it.
+    node = NodeProc("-p", "orphan_timeout:=0.5", "-p", "watchdog_exit_timeout:=5.0")
     pid = node.child_pid()
     peer.spin_until(lambda: len(peer.states) > 500, 30.0)
     assert peer.ours(since=0.0)[0] > 0.5  # our commands were in force
@@ -241,3 +244,59 @@ def test_a_cyclic_process_that_ends_by_itself_ends_the_node_with_exit_1(sig):
         assert node.summary()["arm"].startswith(
             "emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators POSITION (")
     assert "Traceback" not in log, log
+
+
+def test_lockstep_emulation_steps_only_on_answers_then_holds_when_the_graph_is_gone():
+    """The emulated arm with `stepping: lockstep` (no ROS: the cyclic process alone, as the
+    node drives it): before any answer nothing steps (the first state is re-sent); each
+    answer to the last state's stamp steps the plant once (stamps 1 ms apart, emulation
+    time); when answers stop, after DEAD_GRAPH_TIMEOUT of wall time it steps unanswered and
+    the bridge's watchdog, on emulation time, trips after watchdog_timeout: the safe hold,
+    until the end of `duration` (emulation time)."""
+    from kinova_torque_ctrl.hardware.cyclic_process import DEAD_GRAPH_TIMEOUT, CyclicProcess
+    from kinova_torque_ctrl.model import RobotModel
+    from kinova_torque_ctrl.nodes.kortex_bridge import kortex_bridge_defaults
+
+    model = RobotModel()
+    p = kortex_bridge_defaults()
+    p.update(emulated=True, stepping="lockstep", duration=0.3)
+    if "watchdog_exit_timeout" in p:  # the bridge ends torque control after that: not here
+        p["watchdog_exit_timeout"] = 1.0
+    recs, exits, answering = [], [], [False]
+    link = None
+
+    def on_states(batch):
+        recs.extend(batch.copy())
+        last = batch[-1]
+        if answering[0] and last["stamp_ns"] < 100_000_000:  # answers up to t = 0.1 s
+            link.send_command(model.gravity(last["q"]) + OFFSET, int(last["stamp_ns"]))
+
+    link = CyclicProcess(p, on_states, lambda level, msg: None,
+                         lambda code, s: exits.append((code, s)))
+    link.spawn()
+    try:
+        link.wait_started(30.0)
+        time.sleep(0.3)
+        first = {int(r["stamp_ns"]) for r in recs}
+        assert len(first) == 1 and len(recs) >= 3, (first, len(recs))  # re-sent, not stepped
+        answering[0] = True
+        deadline = time.monotonic() + 60.0
+        while link.returncode is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        code = link.stop(10.0)
+    assert code == 0
+    s = link.summary
+    assert s is not None and s["lockstep"] and s["stop_reason"].startswith("duration"), s
+    stamps = np.array(sorted({int(r["stamp_ns"]) for r in recs}))
+    assert np.all(np.diff(stamps) == 1_000_000), np.unique(np.diff(stamps))
+    assert stamps[-1] - stamps[0] >= 299_000_000
+    answered = s["cycles"] - s["unanswered"]
+    assert 95 <= answered <= 101, s  # one step per answer, t up to 0.1 s
+    assert s["unanswered"] >= 195 and s["watchdog_trips"] == 1, s
+    # the watchdog on emulation time: watchdog_timeout (10 ms) of unanswered steps, then hold
+    assert 185 <= s["held"] <= s["unanswered"] - 9, s
+    run_time = s["run_time"]
+    assert run_time >= DEAD_GRAPH_TIMEOUT + 195 * 0.005 * 0.9, s  # HOLD_PERIOD per step
+    assert s["arm"].startswith("emulated arm after exit: SINGLE_LEVEL_SERVOING, actuators "
+                               "POSITION (")

@@ -9,6 +9,15 @@ process exits, or on Ctrl-C, all are stopped: SIGINT, then SIGTERM, then SIGKILL
 the recorder: when it exits (a full disk ends its recording), the control graph runs on and
 bringup says so. The bag's path is printed only when the bag was written (it reads back).
 
+`--kortex` starts `kortex_bridge` (the Gen3 through Kortex; `--emulated`: its MuJoCo
+emulation) in place of `sim_bridge`, with the same task QP, inner loop and recorder. It gets
+the sim bridge's plant (payload included) for its emulation (and its `dead_graph_timeout`
+if the params set one), the graph's stepping (lockstep,
+emulated only: the cyclic process steps the plant once the command answering its state
+came, stamps and /clock in emulation time, so the rest of the graph runs on sim time; in
+real time the stamps are the wall clock and no node uses sim time) and `--duration`; the
+real arm also gets config/gen3_kortex.yaml (its address, limits) and runs in real time only.
+
 One graph per ROS domain. `ktc bringup` without ROS_DOMAIN_ID (or `--domain`) takes the
 first free domain of 42-59, 1-41 (`KTC_ROS_DOMAINS`, e.g. "20-29", says which to try) and
 prints it; a domain given explicitly that is in use is refused (exit 5, the nodes found
@@ -41,7 +50,13 @@ from typing import Any
 import yaml
 
 from ..bag import check_bag_dir, check_bag_name
-from ..core.config import ConfigError, deep_merge, default_config_path, load_setup
+from ..core.config import (
+    ConfigError,
+    config_file,
+    deep_merge,
+    default_config_path,
+    load_setup,
+)
 from ..core.errors import KtcError
 from ..core.paths import bags_dir
 from ..core.process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
@@ -50,7 +65,8 @@ from ..sim.plant_config import PlantConfig
 from ..system.dds import MAX_DOMAIN, rtps_participants
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
-STOP_ORDER = ("sim_bridge", "task_qp", "inner_loop", "recorder")
+KORTEX_NODES = ("recorder", "inner_loop", "task_qp", "kortex_bridge")  # --kortex
+STOP_ORDER = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
 #: The graph's node names: a node of that name in the domain is a second graph.
 GRAPH_NODE_NAMES = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
 
@@ -190,9 +206,34 @@ class GraphOptions:
     log_dir: Path | None = None  # each node's output to <log_dir>/<node>.log
     domain: int | None = None  # the ROS domain (None: ROS_DOMAIN_ID, or a free one)
     force_domain: bool = False  # run in a given domain that has other participants
+    kortex: bool = False  # kortex_bridge in place of sim_bridge
+    emulated: bool = False  # ... on the emulated arm
+
+    @property
+    def bridge(self) -> str:
+        return "kortex_bridge" if self.kortex else "sim_bridge"
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        return KORTEX_NODES if self.kortex else NODES
+
+    def check(self) -> None:
+        """ConfigError on a combination that cannot run."""
+        if self.emulated and not self.kortex:
+            raise ConfigError("--emulated: the emulated Kortex arm needs --kortex")
+        if self.kortex and self.composed:
+            raise ConfigError("--composed: not with --kortex (its cyclic process is a "
+                              "process of its own)")
+        if self.kortex and not self.emulated and self.stepping == "lockstep":
+            raise ConfigError("--kortex: the real arm sets the pace: add --realtime (or "
+                              "--emulated for the MuJoCo-emulated arm, which can step in "
+                              "lockstep)")
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         over: dict[str, dict[str, Any]] = {n: {"use_sim_time": True} for n in NODES}
+        if self.kortex and self.stepping != "lockstep":
+            # Real time: the stamps are the wall clock, and nobody publishes /clock.
+            over = {n: {"use_sim_time": False} for n in NODES}
         # One stepping for the graph: the bridge steps so, the inner loop pairs so.
         over["sim_bridge"]["stepping"] = self.stepping
         over["inner_loop"]["stepping"] = self.stepping
@@ -205,6 +246,14 @@ class GraphOptions:
         # The first state waits for the other nodes (task_qp, inner_loop, the recorder).
         over["sim_bridge"]["wait_for_subscribers"] = 3 if self.record else 2
         over["sim_bridge"]["start_delay"] = 0.5 if self.record else 0.0
+        if self.kortex:
+            # The plant (the sim bridge's, payload included) is filled in by Graph.
+            over["kortex_bridge"] = {
+                "stepping": self.stepping, "emulated": self.emulated,
+                "wait_for_subscribers": over["sim_bridge"]["wait_for_subscribers"],
+                "start_delay": over["sim_bridge"]["start_delay"]}
+            if self.duration is not None:
+                over["kortex_bridge"]["duration"] = float(self.duration)
         for node, p in self.params.items():
             over[node] = deep_merge(over.get(node, {}), p)
         return over
@@ -219,12 +268,23 @@ class Graph:
         self.env = ros_env(env)
         self.log = log
         self.config = Path(options.config) if options.config else default_config_path()
+        options.check()
         over = options.overrides()
         # Refuse a bad configuration before anything starts.
         if options.payload is not None and not options.payload >= 0:
             raise ConfigError(f"--payload: must be >= 0 kg, got {options.payload}")
-        setup = load_setup(self.config, {k: v for k, v in over.items() if k != "recorder"})
+        setup = load_setup(self.config, {k: v for k, v in over.items()
+                                         if k not in ("recorder", "kortex_bridge")})
         PlantConfig.from_dict(setup.plant, source=setup.source)
+        if options.kortex:
+            # The emulation's plant is the sim bridge's (payload included), unless the
+            # command line's params say otherwise.
+            over["kortex_bridge"]["plant"] = deep_merge(
+                dict(setup.plant), options.params.get("kortex_bridge", {}).get("plant", {}))
+            PlantConfig.from_dict(over["kortex_bridge"]["plant"], source="kortex_bridge")
+            if "dead_graph_timeout" in setup.bridge:  # lockstep's patience, as the sim's
+                over["kortex_bridge"].setdefault("dead_graph_timeout",
+                                                 setup.bridge["dead_graph_timeout"])
         self.setup = setup
         self.bag: Path | None = None
         if options.record:
@@ -340,7 +400,7 @@ class Graph:
     def names(self) -> list[str]:
         if self.options.composed:
             return ["composed"]
-        return [n for n in NODES if n != "recorder" or self.options.record]
+        return [n for n in self.options.nodes if n != "recorder" or self.options.record]
 
     def command(self, name: str) -> list[str]:
         cmd = [sys.executable, "-m", f"kinova_torque_ctrl.nodes.{name}"]
@@ -348,8 +408,11 @@ class Graph:
             cmd.append("--record")
         if self.options.executor:
             cmd += ["--executor", self.options.executor]
-        return [*cmd, "--ros-args", "--params-file", str(self.config),
-                "--params-file", str(self.overrides_file)]
+        files = [str(self.config)]
+        if name == "kortex_bridge" and not self.options.emulated:
+            files.append(str(config_file("gen3_kortex.yaml")))  # the arm's address, limits
+        files.append(str(self.overrides_file))
+        return [*cmd, "--ros-args", *(a for f in files for a in ("--params-file", f))]
 
     def log_path(self, name: str) -> Path:
         return self.workdir / f"{name}.log"
@@ -505,7 +568,12 @@ class Graph:
 
 def bringup_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ktc bringup",
-                                description="start the graph (sim bridge, task QP, inner loop)")
+                                description="start the graph (sim bridge or kortex bridge, "
+                                            "task QP, inner loop)")
+    p.add_argument("--kortex", action="store_true",
+                   help="kortex_bridge (the Gen3 through Kortex) in place of sim_bridge")
+    p.add_argument("--emulated", action="store_true",
+                   help="with --kortex: the MuJoCo-emulated arm, no robot")
     p.add_argument("--config", type=Path, default=None, help="params file")
     p.add_argument("--compensator", choices=("ID", "PF", "ET"))
     p.add_argument("--payload", type=float, metavar="KG")
@@ -535,7 +603,8 @@ def bringup_main(argv: list[str] | None = None) -> int:
                         duration=a.duration, stepping=a.stepping or "lockstep",
                         record=a.record, bag_dir=a.bag_dir, bag_name=a.name,
                         executor=a.executor, composed=a.composed, log_dir=a.log_dir,
-                        domain=a.domain, force_domain=a.force_domain)
+                        domain=a.domain, force_domain=a.force_domain, kortex=a.kortex,
+                        emulated=a.emulated)
 
     def log(text: str) -> None:
         print(text, file=sys.stderr if text.startswith("ktc: error:") else sys.stdout, flush=True)

@@ -299,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_arguments(rp)
     rp.set_defaults(func=cmd_replay)
 
-    for name, helptext in (("bringup", "start the ROS graph (sim bridge, QP, inner loop)"),
+    for name, helptext in (("bringup", "start the ROS graph (sim or Kortex bridge, QP, loop)"),
                            ("switch", "switch the running inner loop: ktc switch ET"),
                            ("param", "ktc param get|set NODE NAME [VALUE]"),
                            ("demo", "the paper's study through the ROS graph")):

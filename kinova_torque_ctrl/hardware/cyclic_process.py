@@ -26,8 +26,13 @@ The pipes (one direction each; the parent creates them and hands the child its e
   N m); kind `CMD_STOP` asks for a clean stop;
 - states, child -> parent: `STATE` records (cycle number, stamps, status, q, q̇, measured and
   commanded torque, the cycle's period and step time, drops so far);
-- events, child -> parent: framed text (`EVENT_HEADER` kind and length, then UTF-8): log
-  lines, "started", a start error, and at the end the summary (JSON).
+- events, child -> parent: framed (`EVENT_HEADER` kind and length, then the payload): log
+  lines, "started", a start error, and at the end the summary (UTF-8 text, JSON); and at
+  `diagnostics_rate` (1-10 Hz) a `DIAG` record (binary: the bridge's state and counters,
+  the cycle period's median/p99/max over the window since the previous one, and each
+  actuator's temperatures, current, voltage, torques, fault/warning banks, status flags and
+  jitter_comm from the latest feedback), one more as the loop ends (with the reason torque
+  control ended): what the node publishes on /diagnostics.
 
 Every record is at most PIPE_BUF (4096 bytes on Linux), so each write is atomic: records never
 interleave or tear, and a non-blocking write into a full pipe writes nothing (EAGAIN).
@@ -38,6 +43,17 @@ torque control ends the same way, exit 1; a refused config -> exit 2 before touc
 The parent gone (EOF on the commands pipe, or the parent pid changed): the watchdog holds the
 arm (no commands come), and after `orphan_timeout` s the child ends torque control, reports on
 stderr (the events pipe is gone) and exits 3.
+
+Lockstep (the emulated arm with the graph's `stepping: lockstep`): the plant steps only when
+the command answering the last state has come (its stamp is that state's), as the sim
+bridge's `sim.stepper.Stepper` does, so that a run is the same however slow the machine:
+stamps are the emulation's time (the plant's, from 0), the bridge's watchdog runs on it;
+before the first command nothing steps (the state is re-sent every `RESEND_FIRST` s of wall
+time); a late answer makes it re-send the state at growing intervals; after
+`dead_graph_timeout` s of wall time without an answer the graph counts as gone and the
+plant steps on unanswered, one step per `HOLD_PERIOD` of wall time (the bridge's watchdog
+trips after `watchdog_timeout` of emulation time: the safe hold), until an answer comes
+again. `duration` is then emulation time. The real arm always runs in real time.
 
 Real time: the child applies `realtime.apply_scheduling` with the node's `cpu_affinity` and
 SCHED_FIFO one level above the node's `rt_priority` (the cycle must preempt the ROS side, not
@@ -101,14 +117,58 @@ STATE = np.dtype([
     ("tau_measured", "<f8", (NV,)),  # N m
     ("tau_command", "<f8", (NV,)),  # N m, what was sent this cycle
 ])
+BRIDGE_STATES = {"idle": 0, "torque": 1, "stopped": 2}  # bridge_core.BridgeState values
+BRIDGE_STATE_NAMES = {v: k for k, v in BRIDGE_STATES.items()}
+DIAG_REASON_BYTES = 1024
+DIAG = np.dtype([
+    ("seq", "<u4"),  # the cycle it was taken after
+    ("state", "u1"),  # BRIDGE_STATES
+    ("watchdog_tripped", "u1"),  # 1: the safe hold is on (no command for watchdog_timeout)
+    ("fault", "u1"),  # 1: a fault is latched
+    ("lockstep", "u1"),  # 1: the emulated arm steps in lockstep
+    ("stamp_ns", "<i8"),  # the last state's stamp
+    ("window", "<f8"),  # s (wall) since the previous record
+    ("window_cycles", "<u4"),  # cycles in that window
+    ("window_overruns", "<u4"),
+    ("period_median", "<f8"),  # s, over the window (NaN: no cycle in it)
+    ("period_p99", "<f8"),
+    ("period_max", "<f8"),
+    ("step_max", "<f8"),  # s, the longest bridge.step in the window
+    ("cycles", "<u8"),  # since start: cycles that sent a command
+    ("commanded", "<u8"),  # ... the controller's torque
+    ("held", "<u8"),  # ... the safe hold
+    ("missed_replies", "<u4"),
+    ("max_missed_in_row", "<u4"),
+    ("watchdog_trips", "<u4"),
+    ("overruns", "<u4"),
+    ("late_cycles", "<u4"),
+    ("dropped_states", "<u4"),
+    ("invalid_commands", "<u4"),
+    ("clipped", "<u4"),
+    ("temperature_motor", "<f8", (NV,)),  # °C, per actuator (the latest feedback)
+    ("temperature_core", "<f8", (NV,)),  # °C
+    ("current_motor", "<f8", (NV,)),  # A
+    ("voltage", "<f8", (NV,)),  # V
+    ("tau_measured", "<f8", (NV,)),  # N m (sign-corrected)
+    ("tau_command", "<f8", (NV,)),  # N m, sent
+    ("fault_bank_a", "<u4", (NV,)),
+    ("fault_bank_b", "<u4", (NV,)),
+    ("warning_bank_a", "<u4", (NV,)),
+    ("warning_bank_b", "<u4", (NV,)),
+    ("status_flags", "<u4", (NV,)),
+    ("jitter_comm", "<u4", (NV,)),  # µs
+    ("stop_reason", f"S{DIAG_REASON_BYTES}"),  # UTF-8: why torque control ended ("": it runs)
+])
 EVENT_HEADER = struct.Struct("<HH")  # kind, payload length
 EV_LOG = 1  # "level\tmessage"
 EV_STARTED = 2  # JSON: pid, where, rate, watchdog, real-time settings
 EV_ERROR = 3  # the child could not start (the text says why)
 EV_SUMMARY = 4  # JSON, the last event
+EV_DIAG = 5  # one DIAG record (binary)
 PIPE_BUF = select.PIPE_BUF
 MAX_EVENT_PAYLOAD = PIPE_BUF - EVENT_HEADER.size
 assert COMMAND.itemsize <= PIPE_BUF and STATE.itemsize <= PIPE_BUF
+assert DIAG.itemsize <= MAX_EVENT_PAYLOAD
 
 EXIT_OK = 0  # stopped on request (signal, stop record) or at the end of `duration`
 EXIT_FAULT = 1  # a fault, a lost link, an exception, a refused start
@@ -116,6 +176,13 @@ EXIT_CONFIG = 2  # refused parameters (the arm was not touched)
 EXIT_ORPHANED = 3  # the parent went away; torque control ended after `orphan_timeout`
 
 SOURCE = "kortex_bridge parameters"
+# Lockstep (emulated arm): wall-clock figures, as the sim bridge's (sim.stepper.Stepper).
+RESEND_FIRST = 0.05  # s between re-sends of the first state, until the first command
+# s of silence before the first re-send; doubles after each. Longer than the sim bridge's
+# 4 ms: the round trip here has two pipe hops more, and on a loaded machine it often takes
+# longer than 4 ms: every re-send is answered again, which slows the graph further.
+RESEND_AFTER = 0.02
+HOLD_PERIOD = 0.005  # s per unanswered step
 STATE_PIPE_SIZE = 1 << 20  # bytes: ~3.7 s of states before a stalled reader costs a drop
 LATE_FACTOR = 1.5  # a cycle period beyond 1.5 periods is listed in the summary
 LATE_KEEP = 32  # ... the longest LATE_KEEP of them
@@ -131,9 +198,26 @@ class KortexNodeParams:
     `ConnectionConfig`'s)."""
 
     emulated: bool = param(False, doc="true: the MuJoCo-emulated arm (`plant`), no robot")
-    effort_source: str = param("commanded", choices=EFFORT_SOURCES,
-                               doc="what /joint_states' effort holds: the torque commanded "
-                                   "or the arm's measured one")
+    effort_source: str = param("measured", choices=EFFORT_SOURCES,
+                               doc="what /joint_states' effort holds: the arm's measured "
+                                   "joint torque (sign-corrected, measured_torque_sign) or "
+                                   "the torque commanded (also on /diagnostics)")
+    diagnostics_rate: float = param(2.0, lo=1.0, hi=10.0,
+                                    doc="Hz: /diagnostics (each actuator, the loop)")
+    temperature_warning: float = param(65.0, hi=200.0,
+                                       doc="°C: an actuator's motor or core temperature at "
+                                           "or above it is a WARN on /diagnostics")
+    temperature_error: float = param(80.0, hi=200.0,
+                                     doc="°C: ... an ERROR")
+    dead_graph_timeout: float = param(0.5, positive=True, hi=60.0,
+                                      doc="s (wall), lockstep (emulated): no answer that "
+                                          "long -> the graph is gone, and the plant steps on "
+                                          "unanswered (the watchdog counts those steps)")
+    wait_for_subscribers: int = param(0, lo=0, doc="lockstep (emulated): /joint_states "
+                                                   "subscribers to wait for before the "
+                                                   "first state")
+    start_delay: float = param(0.0, nonneg=True, hi=60.0,
+                               doc="s (wall) to wait after that")
     hold_damping: float = param(InnerLoopConfig.fallback_damping, nonneg=True,
                                 doc="N m s/rad: D of the safe hold g − D q̇")
     duration: float = param(0.0, nonneg=True,
@@ -146,6 +230,9 @@ class KortexNodeParams:
                                      "control")
     stop_timeout: float = param(5.0, positive=True,
                                 doc="s this node waits for the cyclic process's clean stop")
+
+
+DEAD_GRAPH_TIMEOUT = KortexNodeParams.dead_graph_timeout  # s, its default
 
 
 @dataclass(frozen=True)
@@ -161,11 +248,14 @@ class CyclicConfig:
     realtime: RealtimeConfig
     duration: float  # s of torque control, then a clean stop (0: until stopped)
     orphan_timeout: float  # s the child holds the arm after its parent went away
+    lockstep: bool = False  # the emulated arm steps in lockstep (module docstring)
+    diagnostics_rate: float = KortexNodeParams.diagnostics_rate  # Hz, DIAG records
+    dead_graph_timeout: float = KortexNodeParams.dead_graph_timeout  # s (wall), lockstep
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any], source: str = SOURCE) -> CyclicConfig:
         """ConfigError (a ValueError) on anything refused."""
-        from ..core.config import REALTIME_KEYS, Fields, read_fields
+        from ..core.config import REALTIME_KEYS, Fields, GraphConfig, read_fields
         from ..sim.plant_config import PlantConfig
         from .bridge_core import BridgeConfig
 
@@ -184,6 +274,11 @@ class CyclicConfig:
                                               source),
             duration=node.duration,
             orphan_timeout=node.orphan_timeout,
+            # The real arm sets the pace: lockstep is the emulation's alone.
+            lockstep=node.emulated and GraphConfig.from_dict(
+                {"stepping": p.get("stepping", "realtime")}, source).stepping == "lockstep",
+            diagnostics_rate=node.diagnostics_rate,
+            dead_graph_timeout=node.dead_graph_timeout,
         )
 
     def child_realtime(self) -> RealtimeConfig:
@@ -229,6 +324,17 @@ class CycleStats:
                 heapq.heappush(self.late, item)
             elif item > self.late[0]:
                 heapq.heapreplace(self.late, item)
+
+    def window(self, since: int) -> tuple[int, float, float, float, float]:
+        """The cycles after the first `since` (at most the ring's): their count, the period's
+        median, p99 and max, the longest step; NaN figures when there is none."""
+        k = min(self.n - since, len(self.periods))
+        if k <= 0:
+            return 0, math.nan, math.nan, math.nan, math.nan
+        idx = np.arange(self.n - k, self.n) % len(self.periods)
+        p = self.periods[idx]
+        return (k, float(np.median(p)), float(np.percentile(p, 99)), float(p.max()),
+                float(self.steps[idx].max()))
 
     def add_age(self, age: float) -> None:
         self.ages[self.n_ages % len(self.ages)] = age
@@ -330,9 +436,13 @@ class EventWriter:
 
     def send(self, kind: int, text: str, wait: float = 0.0) -> bool:
         """Write one event; with `wait` > 0, wait that long for room (outside the loop)."""
+        return self.send_bytes(kind, text.encode(), wait)
+
+    def send_bytes(self, kind: int, payload: bytes, wait: float = 0.0) -> bool:
+        """One event of a binary payload (cut to MAX_EVENT_PAYLOAD)."""
         if self.broken or self.fd is None:
             return False
-        data = text.encode()[:MAX_EVENT_PAYLOAD]
+        data = payload[:MAX_EVENT_PAYLOAD]
         frame = EVENT_HEADER.pack(kind, len(data)) + data
         deadline = time.monotonic() + wait
         while True:
@@ -389,6 +499,49 @@ def arm_report(arm: Any) -> str | None:
             f"{getattr(arm, 'frame_errors', 0)} frame errors")
 
 
+#: The per-actuator figures of a DIAG record taken from the raw feedback (CyclicFeedback).
+DIAG_FEEDBACK_FIELDS = ("temperature_motor", "temperature_core", "current_motor", "voltage",
+                        "fault_bank_a", "fault_bank_b", "warning_bank_a", "warning_bank_b",
+                        "status_flags", "jitter_comm")
+#: ... and the bridge's counters (BridgeStats).
+DIAG_BRIDGE_COUNTERS = ("cycles", "commanded", "held", "missed_replies", "max_missed_in_row",
+                        "watchdog_trips", "invalid_commands", "clipped")
+
+
+def _put(rec: np.void, name: str, value: Any) -> None:
+    """One field of a record; a value that does not fit (a NaN into a bank, a field the
+    arm's feedback lacks) leaves it zero (NaN for floats) instead of failing the cycle."""
+    try:
+        v = np.asarray(value)
+        if rec[name].dtype.kind == "u" and v.dtype.kind == "f":
+            v = np.where(np.isfinite(v), v, 0).astype(np.int64)
+        rec[name] = v
+    except (TypeError, ValueError, OverflowError):
+        rec[name] = math.nan if rec[name].dtype.kind == "f" else 0
+
+
+def _text_field(text: str | None, size: int) -> bytes:
+    """UTF-8 of `text` cut to `size` bytes on a character boundary."""
+    data = (text or "").encode()
+    if len(data) <= size:
+        return data
+    return data[:size].decode(errors="ignore").encode()
+
+
+def diag_reason(rec: np.void) -> str:
+    """A DIAG record's stop reason as text."""
+    return bytes(rec["stop_reason"]).rstrip(b"\0").decode(errors="replace")
+
+
+def raw_feedback(bridge: Any) -> Any:
+    """The bridge's latest raw feedback (`CyclicFeedback`), or None (not started yet, or a
+    bridge that keeps it elsewhere: the record's feedback figures then stay empty)."""
+    raw = getattr(bridge, "last_raw", None)
+    if raw is None:
+        raw = getattr(getattr(bridge, "_last", None), "raw", None)
+    return raw
+
+
 class CyclicLoop:
     """The child's cycle over a started-or-not `KortexBridge` (module docstring)."""
 
@@ -416,6 +569,21 @@ class CyclicLoop:
         self.gc: Any = None
         self.gc_deferred = False
         self.t_first = self.t_last = math.nan  # s, monotonic: the first and last cycle
+        self.seq = 0  # the last state record's cycle number
+        self.last_stamp_ns = 0  # ... and stamp
+        self.last_fb: Any = None  # ... and JointFeedback
+        self.diag_period = 1.0 / cfg.diagnostics_rate
+        self._diag = np.zeros(1, DIAG)
+        self._diag_n = 0  # CycleStats.n at the previous DIAG record
+        self._diag_overruns = 0
+        self._diag_t = math.nan  # s, monotonic: the previous DIAG record
+        self._next_diag = -math.inf
+        self.diags_sent = 0
+        # lockstep (emulated)
+        self.stale_commands = 0  # answered another stamp than the state waited on
+        self.resent = 0  # states sent again (an answer was late)
+        self.unanswered = 0  # steps taken without an answer (the graph was gone)
+        self.t_emulation = math.nan  # s, the plant's time at the end
 
     # -- the pipes -------------------------------------------------------------------------
     def _orphan(self, now: float, why: str) -> None:
@@ -479,6 +647,7 @@ class CyclicLoop:
 
     def write_state(self, fb: Any, seq: int, stamp_ns: int, period: float,
                     step_time: float) -> None:
+        self.seq, self.last_stamp_ns, self.last_fb = seq, stamp_ns, fb
         if self.state_pipe_broken or self.state_fd is None:
             return
         r = self._rec[0]
@@ -502,6 +671,62 @@ class CyclicLoop:
             self.dropped_states += 1
         except OSError:
             self.state_pipe_broken = True
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def diag_record(self, now: float) -> np.void:
+        """The DIAG record of now (module docstring); starts the next window."""
+        b, r = self.bridge, self._diag[0]
+        state = getattr(getattr(b, "state", None), "value", "stopped")
+        r["seq"] = self.seq
+        r["state"] = BRIDGE_STATES.get(state, BRIDGE_STATES["stopped"])
+        r["watchdog_tripped"] = bool(getattr(getattr(b, "watchdog", None), "tripped", False))
+        r["fault"] = getattr(b, "fault", None) is not None
+        r["lockstep"] = self.cfg.lockstep
+        r["stamp_ns"] = self.last_stamp_ns
+        r["window"] = now - self._diag_t if math.isfinite(self._diag_t) else 0.0
+        n, med, p99, mx, smax = self.stats.window(self._diag_n)
+        r["window_cycles"] = n
+        r["window_overruns"] = self.overruns - self._diag_overruns
+        r["period_median"], r["period_p99"], r["period_max"], r["step_max"] = med, p99, mx, smax
+        st = getattr(b, "stats", None)
+        for name in DIAG_BRIDGE_COUNTERS:
+            _put(r, name, getattr(st, name, 0))
+        r["overruns"] = self.overruns
+        r["late_cycles"] = self.stats.late_count
+        r["dropped_states"] = self.dropped_states
+        raw = raw_feedback(b)
+        for name in DIAG_FEEDBACK_FIELDS:
+            value = getattr(raw, name, None)
+            if value is None:
+                r[name] = math.nan if r[name].dtype.kind == "f" else 0
+            else:
+                _put(r, name, value)
+        fb = self.last_fb
+        r["tau_measured"] = getattr(fb, "tau_measured", math.nan)
+        r["tau_command"] = getattr(fb, "tau_command", math.nan)
+        reason = None
+        if state != "torque":
+            reason = getattr(b, "stop_reason", None) or self.stop_reason
+            fault = getattr(b, "fault", None)
+            if fault and fault != reason:
+                reason = f"{reason}; fault: {fault}" if reason else fault
+        r["stop_reason"] = _text_field(reason, DIAG_REASON_BYTES)
+        self._diag_n = self.stats.n
+        self._diag_overruns = self.overruns
+        self._diag_t = now
+        return r
+
+    def send_diagnostics(self, now: float, wait: float = 0.0) -> bool:
+        """One DIAG record to the parent (never blocking inside the loop: dropped, counted
+        with the events, when the pipe is full)."""
+        self._next_diag = now + self.diag_period
+        ok = self.events.send_bytes(EV_DIAG, self.diag_record(now).tobytes(), wait)
+        self.diags_sent += ok
+        return ok
+
+    def _maybe_diagnostics(self, now: float) -> None:
+        if now >= self._next_diag:
+            self.send_diagnostics(now)
 
     # -- the run ---------------------------------------------------------------------------
     def run(self, where: str) -> int:
@@ -554,8 +779,121 @@ class CyclicLoop:
             "pid": os.getpid(), "where": where, "rate_hz": cfg.bridge.rate_hz,
             "watchdog_timeout": cfg.bridge.watchdog_timeout, "realtime": applied,
             "orphan_timeout": cfg.orphan_timeout, "duration": cfg.duration}), wait=1.0)
-        self.write_state(fb, 0, time.time_ns(), 0.0, 0.0)
-        return self._cycle()
+        self.write_state(fb, 0, self._stamp(), 0.0, 0.0)
+        self._diag_t = time.monotonic()
+        self._next_diag = self._diag_t + self.diag_period
+        return self._cycle_lockstep() if cfg.lockstep else self._cycle()
+
+    def _plant_time(self) -> float:
+        """s, the emulated plant's time (lockstep only)."""
+        return float(self.bridge.arm.plant.data.time)
+
+    def _stamp(self) -> int:
+        """The stamp of a state taken now: the emulation's time in lockstep, else
+        CLOCK_REALTIME (the ROS clock)."""
+        if self.cfg.lockstep:
+            return round(self._plant_time() * 1e9)
+        return time.time_ns()
+
+    def _wait_for_command(self, timeout: float) -> None:
+        if self.cmd_eof:
+            time.sleep(timeout)
+            return
+        try:
+            select.select([self.cmd_fd], [], [], timeout)
+        except (OSError, ValueError):
+            time.sleep(timeout)
+
+    def _resend(self) -> None:
+        self.resent += 1
+        self.write_state(self.last_fb, self.seq, self.last_stamp_ns, 0.0, 0.0)
+
+    def _cycle_lockstep(self) -> int:
+        """The emulated arm in lockstep (module docstring): a step when the command answering
+        the last state came, else wait (re-sending the state), and once the graph counts as
+        gone, unanswered steps on the bridge's watchdog (emulation time)."""
+        b, cfg, log = self.bridge, self.cfg, self.events.log
+        dt = cfg.bridge.period
+        gc = self.gc
+        prev = self.t_first = self.t_last = time.monotonic()
+        t0 = self._plant_time()
+        sent = first_sent = prev
+        resend_at = RESEND_AFTER
+        started = dead = False
+        seq = 0
+        try:
+            while True:
+                now = time.monotonic()
+                tau = self.read_commands(now)
+                if self.stop.reason is not None:
+                    self.stop_reason = self.stop.reason
+                    b.shutdown(self.stop.reason)
+                    return EXIT_OK
+                if self.orphaned_at is not None \
+                        and now - self.orphaned_at >= cfg.orphan_timeout:
+                    self.stop_reason = (f"the node is gone: torque control ended after "
+                                        f"{now - self.orphaned_at:.3f} s of safe hold")
+                    b.shutdown(self.stop_reason)
+                    return EXIT_ORPHANED
+                answered = tau is not None and self.last_cmd_stamp == self.last_stamp_ns
+                if tau is not None and not answered:
+                    self.stale_commands += 1
+                step = answered
+                if not answered:
+                    if not started:
+                        if now - sent >= RESEND_FIRST:
+                            self._resend()
+                            sent = now
+                    elif not dead:
+                        waited = now - first_sent
+                        if waited >= cfg.dead_graph_timeout:
+                            dead = True
+                            log("warning", f"lockstep: no answer for {waited * 1e3:.0f} ms "
+                                f"of wall time at t = {self._plant_time():.3f} s: the graph "
+                                "counts as gone; stepping on unanswered (the watchdog, "
+                                f"{cfg.bridge.watchdog_timeout * 1e3:.1f} ms of emulation "
+                                "time, then the safe hold)")
+                        elif waited >= resend_at:
+                            resend_at *= 2
+                            self._resend()
+                            sent = now
+                    if dead and now - sent >= HOLD_PERIOD:
+                        step = True
+                if not step:
+                    self._maybe_diagnostics(now)
+                    self._wait_for_command(0.001)
+                    continue
+                if answered:
+                    started = True
+                    if dead:
+                        dead = False
+                        log("info", f"lockstep: the graph answers again at t = "
+                            f"{self._plant_time():.3f} s")
+                else:
+                    self.unanswered += 1
+                fb = b.step(tau if answered else None, self._plant_time())
+                stamp_ns = self._stamp()
+                end = time.monotonic()
+                step_time = end - now
+                seq += 1
+                if seq > 1:
+                    self.stats.add(now - prev, step_time, now)
+                self.write_state(fb, seq, stamp_ns, now - prev, step_time)
+                prev = self.t_last = now
+                sent = first_sent = end
+                resend_at = RESEND_AFTER
+                if not b.active:
+                    self.stop_reason = b.fault or b.stop_reason or "torque control ended"
+                    return EXIT_FAULT
+                if cfg.duration and self._plant_time() - t0 >= cfg.duration - 0.5 * dt:
+                    self.stop_reason = f"duration {cfg.duration:g} s reached"
+                    log("info", self.stop_reason + " (emulation time, lockstep)")
+                    b.shutdown(self.stop_reason)
+                    return EXIT_OK
+                self._maybe_diagnostics(end)
+                gc.collect()
+        finally:
+            self.t_emulation = self._plant_time()
 
     def _cycle(self) -> int:
         from ..system.realtime import Deadlines
@@ -586,6 +924,7 @@ class CyclicLoop:
                 self.stats.add(now - prev, step_time, now)
             self.write_state(fb, seq, stamp_ns, now - prev, step_time)
             prev = self.t_last = now
+            self._maybe_diagnostics(now)
             if not b.active:  # a fault bank, a lost link: the bridge already shut down
                 self.stop_reason = b.fault or b.stop_reason or "torque control ended"
                 return EXIT_FAULT
@@ -617,6 +956,10 @@ class CyclicLoop:
             "run_time": self.t_last - self.t_first,
             **self.stats.to_dict(),
         }
+        d["diagnostics_sent"] = self.diags_sent
+        if self.cfg.lockstep:
+            d.update(lockstep=True, stale_commands=self.stale_commands, resent=self.resent,
+                     unanswered=self.unanswered, emulation_time=self.t_emulation)
         if self.gc_deferred:
             d["gc"] = self.gc.summary()
             d["gc_max_pause"] = self.gc.stats.max_pause
@@ -662,6 +1005,7 @@ def child_main(argv: list[str] | None = None) -> int:
     bridge = KortexBridge(arm, hold, cfg.bridge, log=events.log)
     loop = CyclicLoop(bridge, cfg, args.commands, args.states, events, stop, args.parent)
     code = loop.run(where)
+    loop.send_diagnostics(time.monotonic(), wait=0.5)  # the last: how torque control ended
     summary = loop.summary(code)
     if not events.send(EV_SUMMARY, summary_json(summary), wait=1.0):
         stderr(f"exit {code}: {summary_text(summary)}")  # the parent is gone: say it here
@@ -674,6 +1018,7 @@ class CyclicProcessError(KortexError):
 
 
 StatesFn = Callable[[np.ndarray], None]  # a batch of STATE records, oldest first
+DiagFn = Callable[[np.void], None]  # one DIAG record
 LogFn = Callable[[str, str], None]  # (level, message)
 ExitFn = Callable[[int, dict[str, Any] | None], None]  # (return code, summary or None)
 
@@ -682,15 +1027,19 @@ class CyclicProcess:
     """Spawn the cyclic child, send it commands, read its states and events (module
     docstring). Callbacks run in the reader thread: `on_states(records)`, `on_log(level,
     msg)`, `on_exit(returncode, summary)` once, after the child's pipes closed and it was
-    reaped (not called for a stop that `stop()` asked for)."""
+    reaped (not called for a stop that `stop()` asked for), `on_diagnostics(record)` for
+    each DIAG record (the last one is also kept: `diagnostics`)."""
 
     def __init__(self, params: Mapping[str, Any], on_states: StatesFn, on_log: LogFn,
                  on_exit: ExitFn | None = None, state_pipe_size: int = STATE_PIPE_SIZE,
-                 python: str = sys.executable) -> None:
+                 python: str = sys.executable, on_diagnostics: DiagFn | None = None) -> None:
         self.params = dict(params)
         self.on_states = on_states
         self.on_log = on_log
         self.on_exit = on_exit
+        self.on_diagnostics = on_diagnostics
+        self.diagnostics: np.void | None = None  # the latest DIAG record
+        self.diagnostics_read = 0
         self.state_pipe_size = state_pipe_size
         self.python = python
         self.proc: subprocess.Popen | None = None
@@ -888,8 +1237,17 @@ class CyclicProcess:
             kind, n = EVENT_HEADER.unpack_from(buf)
             if len(buf) < h + n:
                 break
-            text = buf[h:h + n].decode(errors="replace")
+            payload = buf[h:h + n]
             buf = buf[h + n:]
+            if kind == EV_DIAG:
+                rec = decode_diag(payload)
+                if rec is not None:
+                    self.diagnostics = rec
+                    self.diagnostics_read += 1
+                    if self.on_diagnostics is not None:
+                        self._safe(self.on_diagnostics, rec)
+                continue
+            text = payload.decode(errors="replace")
             if kind == EV_LOG:
                 level, _, msg = text.partition("\t")
                 self._safe(self.on_log, level, msg)
@@ -910,6 +1268,13 @@ class CyclicProcess:
                 self.on_log("error", f"cyclic reader callback {fn!r}: {exc!r}")
             except Exception:
                 pass
+
+
+def decode_diag(payload: bytes) -> np.void | None:
+    """A DIAG event's payload as a record (a copy), or None if it is not one."""
+    if len(payload) != DIAG.itemsize:
+        return None
+    return np.frombuffer(payload, DIAG, 1).copy()[0]
 
 
 def _json(text: str) -> dict[str, Any]:

@@ -29,6 +29,11 @@ EXTERNAL_TORQUES = "/inner_loop/external_joint_torques"
 DIAGNOSTICS = "/inner_loop/diagnostics"
 CLOCK = "/clock"
 TASK_PHASE = "/task/phase"
+#: The ROS convention's diagnostics (rqt_runtime_monitor, Foxglove): kortex_bridge's
+#: actuators and cyclic loop, 1-10 Hz. Not one of the graph's TOPIC_TYPES (not recorded by
+#: default).
+ROBOT_DIAGNOSTICS = "/diagnostics"
+ROBOT_DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
 TOPIC_TYPES: dict[str, str] = {
     JOINT_STATES: "sensor_msgs/msg/JointState",

@@ -1,13 +1,30 @@
 """kortex_bridge: the real Gen3 (Kortex low-level torque servoing) on the graph.
 
 Same topics as `sim_bridge` (publishes /joint_states every cycle: rad, rad/s, effort = the
-torque sent or the measured one, N m, stamped when the feedback came in; takes
-/effort_command; best-effort depth-1). The 1 kHz exchange with the arm does not run here: a
-ROS-free child process (`hardware.cyclic_process`) owns the arm client and the
-`KortexBridge` (safe start, cycle, watchdog, limits, safe hold, shutdown back to position
-mode), so that nothing this process does, a stalled DDS write (rclpy's publish keeps the GIL),
-a parameter service, a garbage collection, can delay the arm's exchange. This node only moves
-records between the child's pipes and DDS:
+arm's measured joint torque, N m, with the bridge's `measured_torque_sign` applied
+(`effort_source: commanded` puts the torque sent there instead), stamped when the feedback
+came in; takes /effort_command; best-effort depth-1), and /diagnostics
+(diagnostic_msgs/DiagnosticArray, at `diagnostics_rate` Hz, what rqt_runtime_monitor and
+Foxglove show): one status per actuator ("kortex_bridge: actuator N": temperatures, current,
+voltage, measured and commanded torque, fault/warning banks, status flags, jitter_comm;
+ERROR on a fault bank or at `temperature_error`, WARN on a warning bank or at
+`temperature_warning`) and one for the loop ("kortex_bridge: cyclic loop": the cycle
+period's median/p99/max over the window, missed replies, held cycles, the watchdog,
+overruns, and why torque control ended once it has), from the cyclic process's DIAG records.
+
+`stepping` defaults to realtime here (the arm sets the pace). With the emulated arm,
+`stepping: lockstep` (the graph's, as `ktc bringup --kortex --emulated` gives it) makes the
+cyclic process step the plant only once the command answering its state has come
+(`hardware.cyclic_process`, "Lockstep"): stamps are then the emulation's time and this node
+publishes /clock with each state, as the sim bridge does; `wait_for_subscribers` and
+`start_delay` hold the start until the graph is there.
+
+The 1 kHz exchange with the arm does not run here: a ROS-free child process
+(`hardware.cyclic_process`) owns the arm client and the `KortexBridge` (safe start, cycle,
+watchdog, limits, safe hold, shutdown back to position mode), so that nothing this process
+does, a stalled DDS write (rclpy's publish keeps the GIL), a parameter service, a garbage
+collection, can delay the arm's exchange. This node only moves records between the child's
+pipes and DDS:
 
 - the child's state records are read by the reader thread of `CyclicProcess`, which
   publishes the newest of each read as /joint_states (CDR bytes, `wire.JointStateEncoder`;
@@ -47,6 +64,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import json
 import os
 import sys
@@ -54,7 +72,9 @@ import time
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from ..core.config import Fields, ParamSpec, param_specs, read_fields
@@ -62,11 +82,13 @@ from ..core.gen3 import NV
 from ..core.process_status import describe_exit
 from ..hardware.bridge_core import BridgeConfig
 from ..hardware.cyclic_process import (
+    BRIDGE_STATE_NAMES,
     EXIT_OK,
     CyclicConfig,
     CyclicProcess,
     CyclicProcessError,
     KortexNodeParams,
+    diag_reason,
     summary_text,
 )
 from ..hardware.kortex_client import ConnectionConfig, KortexError
@@ -89,11 +111,114 @@ STALL_ENV = "KTC_KORTEX_TEST_STALL"
 _REFUSED = np.full(NV, np.nan)  # an unreadable command: the bridge refuses and counts it
 
 
+DIAGNOSTICS_QOS = 10  # the ROS convention's: reliable, volatile, keep last 10
+
+
 def kortex_bridge_specs() -> list[ParamSpec]:
     """Every parameter of the node, each described by its config class (the defaults are
-    those of config/gen3_kortex.yaml)."""
-    return [*common_specs(), *param_specs(KortexNodeParams), *param_specs(ConnectionConfig),
+    those of config/gen3_kortex.yaml; `stepping` defaults to realtime: the arm sets the
+    pace, lockstep is for the emulated arm)."""
+    common = [dataclasses.replace(s, default="realtime") if s.name == "stepping" else s
+              for s in common_specs()]
+    return [*common, *param_specs(KortexNodeParams), *param_specs(ConnectionConfig),
             *param_specs(BridgeConfig), *plant_param_specs()]
+
+
+# -- /diagnostics ------------------------------------------------------------------------------
+def _kv(key: str, value: object) -> KeyValue:
+    return KeyValue(key=key, value=str(value))
+
+
+def _num(x: float, fmt: str = ".2f") -> str:
+    return format(float(x), fmt) if np.isfinite(x) else "n/a"
+
+
+def _ms(x: float) -> str:
+    return _num(float(x) * 1e3, ".3f")
+
+
+def diagnostic_statuses(rec: np.void, hardware_id: str, temperature_warning: float,
+                        temperature_error: float) -> list[DiagnosticStatus]:
+    """A DIAG record (`hardware.cyclic_process.DIAG`) as the ROS convention's statuses: one
+    per actuator, then the loop's."""
+    out = []
+    ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+    for k in range(NV):
+        t_motor, t_core = float(rec["temperature_motor"][k]), float(rec["temperature_core"][k])
+        banks = {b: int(rec[b][k]) for b in ("fault_bank_a", "fault_bank_b",
+                                             "warning_bank_a", "warning_bank_b")}
+        hottest = max((t for t in (t_motor, t_core) if np.isfinite(t)), default=float("nan"))
+        problems: list[str] = []
+        level = ok
+        faults = [f"{b}=0x{v:x}" for b, v in banks.items() if v and b.startswith("fault")]
+        warns = [f"{b}=0x{v:x}" for b, v in banks.items() if v and b.startswith("warning")]
+        if faults or hottest >= temperature_error:
+            level = error
+        elif warns or hottest >= temperature_warning:
+            level = warn
+        problems += faults + warns
+        if hottest >= temperature_warning:
+            problems.append(f"{hottest:.1f} °C (warning at {temperature_warning:g}, error at "
+                            f"{temperature_error:g})")
+        out.append(DiagnosticStatus(
+            level=level, name=f"{NODE}: actuator {k + 1}",
+            hardware_id=f"{hardware_id}/actuator {k + 1}",
+            message="; ".join(problems) if problems else "OK",
+            values=[
+                _kv("temperature motor (°C)", _num(t_motor, ".1f")),
+                _kv("temperature core (°C)", _num(t_core, ".1f")),
+                _kv("current (A)", _num(rec["current_motor"][k], ".3f")),
+                _kv("voltage (V)", _num(rec["voltage"][k], ".2f")),
+                _kv("torque measured (N m)", _num(rec["tau_measured"][k], ".3f")),
+                _kv("torque commanded (N m)", _num(rec["tau_command"][k], ".3f")),
+                *(_kv(b, f"0x{v:x}") for b, v in banks.items()),
+                _kv("status_flags", f"0x{int(rec['status_flags'][k]):x}"),
+                _kv("jitter_comm (µs)", int(rec["jitter_comm"][k])),
+            ]))
+    state = BRIDGE_STATE_NAMES.get(int(rec["state"]), "?")
+    reason = diag_reason(rec)
+    tripped = bool(rec["watchdog_tripped"])
+    if state != "torque" and (rec["fault"] or state == "stopped"):
+        level = error if rec["fault"] else warn
+        message = f"torque control ended: {reason or '?'}"
+    elif state != "torque":
+        level, message = warn, f"not in torque control ({state})"
+    elif rec["fault"]:
+        level, message = error, "a fault is latched: safe hold"
+    elif tripped:
+        level, message = warn, "watchdog: no command, safe hold"
+    elif rec["window_overruns"]:
+        level, message = warn, f"{int(rec['window_overruns'])} overruns in the last window"
+    else:
+        level, message = ok, "torque control"
+    out.append(DiagnosticStatus(
+        level=level, name=f"{NODE}: cyclic loop", hardware_id=hardware_id, message=message,
+        values=[
+            _kv("state", state),
+            _kv("stepping", "lockstep (emulated)" if rec["lockstep"] else "realtime"),
+            _kv("window (s)", _num(rec["window"], ".3f")),
+            _kv("window cycles", int(rec["window_cycles"])),
+            _kv("period median (ms)", _ms(rec["period_median"])),
+            _kv("period p99 (ms)", _ms(rec["period_p99"])),
+            _kv("period max (ms)", _ms(rec["period_max"])),
+            _kv("step max (ms)", _ms(rec["step_max"])),
+            _kv("jitter_comm max (µs)", int(np.max(rec["jitter_comm"]))),
+            _kv("cycles", int(rec["cycles"])),
+            _kv("commanded cycles", int(rec["commanded"])),
+            _kv("held cycles", int(rec["held"])),
+            _kv("missed replies", int(rec["missed_replies"])),
+            _kv("max missed in a row", int(rec["max_missed_in_row"])),
+            _kv("watchdog", "tripped: safe hold" if tripped else "ok"),
+            _kv("watchdog trips", int(rec["watchdog_trips"])),
+            _kv("overruns", int(rec["overruns"])),
+            _kv("window overruns", int(rec["window_overruns"])),
+            _kv("late cycles", int(rec["late_cycles"])),
+            _kv("dropped states", int(rec["dropped_states"])),
+            _kv("invalid commands", int(rec["invalid_commands"])),
+            _kv("clipped cycles", int(rec["clipped"])),
+            _kv("last exit from torque mode", reason or "none (running)"),
+        ]))
+    return out
 
 
 def kortex_bridge_defaults() -> dict:
@@ -117,7 +242,6 @@ def _sleep_holding_the_gil(seconds: float) -> None:
 class KortexBridgeNode(GraphNode):
     def __init__(self, emulated: bool = False) -> None:
         super().__init__(NODE)
-        self.guard = GraphGuard(self, publishes=(m.JOINT_STATES,), takes=(m.EFFORT_COMMAND,))
         p = declare_params(self, kortex_bridge_specs())
         # After the context is shut down, /rosout is gone: log through a logger not bound to it.
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
@@ -125,9 +249,20 @@ class KortexBridgeNode(GraphNode):
             p["emulated"] = True
         config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
         own = KortexNodeParams(**read_fields(KortexNodeParams, Fields(p, SOURCE)))
+        self.lockstep = config.lockstep
+        if p.get("stepping") == "lockstep" and not config.emulated:
+            self.get_logger().warning("stepping lockstep: the real arm sets the pace, it runs "
+                                      "in real time")
+        publishes = (m.JOINT_STATES, m.CLOCK) if self.lockstep else (m.JOINT_STATES,)
+        self.guard = GraphGuard(self, publishes=publishes, takes=(m.EFFORT_COMMAND,))
         self.effort_source = own.effort_source
         self.start_timeout = own.start_timeout
         self.stop_timeout = own.stop_timeout
+        self.temperature_warning = own.temperature_warning
+        self.temperature_error = own.temperature_error
+        self.hardware_id = ("kinova_gen3 (emulated)" if config.emulated
+                            else f"kinova_gen3@{config.connection.ip}")
+        self.diagnostics_published = 0
         self.exit_code = 0
         self.states_published = 0
         self.states_superseded = 0
@@ -139,10 +274,17 @@ class KortexBridgeNode(GraphNode):
         self.state_enc = wire.JointStateEncoder()
         self.guard.require()  # alone in the domain, or exit 4 before the arm is touched
         self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+        self.clock_enc = wire.ClockEncoder()
+        self.clock_pub = (self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
+                          if self.lockstep else None)
+        self.diag_pub = self.create_publisher(DiagnosticArray, m.ROBOT_DIAGNOSTICS,
+                                              DIAGNOSTICS_QOS)
         self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
                                  raw=True)
         self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,
-                                  on_exit=self._on_child_exit)
+                                  on_exit=self._on_child_exit,
+                                  on_diagnostics=self._on_diagnostics)
+        self._wait_for_graph(own.wait_for_subscribers, own.start_delay)
         try:
             self.link.spawn()
             info = self.link.wait_started(self.start_timeout, keep_waiting=rclpy.ok)
@@ -155,11 +297,32 @@ class KortexBridgeNode(GraphNode):
         self.guard.start()
         rt = info.get("realtime") or []
         self.log.info(
-            f"torque control of {info['where']} at {config.bridge.rate_hz:.0f} Hz, watchdog "
+            f"torque control of {info['where']} at {config.bridge.rate_hz:.0f} Hz"
+            f"{' in lockstep (emulation time)' if self.lockstep else ''}, watchdog "
             f"{config.bridge.watchdog_timeout * 1e3:.1f} ms, in the cyclic process (pid "
             f"{self.link.pid}{', ' + ', '.join(rt) if rt else ''}), which ends torque "
             f"control {config.orphan_timeout:g} s after this node is gone"
             + (f", for {config.duration} s" if config.duration else ""))
+
+    def _wait_for_graph(self, subscribers: int, delay: float) -> None:
+        """Before the arm is touched: `subscribers` on /joint_states (the graph's nodes, a
+        recorder), then `delay` s, so that a recorder sees the run from its start."""
+        if subscribers <= 0 and delay <= 0:
+            return
+        t0 = time.monotonic()
+        warned = False
+        while rclpy.ok() and self.state_pub.get_subscription_count() < subscribers:
+            if not warned and time.monotonic() - t0 > 10.0:
+                warned = True
+                self.log.warning(f"waiting for {subscribers} /joint_states subscribers "
+                                 f"before starting: {self.state_pub.get_subscription_count()}"
+                                 " after 10 s (a node of the graph is missing?)")
+            time.sleep(0.01)
+        end = time.monotonic() + delay
+        while rclpy.ok() and time.monotonic() < end:
+            time.sleep(0.01)
+        if not rclpy.ok():
+            raise ExternalShutdownException()
 
     @property
     def log(self):
@@ -183,14 +346,31 @@ class KortexBridgeNode(GraphNode):
         if self._stall is not None:
             self._test_stall(rec)
         effort = rec["tau_command"] if self.effort_source == "commanded" else rec["tau_measured"]
-        data = self.state_enc.encode(int(rec["stamp_ns"]), rec["q"], rec["qd"], effort)
+        stamp = int(rec["stamp_ns"])
+        data = self.state_enc.encode(stamp, rec["q"], rec["qd"], effort)
         try:
             self.state_pub.publish(data)
+            if self.clock_pub is not None:  # lockstep: the emulation's time is the graph's
+                self.clock_pub.publish(self.clock_enc.encode(stamp))
         except Exception:
             if rclpy.ok():
                 raise
             return  # Ctrl-C: the context went first
         self.states_published += 1
+
+    def _on_diagnostics(self, rec: np.void) -> None:
+        """A DIAG record of the cyclic process: /diagnostics."""
+        msg = DiagnosticArray()
+        msg.header.stamp = m.ns_to_time(int(rec["stamp_ns"]))
+        msg.status = diagnostic_statuses(rec, self.hardware_id, self.temperature_warning,
+                                         self.temperature_error)
+        try:
+            self.diag_pub.publish(msg)
+        except Exception:
+            if rclpy.ok():
+                raise
+            return
+        self.diagnostics_published += 1
 
     def _on_child_exit(self, code: int, summary: dict | None) -> None:
         """The child ended without our asking."""
@@ -271,7 +451,8 @@ class KortexBridgeNode(GraphNode):
                  f"{self.states_published} published ({self.states_superseded} superseded "
                  f"while this side was busy), {self.link.commands_sent} commands forwarded, "
                  f"{self.link.commands_dropped} dropped (commands pipe full), "
-                 f"{self.invalid_messages} unreadable /effort_command messages")
+                 f"{self.invalid_messages} unreadable /effort_command messages, "
+                 f"{self.diagnostics_published} /diagnostics published")
 
 
 def main(argv: list[str] | None = None) -> int:
