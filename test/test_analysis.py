@@ -367,3 +367,25 @@ def test_the_figures_do_not_depend_on_the_blocks(tmp_path, monkeypatch, block):
     np.testing.assert_array_equal(split.series.t, whole.series.t)
     np.testing.assert_array_equal(split.series.position, whole.series.position)
     np.testing.assert_array_equal(split.series.torque, whole.series.torque)
+
+
+def test_non_finite_samples_are_left_out_with_a_warning(tmp_path, capsys):
+    """A NaN or an infinity in a position or a torque: those samples are left out of every
+    figure (the RMSE is the finite ones'), counted in a warning; exit 1 as for damage."""
+    bad = {100, 101, 250}
+
+    def offset(t):
+        k = round(t * 1000)
+        return (math.nan if k in bad else 0.0, 0.002, math.inf if k == 250 else 0.0)
+
+    bag = write_bag(tmp_path / "nan.mcap", 500, offset=offset,
+                    torque=lambda t: [math.nan if round(t * 1000) == 300 else 1.0] * 7,
+                    phases=[(0.0, "track")])
+    a = analyse_bag(bag)
+    assert a.samples == 500 - len(bad) and a.torque_samples == 499
+    assert a.rmse_mm["y"] == pytest.approx(2.0, abs=1e-9)
+    assert a.torque_rms_nm == pytest.approx([1.0] * 7)
+    [warning] = a.warnings
+    assert "4 samples hold a NaN or an infinity" in warning
+    code, out, err = run_cli(capsys, str(bag))
+    assert code == 1 and "warning:" in out and not err

@@ -40,7 +40,8 @@ A truncated or damaged bag is analysed from what reads back, with a warning that
 the samples analysed, how many of the window's are missing (its length × the stamps' rate,
 when its end is in the bag), how many messages the summary lists but could not be read,
 how much of the file could not be read, and whether the bag ends inside the tracking phase.
-A message that does not decode is counted and named in a warning. The same is in
+A message that does not decode is counted and named in a warning, and so are samples with a
+NaN or an infinity, which are left out of every figure. The same is in
 `as_json()`. A bag without a topic the analysis needs is refused naming the topic and what
 would help (`--whole-run`, `--window`).
 """
@@ -434,6 +435,7 @@ class _Pass:
         self.seen = dict.fromkeys(_TOPICS, 0)
         self.bad: dict[str, int] = {}
         self.first_bad = ""
+        self.nonfinite = 0  # samples with a NaN or an infinity (skipped)
         self.last_cmd_stamp: int | None = None
         self.last_stamp: int | None = None
         # all paired samples (the bag's span) and their spacing
@@ -676,7 +678,15 @@ class _Pass:
             for j in np.flatnonzero(fk):
                 pos[j] = self.model.tool_position(q[j])
             has_pos = fk
-        paired = has_ref & has_pos
+        finite = np.isfinite(ref).all(axis=1) & np.isfinite(pos).all(axis=1)
+        self.nonfinite += int((has_ref & has_pos & ~finite).sum())
+        paired = has_ref & has_pos & finite
+        bad_tau = has_tau & ~np.isfinite(tau).all(axis=1)
+        self.nonfinite += int(bad_tau.sum())
+        has_tau &= ~bad_tau
+        bad_dg = has_dg & ~np.isfinite(dg).all(axis=1)
+        self.nonfinite += int(bad_dg.sum())
+        has_dg &= ~bad_dg
         P = U[paired]
         if P.size:
             steps = np.diff(P if self.prev_pair is None else np.concatenate([[self.prev_pair],
@@ -853,6 +863,10 @@ def _result(path: Path, run: _Pass, report: ReadReport, w_ns: tuple[int, int] | 
             f"{path}: {sum(run.bad.values())} messages do not decode and were skipped ("
             + ", ".join(f"{k} {v}" for k, v in run.bad.items()) + f"); the first: "
             f"{run.first_bad}")
+    if run.nonfinite:
+        result.warnings.append(f"{path}: {run.nonfinite} samples hold a NaN or an infinity "
+                               "(position, reference, torque or diagnostics) and were left "
+                               "out")
     if report.damaged:
         parts = [f"{path}: damaged bag: {report.describe()}",
                  f"the RMSE is over the {n} samples read"]
