@@ -43,7 +43,7 @@ kortex_bridge:
     control_mode: torque              # torque | current (current_motor = tau / (gear x kt))
     gear_ratio: [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0]  # current mode (mc_kinova)
     torque_constant: [0.11, 0.11, 0.11, 0.11, 0.076, 0.076, 0.076]  # N m/A, current mode
-    effort_source: commanded          # /joint_states effort: commanded | measured
+    effort_source: measured           # /joint_states effort: measured (sign-corrected) | commanded
     duration: 0.0                     # s of torque control, then a clean stop (0: until Ctrl-C)
     # The 1 kHz exchange runs in a ROS-free child process (SCHED_FIFO rt_priority + 1):
     orphan_timeout: 1.0               # s it holds the arm after this node died, then stops

@@ -304,6 +304,11 @@ class KortexBridge:
         """True while torque control runs."""
         return self.state == BridgeState.TORQUE
 
+    @property
+    def last_raw(self) -> CyclicFeedback | None:
+        """The latest feedback as the arm sent it (Kortex units; None before the first)."""
+        return self._last.raw if self._last is not None else None
+
     def _take(self, raw: CyclicFeedback) -> _Last:
         last = _Last(
             raw=raw,

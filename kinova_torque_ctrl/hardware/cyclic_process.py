@@ -534,12 +534,9 @@ def diag_reason(rec: np.void) -> str:
 
 
 def raw_feedback(bridge: Any) -> Any:
-    """The bridge's latest raw feedback (`CyclicFeedback`), or None (not started yet, or a
-    bridge that keeps it elsewhere: the record's feedback figures then stay empty)."""
-    raw = getattr(bridge, "last_raw", None)
-    if raw is None:
-        raw = getattr(getattr(bridge, "_last", None), "raw", None)
-    return raw
+    """The bridge's latest raw feedback (`CyclicFeedback`), or None before the first (the
+    record's feedback figures then stay empty)."""
+    return bridge.last_raw
 
 
 class CyclicLoop:

@@ -80,6 +80,9 @@ DEVICE_ID_SHIFT = 16
 HOME_DEG = np.array([0.0, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0])
 HOME_MOVE_S = 3.0  # s: how long the emulated move takes (the real arm's speed is its own)
 
+EMULATED_VOLTAGE = 24.0  # V: the Gen3's supply (not modelled)
+EMULATED_TEMPERATURE = 30.0  # °C (not modelled)
+
 SUPPORTED_MODES = (ControlMode.POSITION, ControlMode.TORQUE, ControlMode.CURRENT)
 #: The modes in which an actuator follows the command's torque (or current), not its position.
 _EFFORT_MODES = (ControlMode.TORQUE, ControlMode.CURRENT)
@@ -402,4 +405,9 @@ class EmulatedKortexArm:
             fault_bank_a=self.fault_bank_a.copy(),
             fault_bank_b=self.fault_bank_b.copy(),
             warning_bank_a=self.warning_bank_a.copy(),
+            # Not modelled: constant figures of an arm at rest in a room (the bus's 24 V),
+            # so the diagnostics show values a real arm would, not zeros.
+            voltage=np.full(NV, EMULATED_VOLTAGE),
+            temperature_motor=np.full(NV, EMULATED_TEMPERATURE),
+            temperature_core=np.full(NV, EMULATED_TEMPERATURE),
         )
