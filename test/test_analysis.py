@@ -183,7 +183,7 @@ def test_the_window_selects_its_part(tmp_path, capsys):
 @pytest.mark.parametrize("window, problem", [
     ("1:3", "outside the bag"), ("-1:0.5", "outside the bag"), ("1:1", "less than END"),
     ("1.5:0.5", "less than END"), ("a:b", "must be numbers"), ("1", "not START:END"),
-    ("nan:1", "finite"),
+    ("nan:1", "finite"), ("-1e308:1e308", "within"), ("0:1e10", "within"),
 ])
 def test_a_bad_window_is_one_line_with_the_bag_and_its_span(tmp_path, capsys, window, problem):
     bag = write_bag(tmp_path / "span.mcap", 2000, phases=[(0.0, "track")])

@@ -67,6 +67,8 @@ from ..interfaces import wire
 from .series import DEFAULT_CAPACITY, DecimatedSeries, RunSeries, Switch
 
 PARAMETER_EVENTS = "/parameter_events"
+#: s: the largest |START|, |END| of a window (a stamp in ns fits an int64 to ±292 years)
+MAX_WINDOW_S = 1e9
 #: A stamp's sample is decided when the log time is this far past its first message (ns).
 DECIDE_AFTER_NS = 1_000_000_000
 _TOPICS = (m.TASK_REFERENCE, m.TASK_STATE, m.TASK_PHASE, m.DIAGNOSTICS, m.EFFORT_COMMAND,
@@ -349,6 +351,8 @@ def parse_window(text: str) -> tuple[float, float]:
         raise ValueError(f"--window {text!r}: START and END must be numbers (s)") from None
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ValueError(f"--window {text!r}: START and END must be finite numbers (s)")
+    if max(abs(lo), abs(hi)) > MAX_WINDOW_S:
+        raise ValueError(f"--window {text!r}: START and END must be within ±{MAX_WINDOW_S:g} s")
     if lo >= hi:
         raise ValueError(f"--window {text!r}: START must be less than END")
     return lo, hi
@@ -774,9 +778,8 @@ def analyse_bag(path: Path | str, whole_run: bool = False,
     w_ns: tuple[int, int] | None = None
     if window is not None:
         try:
-            w_lo, w_hi = parse_window(window) if isinstance(window, str) else window
-            if not (math.isfinite(w_lo) and math.isfinite(w_hi) and w_lo < w_hi):
-                raise ValueError(f"--window {w_lo}:{w_hi}: START must be less than END")
+            w_lo, w_hi = parse_window(window if isinstance(window, str)
+                                      else f"{float(window[0])!r}:{float(window[1])!r}")
         except ValueError as exc:
             raise BagError(f"{path}: {exc}") from None
         w_ns = (m.s_to_ns(w_lo), m.s_to_ns(w_hi))
