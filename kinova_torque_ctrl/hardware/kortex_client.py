@@ -47,7 +47,7 @@ INSTALL_HINT = (
     "`pip install kortex_api-2.6.0.post3-py3-none-any.whl` in this environment "
     "(it pins protobuf 3.20; use a separate virtualenv if that conflicts). "
     "Without a robot, run the bridge against the emulated arm: `kortex_bridge --emulated` "
-    "or `-p emulated:=true`."
+    "or `-p kortex_bridge:emulated:=true`."
 )
 
 

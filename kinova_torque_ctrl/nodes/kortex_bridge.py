@@ -43,8 +43,8 @@ overruns, dropped records, cycle period and step time figures). The child ending
 `duration` is a normal stop (0). This node SIGKILLed: the child sees its commands pipe close,
 holds the arm (the watchdog) and after `orphan_timeout` s ends torque control by itself.
 
-    kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p ip:=192.168.1.10
-    kortex_bridge --emulated        # or -p emulated:=true: the MuJoCo-emulated arm, no robot
+    kortex_bridge --ros-args --params-file config/gen3_kortex.yaml -p kortex_bridge:ip:=192.168.1.10
+    kortex_bridge --emulated   # or -p kortex_bridge:emulated:=true: the MuJoCo-emulated arm
 
 Without Kinova's kortex_api wheel (and not emulated) it says how to install it and exits 1.
 
