@@ -37,7 +37,7 @@ typecheck: $(STAMP)
 # SingleThreadedExecutor (the comparison path must keep working: a lockstep run against the
 # headless one, run-time parameters); `make test-stock` runs every graph test on it.
 test: lint typecheck
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_lockstep.py test/test_graph_params.py
 
 test-stock: $(STAMP)
