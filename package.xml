@@ -20,13 +20,16 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- No rosdep keys exist for these; pip installs them (requirements.txt). -->
-  <!-- mujoco, osqp, mcap, mcap-ros2-support -->
+  <!-- Not checked against rosdistro's rosdep keys here (no network but the package
+       registries): pip installs these (requirements.txt). -->
+  <!-- mujoco, osqp, mcap, mcap-ros2-support, zstandard -->
 
   <test_depend>python3-pytest</test_depend>
 

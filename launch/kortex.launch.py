@@ -6,17 +6,11 @@ time).
     ros2 launch kinova_torque_ctrl kortex.launch.py ip:=192.168.1.10 compensator:=PF
     ros2 launch kinova_torque_ctrl kortex.launch.py emulated:=true record:=true   # no robot
 
-Parameters: every node gets config/gen3_sim.yaml (the gains, the task, the reference); the
-control nodes then config/gen3_kortex.yaml (the arm's address and limits, real-time
-stepping, SCHED_FIFO priorities: README, "Real time"); then this launch's choices, last.
-
-The choices are written per node, under each node's own section of a params file of their
-own (as `ktc bringup` does): a section `inner_loop:` of a params file wins over its `/**`
-section whatever the order of the files, and launch_ros writes a `parameters=[{...}]` dict
-under `/**` unless the node is given a namespace (Jazzy's launch_ros,
-`Node._create_params_file_from_dict`), and rcl puts a plain `-p name:=value` under `/**`; so
-`compensator:=ET` passed either way would lose against gen3_sim.yaml's `inner_loop:
-compensator: PF`. A later file's `inner_loop:` section overrides the earlier one's.
+Parameters (`apps.bringup.plan_graph`, the one description `ktc bringup --kortex` uses):
+every node gets config/gen3_sim.yaml (the gains, the task, the reference); on the real arm
+the bridge and the control nodes then config/gen3_kortex.yaml (the arm's address and
+limits, real-time stepping, SCHED_FIFO priorities: README, "Real time"); then this launch's
+choices, last, per node (see launch/sim.launch.py for why per node).
 
 payload: the kg at the tool that the model does not know. With emulated:=true it is the
 emulated arm's payload; on the real arm it is what you mounted, and it goes only into the
@@ -31,16 +25,13 @@ bridge refuses to start (exit 4, naming the nodes already there) before it touch
 import os
 import tempfile
 
-import yaml
-from ament_index_python.packages import get_package_share_directory
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
 
+from kinova_torque_ctrl.apps.bringup import GraphOptions, plan_graph
 from launch import LaunchDescription
 
 PACKAGE = "kinova_torque_ctrl"
-CONTROL = ("kortex_bridge", "task_qp", "inner_loop")
-COMPENSATORS = ("ID", "PF", "ET")
 
 
 def _flag(context, name):
@@ -50,51 +41,27 @@ def _flag(context, name):
     return value == "true"
 
 
-def _overrides(context):
-    """This launch's choices, each under the section of the node it is for."""
-    compensator = context.launch_configurations["compensator"].strip()
-    if compensator not in COMPENSATORS:
-        raise ValueError(f"compensator:={compensator}: one of {', '.join(COMPENSATORS)}")
-    payload = float(context.launch_configurations["payload"])
-    duration = float(context.launch_configurations["duration"])
-    if not payload >= 0 or not duration >= 0:
-        raise ValueError("payload and duration: >= 0")
-    emulated = _flag(context, "emulated")
-    realtime = {"use_sim_time": False, "stepping": "realtime"}
-    return {
-        "kortex_bridge": {**realtime, "emulated": emulated,
-                          "ip": context.launch_configurations["ip"].strip(),
-                          "duration": duration, "plant": {"payload": {"mass": payload}}},
-        "task_qp": dict(realtime),
-        "inner_loop": {**realtime, "compensator": compensator},
-        "recorder": {"use_sim_time": False,
-                     "name": f"{'emulated' if emulated else 'gen3'}_{compensator}"},
-        # Not started: the recorder describes the run from these sections (the bag's
-        # ktc.stepping and ktc.payload_kg), as it does for `ktc bringup --kortex`.
-        "sim_bridge": {"stepping": "realtime", "plant": {"payload": {"mass": payload}}},
-    }
-
-
 def _nodes(context):
-    share = get_package_share_directory(PACKAGE)
-    sim = os.path.join(share, "config", "gen3_sim.yaml")
-    arm = os.path.join(share, "config", "gen3_kortex.yaml")
-    over = _overrides(context)
-    folder = tempfile.mkdtemp(prefix="ktc_kortex_launch_")
-    overrides = os.path.join(folder, "overrides.yaml")
+    """The nodes of `plan_graph` (the one description `ktc bringup --kortex` uses), with
+    this launch's choices under each node's own section of a params file passed last."""
+    arg = context.launch_configurations
+    emulated, compensator = _flag(context, "emulated"), arg["compensator"].strip()
+    plan = plan_graph(GraphOptions(
+        compensator=compensator, payload=float(arg["payload"]),
+        duration=float(arg["duration"]), stepping="realtime", record=_flag(context, "record"),
+        bag_name=f"{'emulated' if emulated else 'gen3'}_{compensator}", kortex=True,
+        emulated=emulated, params={"kortex_bridge": {"ip": arg["ip"].strip()}}))
+    overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_kortex_launch_"), "overrides.yaml")
     with open(overrides, "w") as f:
-        yaml.safe_dump({node: {"ros__parameters": p} for node, p in over.items()}, f)
-    record = _flag(context, "record")
+        f.write(plan.overrides_yaml())
 
     def node(name):
-        # The recorder, an observer, does not take the arm's file (priorities, the bridge's
-        # section) and its exit does not stop the graph; a control node's does.
-        files = [sim, overrides] if name == "recorder" else [sim, arm, overrides]
+        # A control node's exit stops the graph; the recorder's does not (an observer).
         stop = None if name == "recorder" else Shutdown(reason=f"{name} exited")
         return Node(package=PACKAGE, executable=name, name=name, output="screen",
-                    parameters=files, on_exit=stop)
+                    parameters=[*map(str, plan.files[name]), overrides], on_exit=stop)
 
-    return [node(n) for n in (("recorder",) if record else ()) + CONTROL[::-1]]
+    return [node(n) for n in plan.nodes]
 
 
 def generate_launch_description() -> LaunchDescription:

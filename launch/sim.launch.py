@@ -4,43 +4,60 @@ package's config/gen3_sim.yaml, sim time from the bridge's /clock.
 
     ros2 launch kinova_torque_ctrl sim.launch.py compensator:=ET payload:=1.25 record:=true
 
-As `ktc bringup` does (here, PyPI wheels, no launch): a control node that exits ends the
-launch; the recorder exiting (a full disk ends its recording) leaves the control graph
-running. One graph per ROS domain: give each its own ROS_DOMAIN_ID (`ktc bringup` picks a
-free one; `ros2 launch` takes the environment's); a second graph's bridge refuses to run
-(exit 4, naming the nodes already there) before it publishes anything.
+One description with `ktc bringup` (`apps.bringup.plan_graph`): the same nodes, the same
+params files, the same checks (a choice the nodes would refuse ends the launch before any
+node starts), and the arguments written per node, under each node's own section of a params
+file passed last. They must be: launch_ros writes a `parameters=[{...}]` dict under `/**`
+(Jazzy, `Node._create_params_file_from_dict`, when the node has no namespace), and a params
+file's `inner_loop:` section wins over `/**` whatever the order, so `compensator:=ET` given
+that way ran PF. test/test_launch.py feeds the nodes these files through rcl's own parser.
+
+As `ktc bringup` does: a control node that exits ends the launch; the recorder exiting (a
+full disk ends its recording) leaves the control graph running. One graph per ROS domain:
+give each its own ROS_DOMAIN_ID (`ktc bringup` picks a free one; `ros2 launch` takes the
+environment's); a second graph's bridge refuses to run (exit 4, naming the nodes already
+there) before it publishes anything.
 """
 
 import os
+import tempfile
 
-from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, Shutdown
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
 
+from kinova_torque_ctrl.apps.bringup import GraphOptions, plan_graph
 from launch import LaunchDescription
 
 PACKAGE = "kinova_torque_ctrl"
 
 
-def generate_launch_description() -> LaunchDescription:
-    config = os.path.join(get_package_share_directory(PACKAGE), "config", "gen3_sim.yaml")
-    compensator = LaunchConfiguration("compensator")
-    payload = LaunchConfiguration("payload")
-    stepping = LaunchConfiguration("stepping")
-    record = LaunchConfiguration("record")
-    duration = LaunchConfiguration("duration")
-    sim_time = {"use_sim_time": True}
+def _flag(context, name):
+    value = context.launch_configurations[name].strip().lower()
+    if value not in ("true", "false"):
+        raise ValueError(f"{name}:={value}: true or false")
+    return value == "true"
 
-    def node(name, extra=None, condition=None):
-        # The dict after the params file wins over the file's section for this node.
+
+def _nodes(context):
+    arg = context.launch_configurations
+    plan = plan_graph(GraphOptions(
+        compensator=arg["compensator"].strip(), payload=float(arg["payload"]),
+        duration=float(arg["duration"]), stepping=arg["stepping"].strip(),
+        record=_flag(context, "record")))
+    overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_sim_launch_"), "overrides.yaml")
+    with open(overrides, "w") as f:
+        f.write(plan.overrides_yaml())
+
+    def node(name):
         # A control node's exit stops the graph; the recorder's does not (an observer).
         stop = None if name == "recorder" else Shutdown(reason=f"{name} exited")
         return Node(package=PACKAGE, executable=name, name=name, output="screen",
-                    parameters=[config, {**sim_time, **(extra or {})}], condition=condition,
-                    on_exit=stop)
+                    parameters=[*map(str, plan.files[name]), overrides], on_exit=stop)
 
+    return [node(n) for n in plan.nodes]
+
+
+def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
         DeclareLaunchArgument("compensator", default_value="PF",
                               description="inner loop: ID, PF or ET"),
@@ -52,12 +69,5 @@ def generate_launch_description() -> LaunchDescription:
                               description="s of sim time, 0: forever"),
         DeclareLaunchArgument("record", default_value="false",
                               description="record the graph to bags/"),
-        node("recorder", condition=IfCondition(record)),
-        node("inner_loop", {"compensator": compensator, "stepping": stepping}),
-        node("task_qp"),
-        node("sim_bridge", {
-            "stepping": stepping,
-            "plant.payload.mass": PythonExpression(["float(", payload, ")"]),
-            "duration": PythonExpression(["float(", duration, ")"]),
-        }),
+        OpaqueFunction(function=_nodes),
     ])

@@ -259,6 +259,68 @@ class GraphOptions:
         return over
 
 
+#: The arguments of the launch files (launch/*.launch.py) and the GraphOptions field each
+#: sets: the launch files and `ktc bringup` take them through the one `plan_graph`.
+LAUNCH_ARGUMENTS = {
+    "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record"),
+    "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip"),
+}
+#: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
+#: bridge (address, limits) and the control nodes (real-time stepping, FIFO priorities).
+KORTEX_FILE_NODES = ("kortex_bridge", "task_qp", "inner_loop")
+
+
+@dataclass(frozen=True)
+class GraphPlan:
+    """What each node of a graph starts with, for `ktc bringup` and the launch files alike:
+    the nodes (start order), each node's params files in order, and the choices of the
+    command line (or the launch arguments) under each node's own section, for a params file
+    passed after them (a node's section wins over `/**`, and a later file's over an
+    earlier's: so they take effect, which a `-p` or a launch_ros dict, both `/**`, do not
+    against the config's sections)."""
+
+    config: Path
+    nodes: tuple[str, ...]
+    files: dict[str, tuple[Path, ...]]
+    overrides: dict[str, dict[str, Any]]
+    setup: Any  # core.config.SetupConfig, as the nodes will merge it
+
+    def overrides_yaml(self) -> str:
+        return yaml.safe_dump({n: {"ros__parameters": p} for n, p in self.overrides.items()},
+                              sort_keys=False)
+
+
+def plan_graph(options: GraphOptions) -> GraphPlan:
+    """The nodes, files and per-node overrides of `options`, checked (ConfigError on a
+    choice the nodes would refuse) before anything starts."""
+    config = Path(options.config) if options.config else default_config_path()
+    options.check()
+    over = options.overrides()
+    if options.payload is not None and not options.payload >= 0:
+        raise ConfigError(f"--payload: must be >= 0 kg, got {options.payload}")
+    setup = load_setup(config, {k: v for k, v in over.items()
+                                if k not in ("recorder", "kortex_bridge")})
+    PlantConfig.from_dict(setup.plant, source=setup.source)
+    if options.kortex:
+        # The emulation's plant is the sim bridge's (payload included), unless the command
+        # line's params say otherwise.
+        over["kortex_bridge"]["plant"] = deep_merge(
+            dict(setup.plant), options.params.get("kortex_bridge", {}).get("plant", {}))
+        PlantConfig.from_dict(over["kortex_bridge"]["plant"], source="kortex_bridge")
+        if "dead_graph_timeout" in setup.bridge:  # lockstep's patience, as the sim's
+            over["kortex_bridge"].setdefault("dead_graph_timeout",
+                                             setup.bridge["dead_graph_timeout"])
+    if options.record:
+        over["recorder"].setdefault(
+            "name", check_bag_name(options.bag_name or f"graph_{setup.inner_loop.compensator}"))
+    nodes = tuple(n for n in options.nodes if n != "recorder" or options.record)
+    arm = config_file("gen3_kortex.yaml")
+    real_arm = options.kortex and not options.emulated
+    files: dict[str, tuple[Path, ...]] = {
+        n: (config, arm) if real_arm and n in KORTEX_FILE_NODES else (config,) for n in nodes}
+    return GraphPlan(config, nodes, files, over, setup)
+
+
 class Graph:
     """The running processes of one graph."""
 
@@ -267,29 +329,13 @@ class Graph:
         self.options = options
         self.env = ros_env(env)
         self.log = log
-        self.config = Path(options.config) if options.config else default_config_path()
-        options.check()
-        over = options.overrides()
-        # Refuse a bad configuration before anything starts.
-        if options.payload is not None and not options.payload >= 0:
-            raise ConfigError(f"--payload: must be >= 0 kg, got {options.payload}")
-        setup = load_setup(self.config, {k: v for k, v in over.items()
-                                         if k not in ("recorder", "kortex_bridge")})
-        PlantConfig.from_dict(setup.plant, source=setup.source)
-        if options.kortex:
-            # The emulation's plant is the sim bridge's (payload included), unless the
-            # command line's params say otherwise.
-            over["kortex_bridge"]["plant"] = deep_merge(
-                dict(setup.plant), options.params.get("kortex_bridge", {}).get("plant", {}))
-            PlantConfig.from_dict(over["kortex_bridge"]["plant"], source="kortex_bridge")
-            if "dead_graph_timeout" in setup.bridge:  # lockstep's patience, as the sim's
-                over["kortex_bridge"].setdefault("dead_graph_timeout",
-                                                 setup.bridge["dead_graph_timeout"])
+        plan = plan_graph(options)
+        self.config, self.plan, setup, over = plan.config, plan, plan.setup, plan.overrides
         self.setup = setup
         self.bag: Path | None = None
         if options.record:
             # A bad name or folder is refused here, before any node starts (bag.BagError).
-            name = check_bag_name(options.bag_name or f"graph_{setup.inner_loop.compensator}")
+            name = over["recorder"]["name"]  # checked by plan_graph
             directory = check_bag_dir(Path(options.bag_dir) if options.bag_dir else bags_dir())
             self.bag = directory / f"{name}_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
             i = 1
@@ -301,8 +347,7 @@ class Graph:
             tempfile.mkdtemp(prefix="ktc_bringup_"))
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.overrides_file = self.workdir / "overrides.yaml"
-        self.overrides_file.write_text(yaml.safe_dump(
-            {n: {"ros__parameters": p} for n, p in over.items()}, sort_keys=False))
+        self.overrides_file.write_text(plan.overrides_yaml())
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, Any] = {}
         self._restarts = 0
@@ -400,7 +445,7 @@ class Graph:
     def names(self) -> list[str]:
         if self.options.composed:
             return ["composed"]
-        return [n for n in self.options.nodes if n != "recorder" or self.options.record]
+        return list(self.plan.nodes)
 
     def command(self, name: str) -> list[str]:
         cmd = [sys.executable, "-m", f"kinova_torque_ctrl.nodes.{name}"]
@@ -408,10 +453,8 @@ class Graph:
             cmd.append("--record")
         if self.options.executor:
             cmd += ["--executor", self.options.executor]
-        files = [str(self.config)]
-        if name == "kortex_bridge" and not self.options.emulated:
-            files.append(str(config_file("gen3_kortex.yaml")))  # the arm's address, limits
-        files.append(str(self.overrides_file))
+        files = [*map(str, self.plan.files.get(name, (self.config,))),
+                 str(self.overrides_file)]
         return [*cmd, "--ros-args", *(a for f in files for a in ("--params-file", f))]
 
     def log_path(self, name: str) -> Path:
