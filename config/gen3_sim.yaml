@@ -85,3 +85,4 @@ inner_loop:
                                       #   old lags the task loop's ~8 rad/s by 0.15 rad)
     fallback_damping: 5.0             # N m s/rad, safe command = g − D q̇
     publish_float64_array: true       # mirror /effort_command on /effort_controller/commands
+    effort_controller_reliability: reliable  # its QoS: reliable, as ros2_control subscribes

@@ -33,7 +33,8 @@ def module_domain(block: int) -> int:
     developer) rarely meet on one domain. Blocks: 0 lockstep, 1 switch, 2 watchdog,
     3 params, 4 recorder, 5 stale, 6 lean executor, 7-8 Kortex, 9 crash, 10 real time,
     14 faults, 15 graph integrity (and its domain picking: the whole block), 16 bag metadata.
-    Block 20 is the last whose domains (220-227) have RTPS ports (domain <= 232)."""
+    17 launch, 18 effort controller QoS, 19 replay. Block 20 is the last whose domains
+    (220-227) have RTPS ports (domain <= 232)."""
     assert 0 <= block <= 20
     return 60 + 8 * block + os.getpid() % 8
 

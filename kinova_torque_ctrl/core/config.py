@@ -627,6 +627,11 @@ class InnerLoopConfig:
                                                   "/effort_controller/commands "
                                                   "(std_msgs/Float64MultiArray, as "
                                                   "ros2_control's effort controller takes it)")
+    effort_controller_reliability: str = param(
+        "reliable", choices=("reliable", "best_effort"),
+        doc="the QoS of /effort_controller/commands: reliable (keep-last 1), which "
+            "ros2_control's forward_command_controller subscribes with (a best-effort "
+            "publisher never matches a reliable subscription), or best_effort")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",

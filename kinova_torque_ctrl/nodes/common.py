@@ -56,6 +56,12 @@ STREAM_QOS = QoSProfile(
 if os.environ.get("KTC_STREAM_QOS") == "reliable":  # the benchmark's QoS lever only
     STREAM_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # messages.LATCHED_QOS, as rclpy's profile (one rule: the bag's offered QoS is the same).
+#: A stream for reliable subscribers (ros2_control's controllers take SystemDefaultsQoS:
+#: reliable): keep-last 1, so a slow reader never blocks the 1 kHz writer.
+RELIABLE_STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=m.LATCHED_QOS.depth,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,

@@ -45,6 +45,7 @@ from ..interfaces import messages as m
 from ..interfaces import wire
 from ..model import RobotModel
 from .common import (
+    RELIABLE_STREAM_QOS,
     STREAM_QOS,
     GraphNode,
     Throttled,
@@ -101,9 +102,10 @@ class InnerLoopNode(GraphNode):
         self.array_enc = wire.Float64ArrayEncoder(NV)
         self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
-        self.array_pub = (self.create_publisher(Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
-                                                STREAM_QOS)
-                          if config.publish_float64_array else None)
+        self.array_pub = (self.create_publisher(
+            Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
+            RELIABLE_STREAM_QOS if config.effort_controller_reliability == "reliable"
+            else STREAM_QOS) if config.publish_float64_array else None)
         self.ext_pub = self.create_publisher(JointState, m.EXTERNAL_TORQUES, STREAM_QOS)
         self.diag_pub = self.create_publisher(Float64MultiArray, m.DIAGNOSTICS, STREAM_QOS)
         self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
