@@ -68,7 +68,8 @@ def test_emulated_node_holds_the_arm_and_stops_in_position_mode(sig):
 
     model = RobotModel()
     offset = np.array([0, 0, 0, 0, 0, 0, 0.5])  # below joint 7's 1.25 N m friction: no motion
-    proc = start_node("--ros-args", "-p", "emulated:=true")
+    # The signal, not the watchdog's exit (100 ms after our commands stop), must end it.
+    proc = start_node("--ros-args", "-p", "emulated:=true", "-p", "watchdog_exit_timeout:=5.0")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN)
     states = []
