@@ -582,7 +582,22 @@ class CyclicLoop:
         self.unanswered = 0  # steps taken without an answer (the graph was gone)
         self.t_emulation = math.nan  # s, the plant's time at the end
 
+    def _stopped(self, now: float) -> int | None:
+        """A stop asked for (EXIT_OK) or the node gone for `orphan_timeout` (EXIT_ORPHANED):
+        torque control ended and the exit code; None: the cycle runs on."""
+        if self.stop.reason is not None:
+            self.stop_reason = self.stop.reason
+            self.bridge.shutdown(self.stop.reason)
+            return EXIT_OK
+        if self.orphaned_at is not None and now - self.orphaned_at >= self.cfg.orphan_timeout:
+            self.stop_reason = (f"the node is gone: torque control ended after "
+                                f"{now - self.orphaned_at:.3f} s of safe hold")
+            self.bridge.shutdown(self.stop_reason)
+            return EXIT_ORPHANED
+        return None
+
     # -- the pipes -------------------------------------------------------------------------
+
     def _orphan(self, now: float, why: str) -> None:
         if self.orphaned_at is None:
             self.orphaned_at = now
@@ -822,16 +837,9 @@ class CyclicLoop:
             while True:
                 now = time.monotonic()
                 tau = self.read_commands(now)
-                if self.stop.reason is not None:
-                    self.stop_reason = self.stop.reason
-                    b.shutdown(self.stop.reason)
-                    return EXIT_OK
-                if self.orphaned_at is not None \
-                        and now - self.orphaned_at >= cfg.orphan_timeout:
-                    self.stop_reason = (f"the node is gone: torque control ended after "
-                                        f"{now - self.orphaned_at:.3f} s of safe hold")
-                    b.shutdown(self.stop_reason)
-                    return EXIT_ORPHANED
+                code = self._stopped(now)
+                if code is not None:
+                    return code
                 answered = tau is not None and self.last_cmd_stamp == self.last_stamp_ns
                 if tau is not None and not answered:
                     self.stale_commands += 1
@@ -904,15 +912,9 @@ class CyclicLoop:
         while True:
             now = time.monotonic()
             tau = self.read_commands(now)
-            if self.stop.reason is not None:
-                self.stop_reason = self.stop.reason
-                b.shutdown(self.stop.reason)
-                return EXIT_OK
-            if self.orphaned_at is not None and now - self.orphaned_at >= cfg.orphan_timeout:
-                self.stop_reason = (f"the node is gone: torque control ended after "
-                                    f"{now - self.orphaned_at:.3f} s of safe hold")
-                b.shutdown(self.stop_reason)
-                return EXIT_ORPHANED
+            code = self._stopped(now)
+            if code is not None:
+                return code
             fb = b.step(tau, now)
             stamp_ns = time.time_ns()
             step_time = time.monotonic() - now
