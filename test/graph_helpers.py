@@ -33,10 +33,13 @@ def module_domain(block: int) -> int:
     developer) rarely meet on one domain. Blocks: 0 lockstep, 1 switch, 2 watchdog,
     3 params, 4 recorder, 5 stale, 6 lean executor, 7-8 Kortex, 9 crash, 10 real time,
     14 faults, 15 graph integrity (and its domain picking: the whole block), 16 bag metadata.
-    17 launch, 18 effort controller QoS, 19 replay. Block 20 is the last whose domains
-    (220-227) have RTPS ports (domain <= 232)."""
-    assert 0 <= block <= 20
-    return 60 + 8 * block + os.getpid() % 8
+    17 launch, 18 effort controller QoS, 19 replay, 7 parameter descriptors, 20 namespaces,
+    21 visualisation, 22 two hosts, 23 progress. Block 20 is the last above 60 whose domains
+    (220-227) have RTPS ports (domain <= 232); blocks 21-27 take 4-59 (0-3 stay free: 0 is
+    everyone's default)."""
+    assert 0 <= block <= 27
+    base = 60 + 8 * block if block <= 20 else 4 + 8 * (block - 21)
+    return base + os.getpid() % 8
 
 
 def ros_env(domain: int, tmp: Path) -> dict[str, str]:
@@ -173,7 +176,7 @@ def position(msg) -> list[float]:
 def block_domains(block: int) -> list[int]:
     """Every domain of a module_domain block, this session's first."""
     first = module_domain(block)
-    base = 60 + 8 * block
+    base = first - os.getpid() % 8
     return [base + (first - base + k) % 8 for k in range(8)]
 
 
