@@ -73,7 +73,8 @@ def record_run(tmp: Path, run_name: str, bridge: str) -> tuple[Path, float]:
     finally:
         codes = graph.stop()
     wall = time.monotonic() - t0
-    assert all(c in (0, -2) for c in codes.values()), codes
+    assert all(c in (0, -2) for c in codes.values()), (
+        codes, {n: read_log(graph, n)[-3000:] for n, c in codes.items() if c not in (0, -2)})
     assert graph.bag is not None and graph.bag.is_file()
     log = read_log(graph, bridge)
     if kortex:

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import array
+import faulthandler
 import os
+import signal
 import sys
 import time
 from typing import Any
@@ -25,6 +27,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import uninstall_signal_handlers
 
 from ..bag.qos import QosProfile as BagQos
 from ..core.config import (
@@ -252,6 +255,21 @@ def realtime_config(node: Node) -> RealtimeConfig:
     return RealtimeConfig.from_dict(values, f"{node.get_name()} parameters")
 
 
+def end_signal_handling() -> None:
+    """From here on the process is tearing down: no signal handler runs concurrently with it.
+
+    rclpy handles SIGINT and SIGTERM in a thread of its own, which triggers every registered
+    signal guard condition and shuts the contexts down. A second signal during teardown (a
+    stopper's SIGTERM after its SIGINT) would have that thread trigger guard conditions the
+    executor is destroying: a use-after-free in native code. rclpy's handlers are removed
+    (which joins that thread) and further SIGINT/SIGTERM ignored; SIGKILL still ends a
+    teardown that hangs.
+    """
+    uninstall_signal_handlers()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def spin(make_node, argv: list[str] | None = None) -> int:
     """rclpy.init, build the node(s), spin until shutdown; a normal stop prints no traceback.
 
@@ -263,6 +281,9 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     `cpu_affinity`) and, with `defer_gc`, the garbage collector runs only between spins.
     """
     ours, argv = parse_args(argv)
+    # A crash in native code (rmw, Pinocchio, MuJoCo) leaves every thread's Python stack in
+    # the node's log instead of a bare exit code -11.
+    faulthandler.enable()
     try:
         transport = choose_transport(os.environ)  # before the first participant exists
     except ValueError as exc:
@@ -304,6 +325,7 @@ def spin(make_node, argv: list[str] | None = None) -> int:
             if rclpy.ok():
                 raise
         finally:
+            end_signal_handling()
             executor.shutdown(timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -311,6 +333,7 @@ def spin(make_node, argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         code = 2
     finally:
+        end_signal_handling()
         deferred.stop()
         for n in nodes:
             hook = getattr(n, "on_shutdown", None)
