@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,8 @@ class RunOptions:
     pf: Mapping[str, float] | None = None
     et_lambda: float | list[float] | None = None
     plant: Mapping[str, Any] | None = None  # extra plant overrides (tests, studies)
+    # {node: nested params} merged over all of the above (`ktc sweep`: any config field)
+    params: Mapping[str, Mapping[str, Any]] | None = None
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         inner: dict[str, Any] = {}
@@ -68,7 +70,8 @@ class RunOptions:
             if self.periods < 1:
                 raise ConfigError(f"--periods: must be >= 1, got {self.periods}")
             qp["reference"] = {"periods": int(self.periods)}
-        return {"inner_loop": inner, "sim_bridge": {"plant": plant}, "task_qp": qp}
+        out = {"inner_loop": inner, "sim_bridge": {"plant": plant}, "task_qp": qp}
+        return deep_merge(out, self.params) if self.params else out
 
 
 @dataclass
@@ -106,6 +109,11 @@ def rmse_mm(reference: np.ndarray, position: np.ndarray) -> tuple[dict[str, floa
             float(np.max(np.linalg.norm(err, axis=1)) * 1000))
 
 
+# Ticks between two heartbeats of a run (0.1 s of sim time at 1 kHz): often enough for a
+# bar, rare enough to cost nothing beside a tick's QP.
+HEARTBEAT_TICKS = 100
+
+
 class HeadlessRun:
     """Plant + controller objects, stepped in one process."""
 
@@ -123,9 +131,13 @@ class HeadlessRun:
                               f"1/rate_hz = {setup.dt} s")
 
     def run(self, bag_path: Path | BagWriter | None = None, duration: float | None = None,
-            on_tick=None) -> RunResult:
+            on_tick=None, heartbeat: Callable[[float, float], None] | None = None
+            ) -> RunResult:
         """Run the protocol (or `duration` s); record to `bag_path` (a new file: an existing
         one is refused) or to an open `BagWriter`, which is closed at the end.
+
+        `heartbeat(sim_s, protocol_s)`: the sim time reached and the run's whole, every
+        `HEARTBEAT_TICKS` ticks (progress: `apps.progress.Progress.beat`).
 
         A failed write (disk full) raises `BagWriteError` from here, the bag already closed
         with what was whole; Ctrl-C closes the bag too."""
@@ -189,6 +201,8 @@ class HeadlessRun:
                     self._record(writer, st, out, il)
                 if on_tick is not None:
                     on_tick(k, st, out, il)
+                if heartbeat is not None and k % HEARTBEAT_TICKS == 0:
+                    heartbeat(k * dt, n * dt)
         finally:
             if writer is not None and not writer.closed:  # closed: a write failed
                 t_end = m.s_to_ns(plant.time)
@@ -237,8 +251,10 @@ class HeadlessRun:
 
 
 def run_experiment(options: RunOptions, config: Path | str | None = None,
-                   out_dir: Path | str | None = "bags", name: str | None = None) -> RunResult:
-    """`ktc experiment`: validate everything first, then run and (optionally) record.
+                   out_dir: Path | str | None = "bags", name: str | None = None,
+                   heartbeat: Callable[[float, float], None] | None = None) -> RunResult:
+    """`ktc experiment`: validate everything first, then run and (optionally) record;
+    `heartbeat` as in `HeadlessRun.run`.
 
     The bag is a new `<out_dir>/<name>_<time>[_<n>].mcap` (never an existing file); the name
     must be a plain file name and `out_dir` a folder (created if missing): `BagError` else.
@@ -251,7 +267,7 @@ def run_experiment(options: RunOptions, config: Path | str | None = None,
     run = HeadlessRun(setup)
     writer = BagWriter.new_in(out_dir, label) if out_dir is not None else None
     try:
-        return run.run(writer)
+        return run.run(writer, heartbeat=heartbeat)
     except BaseException:
         if writer is not None and not writer.closed:  # failed before its loop began
             writer.close()

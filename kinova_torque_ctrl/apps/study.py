@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,6 +15,7 @@ import yaml
 
 from ..core.config import ConfigError
 from ..core.paths import config_file
+from .progress import Progress, off
 
 
 @dataclass
@@ -52,20 +53,27 @@ def load_study(path: Path | str | None = None) -> list[StudyRun]:
     return runs
 
 
-def _headless(args: tuple[StudyRun, str | None, str | None, int | None]) -> dict[str, Any]:
+def _headless(args: tuple[StudyRun, str | None, str | None, int | None],
+              heartbeat: Callable[[float, float], None] | None = None) -> dict[str, Any]:
     from .experiment import RunOptions, run_experiment
 
     run, config, out_dir, periods = args
     res = run_experiment(
         RunOptions(compensator=run.compensator, payload_kg=run.payload_kg, pf=run.pf,
                    et_lambda=run.et_lambda, periods=periods),
-        config=config, out_dir=out_dir, name=run.name)
+        config=config, out_dir=out_dir, name=run.name, heartbeat=heartbeat)
     return {**res.as_json(), "speed": res.sim_time_s / res.wall_time_s}
 
 
 def run_study(config: str | None = None, out_dir: str | None = "bags",
               study: str | None = None, periods: int | None = None, jobs: int | None = None,
-              runner: Callable[..., Any] | None = None) -> list[tuple[StudyRun, dict[str, Any]]]:
+              runner: Callable[..., Any] | None = None,
+              progress: Callable[[int], Progress] | None = None,
+              ) -> list[tuple[StudyRun, dict[str, Any]]]:
+    """Every run of the study (`jobs` at a time, in processes of their own when > 1).
+
+    `progress(n)` makes the `Progress` of the n runs (None: none): a line as each run ends
+    (in the order they end when parallel), with a heartbeat within each when serial."""
     runs = load_study(study)
     if out_dir is not None:  # a bad folder or run name is refused before anything runs
         from ..bag import check_bag_dir, check_bag_name
@@ -75,13 +83,26 @@ def run_study(config: str | None = None, out_dir: str | None = "bags",
             check_bag_name(r.name)
     jobs = jobs or min(len(runs), os.cpu_count() or 1)
     args = [(r, config, out_dir, periods) for r in runs]
-    if runner is not None:
-        results = [runner(a) for a in args]
-    elif jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            results = list(pool.map(_headless, args))
-    else:
-        results = [_headless(a) for a in args]
+    prog = progress(len(runs)) if progress is not None else off()
+    results: list[dict[str, Any]] = []
+    try:
+        if runner is None and jobs > 1:
+            slots: list[dict[str, Any] | None] = [None] * len(runs)
+            with ProcessPoolExecutor(max_workers=jobs) as pool, prog.ticking():
+                futures = {pool.submit(_headless, a): i for i, a in enumerate(args)}
+                for f in as_completed(futures):
+                    i = futures[f]
+                    slots[i] = res = f.result()
+                    prog.done(runs[i].name, res.get("rmse_mm"), index=i)
+            results = [res for res in slots if res is not None]
+        else:
+            for i, a in enumerate(args):
+                prog.begin(runs[i].name, index=i)
+                res = runner(a) if runner is not None else _headless(a, heartbeat=prog.beat)
+                prog.done(runs[i].name, res.get("rmse_mm"), index=i)
+                results.append(res)
+    finally:
+        prog.close()
     return list(zip(runs, results, strict=True))
 
 

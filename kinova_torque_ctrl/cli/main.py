@@ -28,13 +28,24 @@ from ..core.gen3 import NV
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="ROS params file (default: config/gen3_sim.yaml)")
     p.add_argument("--out", default="bags", help="folder for the bag (default: bags)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (stdout is the same either way)")
 
 
 def cmd_experiment(a: argparse.Namespace) -> int:
     from ..apps.experiment import RunOptions, run_experiment
+    from ..apps.progress import Progress
 
-    res = run_experiment(RunOptions(compensator=a.compensator, payload_kg=a.payload,
-                                    periods=a.periods), config=a.config, out_dir=a.out)
+    prog = Progress("ktc experiment", 1, enabled=not a.quiet)
+    name = f"headless_{a.compensator}" if a.compensator else "headless"
+    try:
+        prog.begin(name)
+        res = run_experiment(RunOptions(compensator=a.compensator, payload_kg=a.payload,
+                                        periods=a.periods), config=a.config, out_dir=a.out,
+                             heartbeat=prog.beat)
+        prog.done(f"headless_{res.compensator}", res.rmse_mm)
+    finally:
+        prog.close()
     if a.json:
         print(json.dumps(res.as_json()))
         return 0
@@ -50,9 +61,11 @@ def cmd_experiment(a: argparse.Namespace) -> int:
 
 
 def cmd_study(a: argparse.Namespace) -> int:
+    from ..apps.progress import Progress
     from ..apps.study import format_table, run_study
 
-    rows = run_study(config=a.config, out_dir=a.out, periods=a.periods, jobs=a.jobs)
+    rows = run_study(config=a.config, out_dir=a.out, periods=a.periods, jobs=a.jobs,
+                     progress=lambda n: Progress("ktc study", n, enabled=not a.quiet))
     if a.json:
         print(json.dumps([{**res, "name": r.name, "paper_rmse_mm": r.paper_rmse_mm}
                           for r, res in rows]))
