@@ -123,7 +123,7 @@ def test_a_full_disk_in_a_headless_run(tmp_path, mounts):
     (disk / "filler").write_bytes(os.urandom(st.f_bavail * st.f_frsize - 1_200_000))
     config = fast_config(tmp_path)
     r = ktc(tmp_path, "experiment", "--config", str(config), "--periods", "1", "--out",
-            str(disk))
+            str(disk), "--quiet")  # --quiet: no progress lines beside the error's
     line = one_error(r, "no space left on device", "the recording stopped")
     [bag] = disk.glob("headless_PF_*.mcap")
     assert line.startswith(f"ktc: error: {bag}: ")
