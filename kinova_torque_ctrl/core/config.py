@@ -632,6 +632,11 @@ class InnerLoopConfig:
         doc="the QoS of /effort_controller/commands: reliable (keep-last 1), which "
             "ros2_control's forward_command_controller subscribes with (a best-effort "
             "publisher never matches a reliable subscription), or best_effort")
+    wrench_decimation: int = param(
+        10, hi=1000,
+        doc="ticks: publish the external wrench at the tool estimated from u_r "
+            "(inner_loop/external_wrench, geometry_msgs/WrenchStamped) every this many "
+            "ticks; 0: not at all")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",

@@ -35,6 +35,33 @@ TASK_PHASE = "/task/phase"
 ROBOT_DIAGNOSTICS = "/diagnostics"
 ROBOT_DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
+# -- interop and visualisation (issue 12, items 2 and 3): relative names, as the nodes create
+# them (rcl resolves them in the node's namespace; at the root, "/" + the name). Not among
+# TOPIC_TYPES: the recorder leaves them out (each is derived from what it records: the
+# wrench from u_r and q, the markers from the reference and /task/state, the description
+# from the package's URDF), and the headless run has no graph to publish them on.
+#: geometry_msgs/WrenchStamped, by inner_loop: the external wrench at the tool estimated
+#: from u_r (`model.tool_wrench`: force N, moment N m about the tool point, base-frame axes,
+#: as franka_ros2's external_wrench_in_base_frame), stamped with the joint state answered,
+#: frame FRAME; every `wrench_decimation`-th tick.
+EXTERNAL_WRENCH = "inner_loop/external_wrench"
+#: std_msgs/String, by the bridge: the URDF the package ships, latched (LATCHED_QOS), what
+#: robot_state_publisher, RViz's RobotModel and Foxglove's 3D panel read.
+ROBOT_DESCRIPTION = "robot_description"
+#: visualization_msgs/MarkerArray, by task_qp, latched: the reference circle and the tool's
+#: recent path (LINE_STRIPs in FRAME), every MARKER_PERIOD of stamp time.
+TASK_MARKERS = "task/markers"
+VISUALISATION_TOPIC_TYPES: dict[str, str] = {
+    EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
+    TASK_MARKERS: "visualization_msgs/msg/MarkerArray",
+}
+MARKER_PERIOD = 0.25  # s of stamp time between MarkerArrays: 4 Hz, enough for the eye
+PATH_SAMPLE_PERIOD = 0.02  # s of stamp time between two points of the tool's path
+PATH_POINTS = 200  # the path's last points kept: 4 s, more than one circle at 2 rad/s
+CIRCLE_POINTS = 120  # the reference circle's polygon: within 0.1 mm of it at r = 0.25 m
+
+
 TOPIC_TYPES: dict[str, str] = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
     COMMANDED_ACCELERATION: "trajectory_msgs/msg/JointTrajectory",
@@ -142,12 +169,16 @@ def commanded_acceleration(t_ns: int, qdd) -> JointTrajectory:
     return msg
 
 
-def pose_stamped(t_ns: int, position) -> PoseStamped:
+def pose_stamped(t_ns: int, position, orientation=(0.0, 0.0, 0.0, 1.0)) -> PoseStamped:
+    """geometry_msgs/PoseStamped in FRAME: position (3,) m, orientation the quaternion (x, y,
+    z, w) (`model.tool_wrench.quaternion_xyzw`; the identity for a reference, which fixes
+    no orientation: the task is a position task)."""
     msg = PoseStamped()
     msg.header.stamp = ns_to_time(t_ns)
     msg.header.frame_id = FRAME
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
-    msg.pose.orientation.w = 1.0
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in orientation)
     return msg
 
 

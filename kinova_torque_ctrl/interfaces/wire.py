@@ -182,6 +182,82 @@ class PoseStampedEncoder(_Encoder):
         return self._encode(t_ns, (position, orientation))
 
 
+class WrenchStampedEncoder(_Encoder):
+    """geometry_msgs/WrenchStamped: force (3,) N then torque (3,) N m (two Vector3s: six
+    consecutive doubles)."""
+
+    def __init__(self, frame_id: str) -> None:
+        w = _Writer()
+        at = _header(w, frame_id)
+        wrench = w.f64(6)
+        super().__init__(w, at, [(wrench, 6)])
+
+    def encode(self, t_ns: int, wrench: np.ndarray) -> bytes:
+        """`wrench` (6,) = (force, torque)."""
+        return self._encode(t_ns, (wrench,))
+
+
+@dataclass(frozen=True)
+class LineStrip:
+    """One visualization_msgs/Marker of type LINE_STRIP (4), action ADD: `points` (n, 3) m in
+    the message's frame, `width` m (the marker's scale.x), `rgba` (4,) in 0..1."""
+
+    ns: str
+    id: int
+    points: np.ndarray
+    width: float
+    rgba: tuple[float, float, float, float]
+
+
+_I32 = struct.Struct("<i")
+_F32X4 = struct.Struct("<4f")
+_LINE_STRIP = 4
+
+
+def encode_line_strips(t_ns: int, frame_id: str, strips: Sequence[LineStrip]) -> bytes:
+    """visualization_msgs/MarkerArray of LINE_STRIP markers, each stamped `t_ns` in
+    `frame_id`, identity pose, lifetime 0 (forever), no per-point colours, texture, text or
+    mesh. Laid out per call (the point counts change); the bytes are rclpy's
+    (`test/test_visualisation.py`). A Python MarkerArray of 250 points took ~1.8 ms to
+    build and serialise here: too long a stall for the 1 kHz node that publishes it."""
+    w = _Writer()
+    w.u32(len(strips))
+    for s in strips:
+        pts = np.ascontiguousarray(s.points, dtype=_F64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"LineStrip {s.ns}/{s.id}: points must be (n, 3), got {pts.shape}")
+        at = _header(w, frame_id)
+        _TIME.pack_into(w.buf, at, t_ns // NS, t_ns % NS)
+        w.string(s.ns)
+        w._align(4)
+        w.buf.extend(_I32.pack(s.id) + _I32.pack(_LINE_STRIP) + _I32.pack(0))  # id, type, ADD
+        pose = w.f64(7)  # position (3), orientation (x, y, z, w)
+        struct.pack_into("<d", w.buf, pose + 48, 1.0)  # w = 1: identity
+        scale = w.f64(3)
+        struct.pack_into("<d", w.buf, scale, float(s.width))
+        w._align(4)
+        w.buf.extend(_F32X4.pack(*(float(c) for c in s.rgba)))  # std_msgs/ColorRGBA
+        w.time()  # lifetime (a Duration: int32 sec, uint32 nanosec) 0: forever
+        w.buf.append(0)  # frame_locked
+        w.u32(len(pts))  # points: geometry_msgs/Point[] (three doubles each)
+        if len(pts):
+            w._align(8)
+            w.buf.extend(pts.tobytes())
+        w.u32(0)  # colors
+        w.string("")  # texture_resource
+        w.time()  # texture (sensor_msgs/CompressedImage): header stamp,
+        w.string("")  # frame_id,
+        w.string("")  # format,
+        w.u32(0)  # data
+        w.u32(0)  # uv_coordinates
+        w.string("")  # text
+        w.string("")  # mesh_resource
+        w.string("")  # mesh_file (visualization_msgs/MeshFile): filename,
+        w.u32(0)  # data
+        w.buf.append(0)  # mesh_use_embedded_materials
+    return bytes(w.buf)
+
+
 class Float64ArrayEncoder(_Encoder):
     """std_msgs/Float64MultiArray of `n` values; with `label`, one dimension so labelled
     (size = stride = n), else an empty layout (what ros2_control's controllers take)."""

@@ -22,9 +22,11 @@ Messages are taken and published as CDR bytes (`wire`): no Python message object
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -44,6 +46,7 @@ from ..core.gen3 import NV
 from ..interfaces import messages as m
 from ..interfaces import wire
 from ..model import RobotModel
+from ..model.tool_wrench import external_wrench
 from .common import (
     RELIABLE_STREAM_QOS,
     STREAM_QOS,
@@ -101,6 +104,15 @@ class InnerLoopNode(GraphNode):
         self.effort_enc = wire.JointStateEncoder(("effort",))
         self.array_enc = wire.Float64ArrayEncoder(NV)
         self.diag_enc = wire.Float64ArrayEncoder(m.DIAGNOSTICS_SIZE, m.DIAGNOSTICS_LAYOUT)
+        # The external wrench at the tool from u_r (`model.tool_wrench`), every
+        # `wrench_decimation`-th tick, through the J of the tick's own model pass (`prepare`).
+        self.model = model
+        self.wrench_every = config.wrench_decimation
+        self.wrench_enc = wire.WrenchStampedEncoder(m.FRAME)
+        self.wrench_pub = (self.create_publisher(WrenchStamped, m.EXTERNAL_WRENCH, STREAM_QOS)
+                           if self.wrench_every else None)
+        self.jacobian: tuple[int, np.ndarray] | None = None  # (stamp ns, J) of the last state
+        self.finished = 0
         self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
         self.array_pub = (self.create_publisher(
             Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
@@ -229,7 +241,12 @@ class InnerLoopNode(GraphNode):
         if tau_prev.shape != (NV,):
             self.warn_effort("joint state without the applied torque (effort): the residual "
                              "uses our last command")
-        return self.loop.prepare(q, qd, tau_prev, self.loop.elapsed(t_ns))
+        dyn = None
+        if self.wrench_pub is not None and math.isfinite(q.sum() + qd.sum()):
+            # The loop's model pass, made here so that the wrench estimate reuses its J.
+            dyn = self.model.dynamics(q, qd)
+            self.jacobian = (t_ns, dyn.J)
+        return self.loop.prepare(q, qd, tau_prev, self.loop.elapsed(t_ns), dyn)
 
     def finish(self, t_ns: int, prepared: PreparedTick) -> None:
         self.answered_ns = t_ns
@@ -252,6 +269,12 @@ class InnerLoopNode(GraphNode):
         self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
         self.diag_pub.publish(self.diag_enc.encode(
             m.diagnostics_data(out, t_ns, bool(np.all(np.isfinite(acc))))))
+        self.finished += 1
+        if self.wrench_pub is not None and self.finished % self.wrench_every == 0 \
+                and self.jacobian is not None and self.jacobian[0] == t_ns:
+            wrench = external_wrench(self.jacobian[1], out.u_r)
+            if math.isfinite(wrench.sum()):
+                self.wrench_pub.publish(self.wrench_enc.encode(t_ns, wrench))
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "
