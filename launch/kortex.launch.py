@@ -18,8 +18,9 @@ bag's metadata (`ktc.payload_kg`: the analysis compares u_r with it).
 
 As `ktc bringup --kortex` does: a control node that exits ends the launch (the bridge's
 cyclic process has by then returned the arm to position mode); the recorder exiting (a full
-disk ends its recording) leaves the control graph running. One graph per ROS domain: the
-bridge refuses to start (exit 4, naming the nodes already there) before it touches the arm.
+disk ends its recording) leaves the control graph running. One graph per namespace of a
+ROS domain (`namespace:=arm1`: README "Two arms"): the bridge refuses to start (exit 4,
+naming the nodes already there) before it touches the arm.
 """
 
 import os
@@ -41,6 +42,14 @@ def _flag(context, name):
     return value == "true"
 
 
+def _namespace(context):
+    """The `namespace` argument under any namespace pushed around this launch file
+    (PushRosNamespace), absolute as launch_ros makes it; `plan_graph` checks it."""
+    arg = context.launch_configurations["namespace"].strip()
+    pushed = (context.launch_configurations.get("ros_namespace") or "").rstrip("/")
+    return arg if arg.startswith("/") else f"{pushed}/{arg}"
+
+
 def _nodes(context):
     """The nodes of `plan_graph` (the one description `ktc bringup --kortex` uses), with
     this launch's choices under each node's own section of a params file passed last."""
@@ -50,16 +59,21 @@ def _nodes(context):
         compensator=compensator, payload=float(arg["payload"]),
         duration=float(arg["duration"]), stepping="realtime", record=_flag(context, "record"),
         bag_name=f"{'emulated' if emulated else 'gen3'}_{compensator}", kortex=True,
-        emulated=emulated, params={"kortex_bridge": {"ip": arg["ip"].strip()}}))
+        emulated=emulated, params={"kortex_bridge": {"ip": arg["ip"].strip()}},
+        namespace=_namespace(context)))
     overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_kortex_launch_"), "overrides.yaml")
     with open(overrides, "w") as f:
         f.write(plan.overrides_yaml())
+    # In a namespace, the config files with their node sections qualified by it.
+    files = plan.params_files(os.path.dirname(overrides))
 
     def node(name):
         # A control node's exit stops the graph; the recorder's does not (an observer).
         stop = None if name == "recorder" else Shutdown(reason=f"{name} exited")
         return Node(package=PACKAGE, executable=name, name=name, output="screen",
-                    parameters=[*map(str, plan.files[name]), overrides], on_exit=stop)
+                    namespace=plan.namespace or None, remappings=list(plan.remaps),
+                    parameters=[*(str(files[f]) for f in plan.files[name]), overrides],
+                    on_exit=stop)
 
     return [node(n) for n in plan.nodes]
 
@@ -77,6 +91,8 @@ def generate_launch_description() -> LaunchDescription:
                               description="record the graph to bags/"),
         DeclareLaunchArgument("emulated", default_value="false",
                               description="true: the MuJoCo-emulated arm, no robot"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="the graph's ROS namespace (two arms: arm1, arm2)"),
         DeclareLaunchArgument("duration", default_value="0.0",
                               description="s of torque control, then a clean stop (0: "
                                           "until Ctrl-C)"),

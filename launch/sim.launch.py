@@ -13,10 +13,12 @@ file's `inner_loop:` section wins over `/**` whatever the order, so `compensator
 that way ran PF. test/test_launch.py feeds the nodes these files through rcl's own parser.
 
 As `ktc bringup` does: a control node that exits ends the launch; the recorder exiting (a
-full disk ends its recording) leaves the control graph running. One graph per ROS domain:
-give each its own ROS_DOMAIN_ID (`ktc bringup` picks a free one; `ros2 launch` takes the
-environment's); a second graph's bridge refuses to run (exit 4, naming the nodes already
-there) before it publishes anything.
+full disk ends its recording) leaves the control graph running. One graph per
+namespace of a ROS domain (two arms in one domain: `namespace:=arm1` and `namespace:=arm2`,
+README "Two arms"; each node in the namespace, with its own arm1/clock and the config's
+sections qualified by it): give each its own namespace or ROS_DOMAIN_ID (`ktc bringup`
+picks a free one; `ros2 launch` takes the environment's); a second graph's bridge refuses to
+run (exit 4, naming the nodes already there) before it publishes anything.
 """
 
 import os
@@ -38,21 +40,33 @@ def _flag(context, name):
     return value == "true"
 
 
+def _namespace(context):
+    """The `namespace` argument under any namespace pushed around this launch file
+    (PushRosNamespace), absolute as launch_ros makes it; `plan_graph` checks it."""
+    arg = context.launch_configurations["namespace"].strip()
+    pushed = (context.launch_configurations.get("ros_namespace") or "").rstrip("/")
+    return arg if arg.startswith("/") else f"{pushed}/{arg}"
+
+
 def _nodes(context):
     arg = context.launch_configurations
     plan = plan_graph(GraphOptions(
         compensator=arg["compensator"].strip(), payload=float(arg["payload"]),
         duration=float(arg["duration"]), stepping=arg["stepping"].strip(),
-        record=_flag(context, "record")))
+        record=_flag(context, "record"), namespace=_namespace(context)))
     overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_sim_launch_"), "overrides.yaml")
     with open(overrides, "w") as f:
         f.write(plan.overrides_yaml())
+    # In a namespace, the config files with their node sections qualified by it.
+    files = plan.params_files(os.path.dirname(overrides))
 
     def node(name):
         # A control node's exit stops the graph; the recorder's does not (an observer).
         stop = None if name == "recorder" else Shutdown(reason=f"{name} exited")
         return Node(package=PACKAGE, executable=name, name=name, output="screen",
-                    parameters=[*map(str, plan.files[name]), overrides], on_exit=stop)
+                    namespace=plan.namespace or None, remappings=list(plan.remaps),
+                    parameters=[*(str(files[f]) for f in plan.files[name]), overrides],
+                    on_exit=stop)
 
     return [node(n) for n in plan.nodes]
 
@@ -69,5 +83,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="s of sim time, 0: forever"),
         DeclareLaunchArgument("record", default_value="false",
                               description="record the graph to bags/"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="the graph's ROS namespace (two arms: arm1, arm2)"),
         OpaqueFunction(function=_nodes),
     ])

@@ -103,7 +103,8 @@ def test_plan_keeps_the_topics_asked_for_and_remaps(et_bag):
     assert m.CLOCK not in plan.types and m.JOINT_STATES in plan.types
     plan = plan_replay(et_bag, topics=[m.JOINT_STATES, m.EFFORT_COMMAND],
                        remaps=["/effort_command:=/recorded/effort_command"])
-    assert plan.names == {m.JOINT_STATES: m.JOINT_STATES,
+    # Published relative to the replay's namespace (the root here), a remap as given.
+    assert plan.names == {m.JOINT_STATES: m.relative(m.JOINT_STATES),
                           m.EFFORT_COMMAND: "/recorded/effort_command"}
 
 

@@ -36,6 +36,12 @@ Per window:
   there is none;
 - V and sᵀKs (the diagnostics, eqs. 20–21): mean and peak.
 
+A bag of a graph run in a namespace (`ktc bringup --namespace /arm1`: /arm1/task/state, ...)
+is read through the namespace its custom_data's `ktc.namespace` names (the recorder writes
+it), or, without that key, the one namespace under which the bag has the graph's topics
+(`messages.graph_namespace`); /parameter_events is global, and only its events of nodes in
+that namespace count.
+
 A truncated or damaged bag is analysed from what reads back, with a warning that says so:
 the samples analysed, how many of the window's are missing (its length × the stamps' rate,
 when its end is in the bag), how many messages the summary lists but could not be read,
@@ -59,14 +65,22 @@ from typing import Any
 
 import numpy as np
 
-from ..bag import BagError, BagMessage, ReadReport, bag_custom_data, decode, read_messages
+from ..bag import (
+    BagError,
+    BagMessage,
+    ReadReport,
+    bag_custom_data,
+    bag_info,
+    decode,
+    read_messages,
+)
 from ..bag.writer import KTC_COMPENSATOR, KTC_PARAMETERS, KTC_PAYLOAD_KG, PROTOCOL_METADATA
 from ..core.gen3 import JOINT_NAMES, NV
 from ..interfaces import messages as m
 from ..interfaces import wire
 from .series import DEFAULT_CAPACITY, DecimatedSeries, RunSeries, Switch
 
-PARAMETER_EVENTS = "/parameter_events"
+PARAMETER_EVENTS = m.PARAMETER_EVENTS
 #: s: the largest |START|, |END| of a window (a stamp in ns fits an int64 to ±292 years)
 MAX_WINDOW_S = 1e9
 #: A stamp's sample is decided when the log time is this far past its first message (ns).
@@ -215,6 +229,7 @@ class BagAnalysis:
     residual: dict[str, Any] | None = None  # u_r against Jₚᵀ m g (None: no payload or data)
     energy: dict[str, float] | None = None  # None: no diagnostics in the window
     parameters: dict[str, Any] = field(default_factory=dict, repr=False)  # ktc.parameters
+    namespace: str = ""  # the recorded graph's ("" at the root; `bag_namespace`)
 
     @property
     def missing_samples(self) -> int | None:
@@ -250,7 +265,7 @@ class BagAnalysis:
             "payload_kg": self.payload_kg, "timing": self.timing,
             "segments": [s.as_json() for s in self.segments],
             "parameter_switches": self.parameter_switches, "residual": self.residual,
-            "energy": self.energy,
+            "energy": self.energy, "namespace": self.namespace,
         }
 
     def text(self) -> str:
@@ -405,8 +420,9 @@ class _Pass:
     """
 
     def __init__(self, path: Path, window: tuple[int, int] | None, whole_run: bool,
-                 meta: dict[str, str], capacity: int) -> None:
+                 meta: dict[str, str], capacity: int, namespace: str = "") -> None:
         self.path, self.window, self.whole_run = path, window, whole_run
+        self.namespace = namespace
         self.parameters: dict[str, Any] = {}
         try:
             self.parameters = json.loads(meta.get(KTC_PARAMETERS, "{}")) or {}
@@ -483,8 +499,9 @@ class _Pass:
         return self._model
 
     # -- feeding
-    def feed(self, rec: BagMessage) -> None:
-        topic = rec.topic
+    def feed(self, rec: BagMessage, topic: str | None = None) -> None:
+        """One message; `topic`: its root name (`messages.root_name`), if not rec.topic."""
+        topic = rec.topic if topic is None else topic
         self.seen[topic] += 1
         self.arrival += 1
         if topic in self.raw:
@@ -502,6 +519,8 @@ class _Pass:
                 self.phases.append(wire.decode_header(rec.cdr))
             elif topic == PARAMETER_EVENTS:
                 ev = decode(rec)
+                if ev.node.rpartition("/")[0] != self.namespace:
+                    return  # another graph's node (the topic is global)
                 for p in list(ev.new_parameters) + list(ev.changed_parameters):
                     if p.name == "compensator" and p.value.string_value:
                         self.events.append((m.time_to_ns(ev.stamp), ev.node,
@@ -787,12 +806,31 @@ def analyse_bag(path: Path | str, whole_run: bool = False,
         meta = bag_custom_data(path)
     except BagError:  # not a bag (read_messages says so next) or damaged metadata: the
         meta = {}  # figures stand without it
+    ns = bag_namespace(path, meta)
+    names = {m.in_namespace(t, ns): t for t in _TOPICS}  # the bag's name -> the root one
     report = ReadReport()
-    run = _Pass(path, w_ns, whole_run, meta, capacity)
-    for rec in read_messages(path, _TOPICS, decode=False, report=report):
-        run.feed(rec)
+    run = _Pass(path, w_ns, whole_run, meta, capacity, ns)
+    for rec in read_messages(path, list(names), decode=False, report=report):
+        run.feed(rec, names[rec.topic])
     run.finish()
     return _result(path, run, report, w_ns)
+
+
+def bag_namespace(path: Path, meta: dict[str, str]) -> str:
+    """The namespace the bag's graph ran in (`messages.graph_namespace`: its `ktc.namespace`,
+    else the one its graph topics are under); "" when the bag cannot say (not readable:
+    read_messages says why next). BagError: a `ktc.namespace` that is no namespace, or the
+    topics of graphs in several namespaces and no key to choose."""
+    try:
+        if m.NAMESPACE_KEY in meta:
+            return m.graph_namespace(meta, ())
+        try:
+            topics = {t.name for t in bag_info(path).topics}
+        except BagError:
+            return ""
+        return m.graph_namespace(meta, topics)
+    except ValueError as exc:
+        raise BagError(f"{path}: {exc}") from None
 
 
 def _result(path: Path, run: _Pass, report: ReadReport, w_ns: tuple[int, int] | None
@@ -850,7 +888,8 @@ def _result(path: Path, run: _Pass, report: ReadReport, w_ns: tuple[int, int] | 
         bag=str(path), compensator="->".join(uniq), rmse_mm=run.error.rmse_mm(),
         max_error_mm=run.error.max_norm * 1000, samples=n, window_s=(lo / _NS, hi / _NS),
         series=series, complete=not report.damaged, expected_samples=expected,
-        lost_messages={t: report.lost(t) for t in (m.TASK_STATE, m.TASK_REFERENCE)},
+        lost_messages={t: report.lost(m.in_namespace(t, run.namespace))
+                       for t in (m.TASK_STATE, m.TASK_REFERENCE)},
         unread_bytes=report.unread_bytes, max_axis_error_mm=run.error.max_axis_mm(),
         torque_rms_nm=run.torque.rms() if run.torque.n else None,
         torque_peak_nm=run.torque.peak.tolist() if run.torque.n else None,
@@ -860,6 +899,7 @@ def _result(path: Path, run: _Pass, report: ReadReport, w_ns: tuple[int, int] | 
         parameter_switches=[{"t_s": t / _NS, "node": node, "compensator": c}
                             for t, node, c in run.events],
         residual=_residual(run), energy=_energy(run), parameters=run.parameters,
+        namespace=run.namespace,
     )
     if run.bad:
         result.warnings.append(

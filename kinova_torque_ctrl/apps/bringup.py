@@ -30,6 +30,15 @@ does, SIGKILL included; a domain is also held by a lock file for the life of a b
 that two started at the same moment (neither has bound a port yet) pick two domains.
 Graphs on other hosts (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET) are not seen this way; the
 nodes' own check (`nodes.graph_guard.GraphGuard`) still refuses a second graph there.
+
+`--namespace NS` runs the graph in a ROS namespace (two arms in one domain, README "Two
+arms"): every node gets `-r __ns:=NS` and the remap rule `/clock:=clock` (each arm's
+simulation its own NS/clock: `messages.CLOCK_REMAP`), and the params files with their node
+sections qualified by NS (`GraphPlan.params_files`: rcl gives a bare `inner_loop:` section
+to /inner_loop only). "One graph" is then one graph per namespace of a domain: the lock is
+keyed by domain and namespace, and a domain given explicitly whose only nodes are graphs of
+ours in other namespaces is shared without --force-domain; a second graph in the same
+namespace is refused as before (exit 4).
 """
 
 from __future__ import annotations
@@ -60,6 +69,8 @@ from ..core.config import (
 from ..core.errors import KtcError
 from ..core.paths import bags_dir
 from ..core.process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
+from ..interfaces import messages as m
+from ..interfaces.messages import check_namespace
 from ..nodes import EXECUTORS
 from ..sim.plant_config import PlantConfig
 from ..system.dds import MAX_DOMAIN, rtps_participants
@@ -103,15 +114,21 @@ class DomainLock:
     """An exclusive lock on one ROS domain among `ktc bringup`s of this host (flock on
     <tmp>/ktc-ros-domains/<d>.lock, released when the process ends, SIGKILL included)."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, namespace: str = "") -> None:
         self.domain = domain
+        self.namespace = namespace  # "" or "/arm1": one graph per namespace of a domain
         self._fd: int | None = None
+
+    @property
+    def path(self) -> Path:
+        """<d>.lock at the root, <d>.arm1.lock for /arm1 (a namespace's tokens have no dot)."""
+        return _lock_dir() / f"{self.domain}{self.namespace.replace('/', '.')}.lock"
 
     def acquire(self) -> bool:
         """True when we hold it (or locking is not possible here: then it locks nothing)."""
         try:
             _lock_dir().mkdir(mode=0o777, exist_ok=True)
-            fd = os.open(_lock_dir() / f"{self.domain}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
         except OSError:
             return True
         try:
@@ -127,7 +144,7 @@ class DomainLock:
     def holder(self) -> int | None:
         """The pid of the bringup that holds this domain (as it wrote it), if readable."""
         try:
-            return int((_lock_dir() / f"{self.domain}.lock").read_text().split()[0])
+            return int(self.path.read_text().split()[0])
         except (OSError, ValueError, IndexError):
             return None
 
@@ -145,12 +162,13 @@ class DomainRefusedError(KtcError):
         self.code = code
 
 
-def pick_domain(candidates: Iterable[int]) -> tuple[int, DomainLock, list[int]]:
+def pick_domain(candidates: Iterable[int], namespace: str = ""
+                ) -> tuple[int, DomainLock, list[int]]:
     """The first candidate no bringup holds and no participant uses, locked; the ones
     skipped as busy. DomainRefusedError if none is free."""
     busy: list[int] = []
     for d in candidates:
-        lock = DomainLock(d)
+        lock = DomainLock(d, namespace)
         if not lock.acquire():
             busy.append(d)
             continue
@@ -208,6 +226,7 @@ class GraphOptions:
     force_domain: bool = False  # run in a given domain that has other participants
     kortex: bool = False  # kortex_bridge in place of sim_bridge
     emulated: bool = False  # ... on the emulated arm
+    namespace: str = ""  # the graph's ROS namespace ("" the root, "/arm1"; check() makes it so)
 
     @property
     def bridge(self) -> str:
@@ -219,6 +238,10 @@ class GraphOptions:
 
     def check(self) -> None:
         """ConfigError on a combination that cannot run."""
+        try:
+            self.namespace = check_namespace(self.namespace, "--namespace")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if self.emulated and not self.kortex:
             raise ConfigError("--emulated: the emulated Kortex arm needs --kortex")
         if self.kortex and self.composed:
@@ -262,8 +285,9 @@ class GraphOptions:
 #: The arguments of the launch files (launch/*.launch.py) and the GraphOptions field each
 #: sets: the launch files and `ktc bringup` take them through the one `plan_graph`.
 LAUNCH_ARGUMENTS = {
-    "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record"),
-    "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip"),
+    "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record", "namespace"),
+    "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip",
+                         "namespace"),
 }
 #: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
 #: bridge (address, limits) and the control nodes (real-time stepping, FIFO priorities).
@@ -284,10 +308,44 @@ class GraphPlan:
     files: dict[str, tuple[Path, ...]]
     overrides: dict[str, dict[str, Any]]
     setup: Any  # core.config.SetupConfig, as the nodes will merge it
+    namespace: str = ""  # every node's ("" the root, "/arm1")
+
+    def section(self, node: str) -> str:
+        """The params-file section node `node` reads: its name, qualified by the namespace
+        (rcl matches a bare `inner_loop:` to /inner_loop only)."""
+        return f"{self.namespace}/{node}" if self.namespace else node
+
+    @property
+    def remaps(self) -> tuple[tuple[str, str], ...]:
+        """Every node's remap rules: a namespaced graph has a clock of its own."""
+        return (m.CLOCK_REMAP,) if self.namespace else ()
+
+    def ros_args(self) -> list[str]:
+        """The namespace and the remaps, as `--ros-args` arguments."""
+        out = ["-r", f"__ns:={self.namespace}"] if self.namespace else []
+        for a, b in self.remaps:
+            out += ["-r", f"{a}:={b}"]
+        return out
 
     def overrides_yaml(self) -> str:
-        return yaml.safe_dump({n: {"ros__parameters": p} for n, p in self.overrides.items()},
-                              sort_keys=False)
+        return yaml.safe_dump({self.section(n): {"ros__parameters": p}
+                               for n, p in self.overrides.items()}, sort_keys=False)
+
+    def params_files(self, directory: Path) -> dict[Path, Path]:
+        """{config file: the file the nodes get}: the files themselves at the root; in a
+        namespace, copies written to `directory` with each bare node section qualified
+        (`inner_loop:` -> `/arm1/inner_loop:`; `/**` and qualified ones as they are)."""
+        out: dict[Path, Path] = {}
+        for f in dict.fromkeys(f for fs in self.files.values() for f in (*fs, self.config)):
+            if not self.namespace:
+                out[f] = f
+                continue
+            doc = yaml.safe_load(Path(f).read_text()) or {}
+            doc = {k if str(k).startswith("/") else self.section(str(k)): v
+                   for k, v in doc.items()}
+            out[f] = Path(directory) / f"{Path(f).stem}{self.namespace.replace('/', '.')}.yaml"
+            out[f].write_text(yaml.safe_dump(doc, sort_keys=False))
+        return out
 
 
 def plan_graph(options: GraphOptions) -> GraphPlan:
@@ -318,7 +376,7 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
     real_arm = options.kortex and not options.emulated
     files: dict[str, tuple[Path, ...]] = {
         n: (config, arm) if real_arm and n in KORTEX_FILE_NODES else (config,) for n in nodes}
-    return GraphPlan(config, nodes, files, over, setup)
+    return GraphPlan(config, nodes, files, over, setup, options.namespace)
 
 
 class Graph:
@@ -348,6 +406,7 @@ class Graph:
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.overrides_file = self.workdir / "overrides.yaml"
         self.overrides_file.write_text(plan.overrides_yaml())
+        self.param_files = plan.params_files(self.workdir)  # namespaced copies, if any
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, Any] = {}
         self._restarts = 0
@@ -382,27 +441,37 @@ class Graph:
         given = self.given_domain()
         if given is None:
             spec = self.env.get(DOMAINS_VAR, "").strip()
-            d, lock, busy = pick_domain(parse_domains(spec) if spec else AUTO_DOMAINS)
+            d, lock, busy = pick_domain(parse_domains(spec) if spec else AUTO_DOMAINS,
+                                        self.options.namespace)
             skipped = f"; {_ranges(busy)} in use" if busy else ""
             self.log(f"ROS domain {d} (ROS_DOMAIN_ID not set: a free one{skipped}); "
                      f"`export ROS_DOMAIN_ID={d}` to reach this graph (ktc switch, ktc param)")
         else:
             d, source = given
-            lock = DomainLock(d)
+            lock = DomainLock(d, self.options.namespace)
             held = not lock.acquire()
             participants = rtps_participants(d) if check else []
             if check and (held or participants):
                 holder = lock.holder() if held else None
                 try:
-                    conflicts, found = self._survey(d)
+                    conflicts, found, strangers = self._survey(d)
                 except Exception as exc:  # rclpy could not join the domain: say what we know
                     conflicts, found = [], [f"(not surveyed: {exc})"]
+                    strangers = found
                 if conflicts:
                     lock.release()
                     raise DomainRefusedError(
                         f"ROS domain {d} ({source}) already runs a graph: "
                         f"{'; '.join(conflicts)}: stop it, or use another domain (unset "
                         "ROS_DOMAIN_ID: a free one is picked)", EXIT_GRAPH_CONFLICT)
+                ns = self.options.namespace
+                if found and not strangers and not held:
+                    # Only graphs of ours, in other namespaces: one graph per namespace.
+                    self.log(f"ROS domain {d} ({source}), namespace {ns or '/'}, shared with "
+                             f"the graphs of other namespaces: {', '.join(found)}")
+                    self.env["ROS_DOMAIN_ID"] = str(d)
+                    self.domain, self._lock = d, lock
+                    return d
                 what = ", ".join(
                     ([f"ktc bringup (pid {holder})" if holder else "another ktc bringup"]
                      if held else [])
@@ -421,9 +490,8 @@ class Graph:
         self.domain, self._lock = d, lock
         return d
 
-    def _survey(self, domain: int) -> tuple[list[str], list[str]]:
+    def _survey(self, domain: int) -> tuple[list[str], list[str], list[str]]:
         """`nodes.graph_guard.survey_domain` from this process, on the nodes' transport."""
-        from ..interfaces import messages as m
         from ..nodes.graph_guard import survey_domain
         from ..system.dds import PROFILE_VARS, choose_transport
 
@@ -432,9 +500,11 @@ class Graph:
             if k in self.env:
                 os.environ[k] = self.env[k]
         choose_transport(os.environ)
+        ns = self.options.namespace
         return survey_domain(domain, GRAPH_NODE_NAMES,
-                             (m.JOINT_STATES, m.EFFORT_COMMAND, m.COMMANDED_ACCELERATION,
-                              m.CLOCK))
+                             [m.in_namespace(t, ns) for t in (
+                                 m.JOINT_STATES, m.EFFORT_COMMAND, m.COMMANDED_ACCELERATION,
+                                 m.CLOCK)], namespace=ns)
 
     def release_domain(self) -> None:
         if self._lock is not None:
@@ -453,9 +523,10 @@ class Graph:
             cmd.append("--record")
         if self.options.executor:
             cmd += ["--executor", self.options.executor]
-        files = [*map(str, self.plan.files.get(name, (self.config,))),
+        files = [*(str(self.param_files[f]) for f in self.plan.files.get(name, (self.config,))),
                  str(self.overrides_file)]
-        return [*cmd, "--ros-args", *(a for f in files for a in ("--params-file", f))]
+        return [*cmd, "--ros-args", *self.plan.ros_args(),
+                *(a for f in files for a in ("--params-file", f))]
 
     def log_path(self, name: str) -> Path:
         return self.workdir / f"{name}.log"
@@ -475,8 +546,9 @@ class Graph:
         if params:
             self._restarts += 1
             extra = self.workdir / f"overrides_{name}_{self._restarts}.yaml"
-            extra.write_text(yaml.safe_dump({name: {"ros__parameters": dict(params)}},
-                                             sort_keys=False))
+            extra.write_text(yaml.safe_dump(
+                {self.plan.section(name): {"ros__parameters": dict(params)}},
+                sort_keys=False))
             cmd += ["--params-file", str(extra)]
         out = None
         if self.options.log_dir is not None:
@@ -632,6 +704,9 @@ def bringup_parser() -> argparse.ArgumentParser:
     p.add_argument("--composed", action="store_true",
                    help="all nodes in one process, on one executor")
     p.add_argument("--log-dir", type=Path, help="each node's output to LOG_DIR/<node>.log")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="run the graph in ROS namespace NS (/arm1/joint_states, ...): two "
+                        "arms in one domain, each in its own")
     p.add_argument("--domain", type=int, metavar="N",
                    help="ROS domain (default: ROS_DOMAIN_ID, or else a free one)")
     p.add_argument("--force-domain", action="store_true",
@@ -647,6 +722,7 @@ def bringup_main(argv: list[str] | None = None) -> int:
                         record=a.record, bag_dir=a.bag_dir, bag_name=a.name,
                         executor=a.executor, composed=a.composed, log_dir=a.log_dir,
                         domain=a.domain, force_domain=a.force_domain, kortex=a.kortex,
+                        namespace=a.namespace,
                         emulated=a.emulated)
 
     def log(text: str) -> None:

@@ -104,12 +104,22 @@ class ReplayPlan:
 
     path: Path
     types: dict[str, str]  # bag topic -> pkg/msg/Type
-    names: dict[str, str]  # bag topic -> the name it is published under
+    # bag topic -> the name it is published under: relative to the replay's namespace
+    # ("joint_states" for the bag's /arm1/joint_states when its graph ran in /arm1), or
+    # absolute (a --remap target, a global topic)
+    names: dict[str, str]
     schedule: ReplaySchedule
     loop: bool = False
     wait_for_subscribers: bool = False
     problems: tuple[str, ...] = ()  # the bag's damage, as bag_info found it
     counts: dict[str, int] = field(default_factory=dict)
+    namespace: str = ""  # the replay's own ("" or "/arm2": --namespace)
+    bag_namespace: str = ""  # the recorded graph's (`messages.graph_namespace`)
+
+    @property
+    def clock(self) -> str:
+        """The replay's /clock, as a graph in its namespace takes it (`m.CLOCK_REMAP`)."""
+        return m.in_namespace(m.CLOCK, self.namespace)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -126,6 +136,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start again at the end (/clock jumps back to the start each pass)")
     p.add_argument("--remap", nargs="+", default=[], metavar="A:=B",
                    help="publish bag topic A under the name B")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="publish in this namespace (default: the root): the bag's topics "
+                        "relative to its own graph's namespace (ktc.namespace), so a bag "
+                        "of /arm1 replays as /NS/joint_states, ...; /clock as NS/clock")
     p.add_argument("--wait-for-subscribers", action="store_true",
                    help="before the first message, wait until every replayed topic has a "
                         "subscriber (then 0.5 s for its side of discovery)")
@@ -156,12 +170,22 @@ def parse_remaps(remaps: list[str]) -> dict[str, str]:
 
 def plan_replay(path: str | os.PathLike[str], rate: float = 1.0, start: float = 0.0,
                 topics: list[str] | None = None, remaps: list[str] | None = None,
-                loop: bool = False, wait_for_subscribers: bool = False) -> ReplayPlan:
+                loop: bool = False, wait_for_subscribers: bool = False,
+                namespace: str = "") -> ReplayPlan:
     """Check the bag and the options (BagError: no bag, not MCAP; ConfigError: a refused
     option, naming what is wrong)."""
+    try:
+        ns = m.check_namespace(namespace, "--namespace")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     info = bag_info(path)  # BagError for a missing or non-MCAP file
     p = Path(path)
     in_bag = {t.name: t.type_name for t in info.topics}
+    try:
+        bag_ns = m.graph_namespace(info.custom_data, set(in_bag))
+    except ValueError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    bag_clock = m.in_namespace(m.CLOCK, bag_ns)
     if info.message_count == 0:
         raise ConfigError(f"{p}: the bag has no messages to replay")
     schedule = ReplaySchedule(info.start_ns, info.end_ns, rate, start)
@@ -171,12 +195,13 @@ def plan_replay(path: str | os.PathLike[str], rate: float = 1.0, start: float = 
         if missing:
             raise ConfigError(f"--topics: not in {p}: {', '.join(missing)} (the bag has "
                               f"{', '.join(sorted(in_bag))})")
-        if m.CLOCK in named:
-            raise ConfigError(f"--topics: the bag's {m.CLOCK} is not replayed: the replay "
+        if m.CLOCK in named or bag_clock in named:
+            raise ConfigError(f"--topics: the bag's {bag_clock} is not replayed: the replay "
                               f"publishes its own from the log times")
         chosen = named
     else:
-        chosen = [t for t in in_bag if t != m.CLOCK and t not in SKIPPED_BY_DEFAULT]
+        chosen = [t for t in in_bag if t not in (m.CLOCK, bag_clock)
+                  and t not in SKIPPED_BY_DEFAULT]
     if not chosen:
         raise ConfigError(f"{p}: nothing to replay (the bag has only "
                           f"{', '.join(sorted(in_bag))})")
@@ -188,15 +213,16 @@ def plan_replay(path: str | os.PathLike[str], rate: float = 1.0, start: float = 
         if a not in chosen:
             raise ConfigError(f"--remap: {a}: not among the replayed topics "
                               f"({', '.join(chosen)})")
-    names = {t: remap.get(t, t) for t in chosen}
-    out_names = list(names.values())
-    clash = sorted({n for n in out_names if out_names.count(n) > 1 or n == m.CLOCK})
+    names = {t: remap.get(t) or m.relative(m.root_name(t, bag_ns)) for t in chosen}
+    clock = m.in_namespace(m.CLOCK, ns)
+    out_names = [n if n.startswith("/") else f"{ns}/{n}" for n in names.values()]  # resolved
+    clash = sorted({n for n in out_names if out_names.count(n) > 1 or n == clock})
     if clash:
         raise ConfigError(f"--remap: two topics would be published as {clash[0]}"
-                          if clash[0] != m.CLOCK else
-                          f"--remap: {m.CLOCK} is the replay's own clock")
+                          if clash[0] != clock else
+                          f"--remap: {clock} is the replay's own clock")
     for t in chosen:
         message_class(in_bag[t])  # BagError: a type this installation does not have
     counts = {t.name: t.message_count for t in info.topics if t.name in names}
     return ReplayPlan(p, {t: in_bag[t] for t in chosen}, names, schedule, loop,
-                      wait_for_subscribers, tuple(info.problems), counts)
+                      wait_for_subscribers, tuple(info.problems), counts, ns, bag_ns)

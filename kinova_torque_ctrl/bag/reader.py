@@ -245,6 +245,12 @@ class BagInfo:
         return self._run("ktc.version")
 
     @property
+    def namespace(self) -> str | None:
+        """The namespace the recorded graph ran in ("/arm1"; None: the root, or not said:
+        `messages.graph_namespace` finds it from the topics then)."""
+        return self._run("ktc.namespace")
+
+    @property
     def git_revision(self) -> str | None:
         return self._run("ktc.git_revision")
 
@@ -320,6 +326,7 @@ class BagInfo:
                 "compensator": self.compensator,
                 "payload_kg": self.payload_kg,
                 "stepping": self.stepping,
+                "namespace": self.namespace,
                 "version": self.version,
                 "git_revision": self.git_revision,
                 "time_base": self.time_base,
@@ -385,6 +392,7 @@ class BagInfo:
             ("Payload:", None if not payload else
              (f"{self.payload_kg:g} kg" if self.payload_kg is not None else payload)),
             ("Stepping:", self.stepping),
+            ("Namespace:", self.namespace),
             ("Time base:", self.time_base),
             ("Version:", self.version),
             ("Git revision:", self.git_revision),
@@ -403,7 +411,7 @@ class BagInfo:
 
 #: The custom_data keys a BagInfo shows on lines of their own (bag.writer's KTC_* keys).
 _RUN_KEYS = frozenset({"ktc.compensator", "ktc.payload_kg", "ktc.stepping", "ktc.time_base",
-                       "ktc.version", "ktc.git_revision", "ktc.parameters"})
+                       "ktc.version", "ktc.git_revision", "ktc.parameters", "ktc.namespace"})
 
 
 def _short(value: Any) -> str:

@@ -7,6 +7,8 @@ Topics and types: README.md, "The ROS graph".
 from __future__ import annotations
 
 import array
+import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +62,93 @@ MARKER_PERIOD = 0.25  # s of stamp time between MarkerArrays: 4 Hz, enough for t
 PATH_SAMPLE_PERIOD = 0.02  # s of stamp time between two points of the tool's path
 PATH_POINTS = 200  # the path's last points kept: 4 s, more than one circle at 2 rad/s
 CIRCLE_POINTS = 120  # the reference circle's polygon: within 0.1 mm of it at r = 0.25 m
+
+
+# -- names: the constants above are each topic's fully qualified name in the root namespace
+# (what a bag of a graph without a namespace holds, what the analysis looks up); a node
+# creates its endpoints with `relative(name)`, resolved by rcl in the node's namespace, so
+# that `--ros-args -r __ns:=/arm1` moves a whole graph under /arm1 (/arm1/joint_states, ...).
+PARAMETER_EVENTS = "/parameter_events"
+#: Absolute whatever the node's namespace, as ROS defines them: /parameter_events and
+#: /rosout (rcl's own), and /diagnostics, which diagnostic_aggregator, rqt_runtime_monitor
+#: and Foxglove read from one place for a whole system (each status names its node and
+#: hardware, so two arms stay apart on it: `kortex_bridge.diagnostic_statuses`).
+GLOBAL_TOPICS: frozenset[str] = frozenset({PARAMETER_EVENTS, "/rosout", ROBOT_DIAGNOSTICS})
+#: The sim clock: absolute in the code, because rclpy's TimeSource subscribes to /clock
+#: itself; a namespaced graph's nodes all get the remap rule `/clock:=clock` (`ktc bringup
+#: --namespace`, the launch files), so each arm's simulation has its own <ns>/clock: two
+#: lockstep plants have two times, which one /clock cannot carry.
+CLOCK_REMAP = ("/clock", "clock")
+#: The bag's custom_data key that says which namespace its graph ran in ("" or "/arm1").
+NAMESPACE_KEY = "ktc.namespace"
+_NS_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def check_namespace(namespace: str | None, what: str = "namespace") -> str:
+    """A ROS namespace made absolute without a trailing slash: "arm1", "/arm1/" -> "/arm1";
+    "" or "/" -> "" (the root). ValueError naming `what` for anything rcl would refuse
+    (tokens of letters, digits and _, not starting with a digit)."""
+    text = (namespace or "").strip()
+    tokens = [t for t in text.strip("/").split("/")] if text.strip("/") else []
+    if any(not _NS_TOKEN.match(t) for t in tokens) or "//" in text:
+        raise ValueError(f"{what}: {namespace!r} is not a ROS namespace (names of letters, "
+                         "digits and _ between slashes, not starting with a digit)")
+    return "".join(f"/{t}" for t in tokens)
+
+
+def relative(topic: str) -> str:
+    """The name a node creates its endpoint with: a graph topic without its leading slash
+    ("/task/state" -> "task/state"), so rcl resolves it in the node's namespace; a
+    GLOBAL_TOPICS one, and /clock (CLOCK_REMAP moves it), as they are."""
+    if topic in GLOBAL_TOPICS or topic == CLOCK:
+        return topic
+    return topic.lstrip("/")
+
+
+def in_namespace(topic: str, namespace: str) -> str:
+    """The fully qualified name of a root-namespace graph topic in a graph run in
+    `namespace` (check_namespace's form): ("/joint_states", "/arm1") -> "/arm1/joint_states";
+    /clock too (CLOCK_REMAP); GLOBAL_TOPICS as they are."""
+    if topic in GLOBAL_TOPICS or not namespace:
+        return topic
+    return f"{namespace}/{topic.lstrip('/')}"
+
+
+def root_name(topic: str, namespace: str) -> str:
+    """in_namespace's inverse: a bag topic of a graph run in `namespace` by its root name
+    ("/arm1/task/state" -> "/task/state"); a topic outside the namespace as it is."""
+    if namespace and topic.startswith(namespace + "/"):
+        return topic[len(namespace):]
+    return topic
+
+
+def graph_namespace(custom_data: dict[str, str], topics: Iterable[str]) -> str:
+    """The namespace a bag's graph ran in: its custom_data's NAMESPACE_KEY (the recorder
+    writes it), else the one namespace under which the bag has graph topics (a bag of
+    another recorder, `ros2 bag record` in a namespace), "" when they are at the root or in
+    none. ValueError: a NAMESPACE_KEY that is no namespace, or topics of several graphs
+    and no NAMESPACE_KEY to choose."""
+    if custom_data.get(NAMESPACE_KEY) is not None:
+        return check_namespace(custom_data[NAMESPACE_KEY], f"the bag's {NAMESPACE_KEY}")
+    names = set(topics)
+    graph = [t for t in TOPIC_TYPES if t != CLOCK]
+    if any(t in names for t in graph):
+        return ""
+    found = {t[: -len(g)] for t in names for g in graph
+             if t.endswith(g) and len(t) > len(g)}
+    found = {ns for ns in found if _valid_namespace(ns)}
+    if len(found) > 1:
+        raise ValueError(f"the bag holds the topics of graphs in {len(found)} namespaces "
+                         f"({', '.join(sorted(found))}) and no {NAMESPACE_KEY} says whose "
+                         "run it is")
+    return found.pop() if found else ""
+
+
+def _valid_namespace(ns: str) -> bool:
+    try:
+        return check_namespace(ns) == ns
+    except ValueError:
+        return False
 
 
 TOPIC_TYPES: dict[str, str] = {

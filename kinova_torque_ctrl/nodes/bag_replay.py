@@ -6,7 +6,9 @@ use_sim_time take the recorded time (`apps.replay_schedule`: which message goes 
 QoS: the latched topics (`messages.LATCHED_TOPICS`) reliable, transient-local, depth 1; every
 other topic and /clock as the nodes' streams (`common.STREAM_QOS`: best-effort, keep-last 1,
 which every subscriber of the graph accepts). The bag's own /clock is never published, and
-/parameter_events only when --topics names it.
+/parameter_events only when --topics names it. The node runs in --namespace (the root by
+default) and publishes the bag's topics relative to it, its graph's namespace taken off
+(`ReplayPlan.names`): a bag recorded in /arm1 replays into /arm2 with `--namespace /arm2`.
 
 Ctrl-C ends the replay (exit 0) with one line: how many messages were published. A damaged
 bag replays what can be read, with a warning on stderr. A refused input is one line
@@ -51,14 +53,16 @@ class BagReplayNode(GraphNode):
     """The publishers of a checked `ReplayPlan` and the loop that sends the bag."""
 
     def __init__(self, plan: ReplayPlan, **node_options: Any) -> None:
+        node_options.setdefault("namespace", plan.namespace or None)
         super().__init__("bag_replay", start_parameter_services=False, **node_options)
         self.plan = plan
         self.pubs = {
             topic: self.create_publisher(
                 message_class(plan.types[topic]), plan.names[topic],
-                LATCHED_QOS if topic in m.LATCHED_TOPICS else STREAM_QOS)
+                LATCHED_QOS if m.root_name(topic, plan.bag_namespace) in m.LATCHED_TOPICS
+                else STREAM_QOS)
             for topic in plan.types}
-        self.clock_pub = self.create_publisher(Clock, m.CLOCK, STREAM_QOS)
+        self.clock_pub = self.create_publisher(Clock, plan.clock, STREAM_QOS)
         self.clock_enc = wire.ClockEncoder()
         self.published = 0
         self.clocks = 0
@@ -137,7 +141,7 @@ def run_replay(a: argparse.Namespace) -> int:
     """`ktc replay`: check everything, then publish; exit 0 at the end or on Ctrl-C.
     BagError and ConfigError (a refused input) propagate: the caller prints them."""
     plan = plan_replay(a.bag, a.rate, a.start, a.topics, a.remap, a.loop,
-                       a.wait_for_subscribers)
+                       a.wait_for_subscribers, a.namespace)
     if plan.problems:
         _warn(f"{plan.path}: damaged: {'; '.join(plan.problems)}; replaying its readable part")
     choose_transport(os.environ)  # before the first participant exists (ConfigError)

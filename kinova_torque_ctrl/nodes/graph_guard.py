@@ -1,9 +1,12 @@
-"""One graph per ROS domain: `GraphGuard`, and `survey_domain` for the launcher.
+"""One graph per namespace of a ROS domain: `GraphGuard`, and `survey_domain` for the launcher.
 
-Two graphs in one domain drive one plant from two controllers and record each other. A node
-that must be alone in its role refuses to run beside a second one (a second publisher of the
-topics only it publishes, a second source of what it takes, a second node of its name): one
-line naming the nodes, exit `process_status.EXIT_GRAPH_CONFLICT`.
+Two graphs in one namespace drive one plant from two controllers and record each other. A
+node that must be alone in its role refuses to run beside a second one (a second publisher
+of the topics only it publishes, a second source of what it takes, a second node of its
+name): one line naming the nodes, exit `process_status.EXIT_GRAPH_CONFLICT`. The topics are
+looked at as this node resolves them (its namespace and remap rules: `-r __ns:=/arm1` makes
+them /arm1/...), and names are fully qualified: graphs in two namespaces (two arms, README
+"Two arms") do not meet, and do not conflict.
 """
 
 from __future__ import annotations
@@ -131,8 +134,10 @@ class GraphGuard:
     def __init__(self, node: Node, publishes: Iterable[str] = (), takes: Iterable[str] = (),
                  *, settle_timeout: float = SETTLE_TIMEOUT, grace: float = NAME_GRACE) -> None:
         self.node = node
-        self.publishes = tuple(publishes)
-        self.takes = tuple(takes)
+        # As rcl resolves them for this node (namespace, remap rules): the names that the
+        # graph's endpoints carry, and only this namespace's graph has them.
+        self.publishes = tuple(node.resolve_topic_name(t) for t in publishes)
+        self.takes = tuple(node.resolve_topic_name(t) for t in takes)
         self.settle_timeout = settle_timeout
         self.grace = grace
         self.created = time.monotonic()
@@ -281,11 +286,20 @@ class GraphGuard:
         if problems:
             self.refused = (f"refusing to run beside another graph in ROS domain "
                             f"{self.domain}: {'; '.join(problems)}: stop it, or use another "
-                            f"ROS_DOMAIN_ID (exit {EXIT_GRAPH_CONFLICT})")
+                            f"ROS_DOMAIN_ID or namespace{self._clock_hint(problems)} (exit "
+                            f"{EXIT_GRAPH_CONFLICT})")
             self.node.get_logger().error(self.refused)
             raise SystemExit(EXIT_GRAPH_CONFLICT)
         self.node.get_logger().info(f"ROS domain {self.domain}: alone in its role ("
                                     f"{found} other participants found in {waited:.2f} s)")
+
+    @staticmethod
+    def _clock_hint(problems: list[str]) -> str:
+        """Two namespaced sims on one /clock: what a namespaced graph's nodes lack."""
+        if any(p.startswith("another publisher of /clock:") for p in problems):
+            return (" (a namespaced graph needs the remap rule -r /clock:=clock in every "
+                    "node, as `ktc bringup --namespace` gives it: each arm's own clock)")
+        return ""
 
     # -- while running -------------------------------------------------------------------
     def start(self, period: float = CHECK_PERIOD) -> None:
@@ -311,11 +325,14 @@ class GraphGuard:
 
 
 def survey_domain(domain: int, names: Iterable[str], topics: Iterable[str],
-                  timeout: float = SETTLE_TIMEOUT) -> tuple[list[str], list[str]]:
+                  timeout: float = SETTLE_TIMEOUT, namespace: str = ""
+                  ) -> tuple[list[str], list[str], list[str]]:
     """What a short-lived node of its own (own context, no signal handlers) finds in
     `domain` once discovery has settled: (the conflicts, one phrase each: live nodes named
-    one of `names`, live publishers of `topics`), (every live node found). The caller has
-    chosen the DDS transport (`dds.choose_transport`) before."""
+    one of `names` in `namespace` ("" or "/arm1"), live publishers of `topics`, which the
+    caller gives fully qualified), (every live node found), (those of them that are not
+    one of `names` in any namespace: not a graph of ours). The caller has chosen the DDS
+    transport (`dds.choose_transport`) before."""
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
@@ -335,13 +352,19 @@ def survey_domain(domain: int, names: Iterable[str], topics: Iterable[str],
                 if p.prefix != own:
                     everyone.setdefault((p.prefix, p.node), p)
         wanted = set(names)
-        conflicts = [f"a node named {p}" for p in everyone.values()
-                     if p.node.rpartition("/")[2] in wanted]
+
+        def in_namespace(p: Peer) -> bool:  # one of `names`, in `namespace`
+            ns, _, name = p.node.rpartition("/")
+            return ns == namespace and name in wanted
+
+        conflicts = [f"a node named {p}" for p in everyone.values() if in_namespace(p)]
+        strangers = sorted(str(p) for p in everyone.values()
+                           if p.node.rpartition("/")[2] not in wanted)
         for t in topics:
             peers = [p for p in guard._publishers(t, live) if p.prefix != own]
             if peers:
                 conflicts.append(f"publishers of {t}: {', '.join(map(str, peers))}")
-        return conflicts, sorted(str(p) for p in everyone.values())
+        return conflicts, sorted(str(p) for p in everyone.values()), strangers
     finally:
         if node is not None:
             node.destroy_node()

@@ -71,9 +71,10 @@ class InnerLoopNode(GraphNode):
         p = declare_params(self, inner_loop_specs())
         self.params = flatten(p)  # what a run-time set is checked against
         # The only torque loop of the domain, fed by one bridge and one QP (else: exit 4).
-        self.guard = GraphGuard(self, publishes=(m.EFFORT_COMMAND, m.EFFORT_CONTROLLER_COMMANDS,
-                                                 m.EXTERNAL_TORQUES, m.DIAGNOSTICS),
-                                takes=(m.JOINT_STATES, m.COMMANDED_ACCELERATION))
+        # Topic names relative (`m.relative`): resolved in this node's namespace.
+        self.guard = GraphGuard(self, publishes=map(m.relative, (
+            m.EFFORT_COMMAND, m.EFFORT_CONTROLLER_COMMANDS, m.EXTERNAL_TORQUES, m.DIAGNOSTICS)),
+                                takes=map(m.relative, (m.JOINT_STATES, m.COMMANDED_ACCELERATION)))
         self.guard.require()
         graph = GraphConfig.from_dict(p, SOURCE)
         self.dt = 1.0 / graph.rate_hz
@@ -113,16 +114,19 @@ class InnerLoopNode(GraphNode):
                            if self.wrench_every else None)
         self.jacobian: tuple[int, np.ndarray] | None = None  # (stamp ns, J) of the last state
         self.finished = 0
-        self.effort_pub = self.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
+        self.effort_pub = self.create_publisher(JointState, m.relative(m.EFFORT_COMMAND),
+                                                STREAM_QOS)
         self.array_pub = (self.create_publisher(
-            Float64MultiArray, m.EFFORT_CONTROLLER_COMMANDS,
+            Float64MultiArray, m.relative(m.EFFORT_CONTROLLER_COMMANDS),
             RELIABLE_STREAM_QOS if config.effort_controller_reliability == "reliable"
             else STREAM_QOS) if config.publish_float64_array else None)
-        self.ext_pub = self.create_publisher(JointState, m.EXTERNAL_TORQUES, STREAM_QOS)
-        self.diag_pub = self.create_publisher(Float64MultiArray, m.DIAGNOSTICS, STREAM_QOS)
-        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
-                                 raw=True)
-        self.create_subscription(JointTrajectory, m.COMMANDED_ACCELERATION, self.on_acc,
+        self.ext_pub = self.create_publisher(JointState, m.relative(m.EXTERNAL_TORQUES),
+                                             STREAM_QOS)
+        self.diag_pub = self.create_publisher(Float64MultiArray, m.relative(m.DIAGNOSTICS),
+                                              STREAM_QOS)
+        self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
+                                 STREAM_QOS, raw=True)
+        self.create_subscription(JointTrajectory, m.relative(m.COMMANDED_ACCELERATION), self.on_acc,
                                  STREAM_QOS, raw=True)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.guard.start()

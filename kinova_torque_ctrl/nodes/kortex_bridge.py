@@ -138,9 +138,10 @@ def _ms(x: float) -> str:
 
 
 def diagnostic_statuses(rec: np.void, hardware_id: str, temperature_warning: float,
-                        temperature_error: float) -> list[DiagnosticStatus]:
+                        temperature_error: float, node: str = NODE) -> list[DiagnosticStatus]:
     """A DIAG record (`hardware.cyclic_process.DIAG`) as the ROS convention's statuses: one
-    per actuator, then the loop's."""
+    per actuator, then the loop's, each named "<node>: ..." (`node`: the bridge's name with
+    its namespace, "arm1/kortex_bridge": two arms share the one absolute /diagnostics)."""
     out = []
     ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
     for k in range(NV):
@@ -161,7 +162,7 @@ def diagnostic_statuses(rec: np.void, hardware_id: str, temperature_warning: flo
             problems.append(f"{hottest:.1f} °C (warning at {temperature_warning:g}, error at "
                             f"{temperature_error:g})")
         out.append(DiagnosticStatus(
-            level=level, name=f"{NODE}: actuator {k + 1}",
+            level=level, name=f"{node}: actuator {k + 1}",
             hardware_id=f"{hardware_id}/actuator {k + 1}",
             message="; ".join(problems) if problems else "OK",
             values=[
@@ -192,7 +193,7 @@ def diagnostic_statuses(rec: np.void, hardware_id: str, temperature_warning: flo
     else:
         level, message = ok, "torque control"
     out.append(DiagnosticStatus(
-        level=level, name=f"{NODE}: cyclic loop", hardware_id=hardware_id, message=message,
+        level=level, name=f"{node}: cyclic loop", hardware_id=hardware_id, message=message,
         values=[
             _kv("state", state),
             _kv("stepping", "lockstep (emulated)" if rec["lockstep"] else "realtime"),
@@ -253,8 +254,11 @@ class KortexBridgeNode(GraphNode):
         if p.get("stepping") == "lockstep" and not config.emulated:
             self.get_logger().warning("stepping lockstep: the real arm sets the pace, it runs "
                                       "in real time")
-        publishes = (m.JOINT_STATES, m.CLOCK) if self.lockstep else (m.JOINT_STATES,)
-        self.guard = GraphGuard(self, publishes=publishes, takes=(m.EFFORT_COMMAND,))
+        # Topic names relative (`m.relative`): resolved in this node's namespace.
+        states = m.relative(m.JOINT_STATES)
+        publishes = (states, m.CLOCK) if self.lockstep else (states,)
+        self.guard = GraphGuard(self, publishes=publishes,
+                                takes=(m.relative(m.EFFORT_COMMAND),))
         self.effort_source = own.effort_source
         self.start_timeout = own.start_timeout
         self.stop_timeout = own.stop_timeout
@@ -273,14 +277,14 @@ class KortexBridgeNode(GraphNode):
         self._stall_reported = False
         self.state_enc = wire.JointStateEncoder()
         self.guard.require()  # alone in the domain, or exit 4 before the arm is touched
-        self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+        self.state_pub = self.create_publisher(JointState, states, STREAM_QOS)
         self.clock_enc = wire.ClockEncoder()
         self.clock_pub = (self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
                           if self.lockstep else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, m.ROBOT_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
-                                 raw=True)
+        self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
+                                 STREAM_QOS, raw=True)
         self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,
                                   on_exit=self._on_child_exit,
                                   on_diagnostics=self._on_diagnostics)
@@ -363,7 +367,8 @@ class KortexBridgeNode(GraphNode):
         msg = DiagnosticArray()
         msg.header.stamp = m.ns_to_time(int(rec["stamp_ns"]))
         msg.status = diagnostic_statuses(rec, self.hardware_id, self.temperature_warning,
-                                         self.temperature_error)
+                                         self.temperature_error,
+                                         self.get_fully_qualified_name().lstrip("/"))
         try:
             self.diag_pub.publish(msg)
         except Exception:

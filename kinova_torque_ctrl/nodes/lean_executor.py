@@ -42,6 +42,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_default_context, timeout_sec_to_nsec
+from rosgraph_msgs.msg import Clock
 
 from ..core.errors import KtcError
 
@@ -142,8 +143,9 @@ class LeanExecutor:
             services.extend(node.services)
             guards.extend(node.guards)
         # The time source's /clock last: a tick's messages carry their own stamps, and the
-        # clock's callback would otherwise sit on the critical path before them.
-        subs.sort(key=lambda s: s.topic_name == "/clock")
+        # clock's callback would otherwise sit on the critical path before them. By type:
+        # a namespaced graph remaps it (/arm1/clock, `messages.CLOCK_REMAP`).
+        subs.sort(key=lambda s: s.msg_type is Clock)
         for s in subs:
             if inspect.iscoroutinefunction(s.callback):
                 raise LeanExecutorError(f"{s.topic_name}: coroutine callbacks need "

@@ -26,7 +26,13 @@ Log times follow the graph's clock, as `ros2 bag record [--use-sim-time]` does; 
 
 Besides the graph's topics it records `/parameter_events` (rcl_interfaces/msg/ParameterEvent,
 reliable, as ROS publishes it): every node's declared parameters as it starts after the
-recorder, and every run-time set (`ktc switch`, `ros2 param set`) with its time.
+recorder, and every run-time set (`ktc switch`, `ros2 param set`) with its time; only the
+events of nodes in this node's namespace (the topic is global: another arm's are not ours).
+
+Namespaces: the topics are subscribed relative (`messages.relative`), so a recorder started
+in /arm1 records /arm1's graph, under the names it has there (/arm1/joint_states, and
+/arm1/clock: `messages.CLOCK_REMAP`); `ktc.namespace` in the bag's custom_data says which
+("" at the root), and the analysis and `ktc replay` read the topics through it.
 
 The bag describes its run (`bag.run_description`, the rosbag2 metadata's `custom_data`):
 `ktc.parameters` is JSON of the effective parameters of every node, as `config.load_setup`
@@ -61,8 +67,10 @@ import sys
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterEvent
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import qos_profile_parameter_events
+from rclpy.serialization import deserialize_message
 
 from ..bag import (
     BagError,
@@ -97,7 +105,7 @@ from .common import (
 )
 from .graph_guard import GraphGuard
 
-PARAMETER_EVENTS = "/parameter_events"
+PARAMETER_EVENTS = m.PARAMETER_EVENTS
 PARAMETER_EVENTS_TYPE = "rcl_interfaces/msg/ParameterEvent"
 #: The recorded types whose CDR begins with a builtin_interfaces/Time (a header's stamp, a
 #: Clock's clock, a ParameterEvent's stamp): all but Float64MultiArray.
@@ -191,11 +199,15 @@ class RecorderNode(GraphNode):
         self.pending: list[tuple[str, bytes, int]] = []  # (topic, CDR, publish time)
         self.seen_ns = 0  # the latest leading stamp seen before the first /clock
         types = {**m.TOPIC_TYPES, PARAMETER_EVENTS: PARAMETER_EVENTS_TYPE}
-        topics = cfg.topics or list(types)
+        # By their root names ("joint_states" or "/joint_states"); recorded under the names
+        # they resolve to in this node's namespace.
+        topics = [f"/{t.lstrip('/')}" for t in cfg.topics] or list(types)
         unknown = [t for t in topics if t not in types]
         if unknown:
             raise ValueError(f"recorder: topics: not graph topics: {unknown} "
                              f"(known: {list(types)})")
+        self.namespace = m.check_namespace(self.get_namespace())
+        names = {t: self.resolve_topic_name(m.relative(t)) for t in topics}  # the bag's
         directory = cfg.directory or str(bags_dir())
         chunk = cfg.chunk_size
         self.exit_code = 0
@@ -212,23 +224,27 @@ class RecorderNode(GraphNode):
                 what = "bag"
                 self.writer = BagWriter.new_in(directory, cfg.name, chunk_size=chunk)
             what = "bag"
-            self.writer.set_custom_data(describe_graph(own, params_files(sys.argv),
-                                                       "sim" if self.sim_time else "wall"))
+            custom = describe_graph(own, params_files(sys.argv),
+                                    "sim" if self.sim_time else "wall")
+            custom[m.NAMESPACE_KEY] = self.namespace
+            self.writer.set_custom_data(custom)
             for topic in topics:
-                self.writer.add_topic(topic, types[topic], bag_qos(self._qos(topic)))
+                self.writer.add_topic(names[topic], types[topic], bag_qos(self._qos(topic)))
         except BagError as exc:
             raise BagError(f"recorder: {what}: {exc}") from None
         self.path = self.writer.path
-        self.stamp_first = {t: types[t] in STAMP_FIRST_TYPES for t in topics}
+        self.stamp_first = {names[t]: types[t] in STAMP_FIRST_TYPES for t in topics}
         self.subs = []
         for topic in topics:
             if topic == PARAMETER_EVENTS:
                 qos = qos_profile_parameter_events
             else:
                 qos = LATCHED_QOS if topic in m.LATCHED_TOPICS else RECORD_STREAM_QOS
+            write = self._writer_for(names[topic])
+            if topic == PARAMETER_EVENTS:
+                write = self._own_events(write)
             self.subs.append(self.create_subscription(
-                message_class(types[topic]), topic, self._writer_for(topic), qos,
-                raw=True))
+                message_class(types[topic]), m.relative(topic), write, qos, raw=True))
         if self.sim_time:  # a wall-clock timer: it must run while the sim time stands
             self.create_timer(max(cfg.batch_period, 0.001), self.flush,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -240,6 +256,19 @@ class RecorderNode(GraphNode):
     def _qos(topic: str):
         """The QoS a recorded topic is published with."""
         return qos_profile_parameter_events if topic == PARAMETER_EVENTS else topic_qos(topic)
+
+    def _own_events(self, write):
+        """`write` for the parameter events of this namespace's nodes only (rare messages:
+        decoding each costs nothing)."""
+        def on_event(data: bytes, info) -> None:
+            try:
+                node = deserialize_message(data, ParameterEvent).node
+            except Exception:  # not decodable: recorded, for the analysis to say so
+                node = ""
+            if not node or node.rpartition("/")[0] == self.namespace:
+                write(data, info)
+
+        return on_event
 
     def _writer_for(self, topic: str):
         if self.sim_time:

@@ -57,8 +57,10 @@ class SimBridgeNode(GraphNode):
             self.set_parameters([Parameter("use_sim_time", value=False)])
             self.get_logger().info("use_sim_time ignored: the bridge publishes /clock and "
                                    "runs on wall time")
-        self.guard = GraphGuard(self, publishes=(m.JOINT_STATES, m.CLOCK),
-                                takes=(m.EFFORT_COMMAND,))
+        # Topic names relative (`m.relative`): resolved in this node's namespace; /clock as
+        # remapped (`m.CLOCK_REMAP`: a namespaced graph's own clock).
+        self.guard = GraphGuard(self, publishes=(m.relative(m.JOINT_STATES), m.CLOCK),
+                                takes=(m.relative(m.EFFORT_COMMAND),))
         p = declare_params(self, sim_bridge_specs())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
@@ -75,10 +77,10 @@ class SimBridgeNode(GraphNode):
         self.state_enc = wire.JointStateEncoder()
         self.clock_enc = wire.ClockEncoder()
         self.guard.require()  # alone in the domain, or exit 4 before any endpoint exists
-        self.state_pub = self.create_publisher(JointState, m.JOINT_STATES, STREAM_QOS)
+        self.state_pub = self.create_publisher(JointState, m.relative(m.JOINT_STATES), STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
-        self.create_subscription(JointState, m.EFFORT_COMMAND, self.on_command, STREAM_QOS,
-                                 raw=True)
+        self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
+                                 STREAM_QOS, raw=True)
         # Wall-clock timer whatever use_sim_time says: this node makes the sim time.
         self.timer = self.create_timer(self.stepper.dt, self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))

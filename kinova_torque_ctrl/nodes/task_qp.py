@@ -41,9 +41,10 @@ class TaskQPNode(GraphNode):
         super().__init__("task_qp")
         p = declare_params(self, task_qp_specs())
         # The only QP of the domain, fed by one bridge (else: one line and exit 4).
-        self.guard = GraphGuard(self, publishes=(m.COMMANDED_ACCELERATION, m.TASK_REFERENCE,
-                                                 m.TASK_STATE, m.TASK_PHASE),
-                                takes=(m.JOINT_STATES,))
+        # Topic names relative (`m.relative`): resolved in this node's namespace.
+        self.guard = GraphGuard(self, publishes=map(m.relative, (
+            m.COMMANDED_ACCELERATION, m.TASK_REFERENCE, m.TASK_STATE, m.TASK_PHASE)),
+                                takes=(m.relative(m.JOINT_STATES),))
         self.guard.require()
         model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
         self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
@@ -59,13 +60,13 @@ class TaskQPNode(GraphNode):
         self.phase = ""
         self.acc_enc = wire.JointTrajectoryEncoder()
         self.pose_enc = wire.PoseStampedEncoder(m.FRAME)
-        self.acc_pub = self.create_publisher(JointTrajectory, m.COMMANDED_ACCELERATION,
+        self.acc_pub = self.create_publisher(JointTrajectory, m.relative(m.COMMANDED_ACCELERATION),
                                              STREAM_QOS)
-        self.ref_pub = self.create_publisher(PoseStamped, m.TASK_REFERENCE, STREAM_QOS)
-        self.state_pub = self.create_publisher(PoseStamped, m.TASK_STATE, STREAM_QOS)
-        self.phase_pub = self.create_publisher(Header, m.TASK_PHASE, LATCHED_QOS)
-        self.create_subscription(JointState, m.JOINT_STATES, self.on_state, STREAM_QOS,
-                                 raw=True)
+        self.ref_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_REFERENCE), STREAM_QOS)
+        self.state_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_STATE), STREAM_QOS)
+        self.phase_pub = self.create_publisher(Header, m.relative(m.TASK_PHASE), LATCHED_QOS)
+        self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
+                                 STREAM_QOS, raw=True)
         self.guard.start()
 
     def on_state(self, data: bytes) -> None:
