@@ -13,6 +13,7 @@ which launch_ros writes under `/**`) is shown to lose against the config's node 
 from __future__ import annotations
 
 import ast
+import types
 from pathlib import Path
 
 import pytest
@@ -33,11 +34,13 @@ LAUNCH = Path(__file__).resolve().parent.parent / "launch"
 DOMAIN = module_domain(17)
 
 
-def effective(name: str, files: list[Path]) -> dict:
+def effective(name: str, files: list[Path], ros_args: list[str] | None = None) -> dict:
     """The parameters node `name` starts with from these params files, as rcl parses them
-    (the overrides rclpy's Node takes from `--ros-args --params-file ...`)."""
+    (the overrides rclpy's Node takes from `--ros-args --params-file ...`), with `ros_args`
+    before them (`-r __ns:=/arm1`: the node in a namespace)."""
     ctx = rclpy.Context()
-    args = ["--ros-args", *(a for f in files for a in ("--params-file", str(f)))]
+    args = ["--ros-args", *(ros_args or []),
+            *(a for f in files for a in ("--params-file", str(f)))]
     rclpy.init(args=args, context=ctx, domain_id=DOMAIN)
     try:
         node = rclpy.create_node(name, context=ctx, start_parameter_services=False,
@@ -129,3 +132,69 @@ def test_each_launch_file_declares_its_arguments_and_takes_the_plan(launch_file)
     kw = {k.arg: k.value for k in nodes[0].keywords}
     assert isinstance(kw["name"], ast.Name) and isinstance(kw["executable"], ast.Name)
     assert "plan.nodes" in ast.unparse(tree) and "plan.files" in ast.unparse(kw["parameters"])
+    # In the plan's namespace, with its remaps and its namespaced copies of the files.
+    assert ast.unparse(kw["namespace"]) == "plan.namespace or None"
+    assert ast.unparse(kw["remappings"]) == "list(plan.remaps)"
+    assert "plan.params_files" in ast.unparse(tree)
+
+
+# -- namespaces -------------------------------------------------------------------------------
+def test_a_namespaced_plan_gives_each_node_the_configs_section_and_the_arguments(tmp_path):
+    """rcl gives a bare `inner_loop:` section to /inner_loop only: in /arm1, the config's
+    own sections (the gains) would not reach /arm1/inner_loop. The plan's copies qualify
+    them, and the overrides too, so that every value arrives as at the root."""
+    root = plan_graph(GraphOptions(compensator="ET", payload=1.25, record=True))
+    plan = plan_graph(GraphOptions(compensator="ET", payload=1.25, record=True,
+                                   namespace="arm1/"))
+    assert (root.namespace, plan.namespace) == ("", "/arm1")
+    assert root.ros_args() == [] and root.params_files(tmp_path) == {
+        f: f for f in root.params_files(tmp_path)}
+    assert plan.ros_args() == ["-r", "__ns:=/arm1", "-r", "/clock:=clock"]
+    copies = plan.params_files(tmp_path)
+    over = tmp_path / "overrides.yaml"
+    over.write_text(plan.overrides_yaml())
+    config = yaml.safe_load(default_config_path().read_text())
+    k_mass = config["inner_loop"]["ros__parameters"]["pf"]["k_mass"]
+    root_over = tmp_path / "root_overrides.yaml"
+    root_over.write_text(root.overrides_yaml())
+    for name in plan.nodes:
+        at_root = effective(name, [*root.files[name], root_over])
+        in_ns = effective(name, [*(copies[f] for f in plan.files[name]), over],
+                          plan.ros_args())
+        assert in_ns == at_root, name  # the very same values, in /arm1
+    inner = effective("inner_loop", [copies[default_config_path()], over], plan.ros_args())
+    assert inner["compensator"] == "ET" and inner["pf.k_mass"] == k_mass
+    assert inner["use_sim_time"] is True
+    bridge = effective("sim_bridge", [copies[default_config_path()], over], plan.ros_args())
+    assert bridge["plant.payload.mass"] == 1.25
+    # The config file itself, in /arm1: only its /** section arrives, not inner_loop's.
+    bare = effective("inner_loop", [default_config_path()], plan.ros_args())
+    assert "pf.k_mass" not in bare and "compensator" not in bare
+    assert "rate_hz" in bare
+
+
+@pytest.mark.parametrize("bad", ["1arm", "arm-1", "arm1//x", "a b"])
+def test_a_namespace_rcl_would_refuse_is_refused_before_any_node(bad):
+    with pytest.raises(ConfigError, match="--namespace"):
+        plan_graph(GraphOptions(namespace=bad))
+
+
+def _launch_namespace():
+    """sim.launch.py's `_namespace`, compiled from its source (`launch` is not installable
+    here): the namespace argument under a pushed one, as launch_ros resolves it."""
+    tree = ast.parse((LAUNCH / "sim.launch.py").read_text())
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "_namespace")
+    scope: dict = {}
+    exec(compile(ast.Module(body=[fn], type_ignores=[]), "sim.launch.py", "exec"), scope)
+    return scope["_namespace"]
+
+
+@pytest.mark.parametrize("arg, pushed, expected", [
+    ("", None, ""), ("arm1", None, "/arm1"), ("/arm1", "/lab", "/arm1"),
+    ("arm1", "/lab", "/lab/arm1"), ("", "/lab", "/lab")])
+def test_the_launch_namespace_goes_under_a_pushed_one(arg, pushed, expected):
+    context = types.SimpleNamespace(launch_configurations={
+        "namespace": arg, **({"ros_namespace": pushed} if pushed else {})})
+    ns = _launch_namespace()(context)
+    assert plan_graph(GraphOptions(namespace=ns)).namespace == expected
+    assert "def _namespace(context):" in (LAUNCH / "kortex.launch.py").read_text()
