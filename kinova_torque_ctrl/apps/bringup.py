@@ -227,6 +227,9 @@ class GraphOptions:
     kortex: bool = False  # kortex_bridge in place of sim_bridge
     emulated: bool = False  # ... on the emulated arm
     namespace: str = ""  # the graph's ROS namespace ("" the root, "/arm1"; check() makes it so)
+    #: Start only these nodes of the graph (the rest run elsewhere: a graph across hosts,
+    #: each host given the same options and its own part); None: all of them.
+    only: tuple[str, ...] | None = None
 
     @property
     def bridge(self) -> str:
@@ -247,6 +250,15 @@ class GraphOptions:
         if self.kortex and self.composed:
             raise ConfigError("--composed: not with --kortex (its cyclic process is a "
                               "process of its own)")
+        if self.only is not None:
+            unknown = [n for n in self.only if n not in self.nodes]
+            if unknown or not self.only:
+                raise ConfigError(f"--only: {', '.join(unknown) or 'no node'}: the nodes of "
+                                  f"this graph are {', '.join(self.nodes)}")
+            if self.composed:
+                raise ConfigError("--only: not with --composed (one process for all nodes)")
+            if "recorder" in self.only and not self.record:
+                raise ConfigError("--only recorder: needs --record")
         if self.kortex and not self.emulated and self.stepping == "lockstep":
             raise ConfigError("--kortex: the real arm sets the pace: add --realtime (or "
                               "--emulated for the MuJoCo-emulated arm, which can step in "
@@ -371,7 +383,8 @@ def plan_graph(options: GraphOptions) -> GraphPlan:
     if options.record:
         over["recorder"].setdefault(
             "name", check_bag_name(options.bag_name or f"graph_{setup.inner_loop.compensator}"))
-    nodes = tuple(n for n in options.nodes if n != "recorder" or options.record)
+    nodes = tuple(n for n in options.nodes if (n != "recorder" or options.record)
+                  and (options.only is None or n in options.only))
     arm = config_file("gen3_kortex.yaml")
     real_arm = options.kortex and not options.emulated
     files: dict[str, tuple[Path, ...]] = {
@@ -391,7 +404,7 @@ class Graph:
         self.config, self.plan, setup, over = plan.config, plan, plan.setup, plan.overrides
         self.setup = setup
         self.bag: Path | None = None
-        if options.record:
+        if options.record and "recorder" in plan.nodes:  # (--only: it may run elsewhere)
             # A bad name or folder is refused here, before any node starts (bag.BagError).
             name = over["recorder"]["name"]  # checked by plan_graph
             directory = check_bag_dir(Path(options.bag_dir) if options.bag_dir else bags_dir())
@@ -704,6 +717,9 @@ def bringup_parser() -> argparse.ArgumentParser:
     p.add_argument("--composed", action="store_true",
                    help="all nodes in one process, on one executor")
     p.add_argument("--log-dir", type=Path, help="each node's output to LOG_DIR/<node>.log")
+    p.add_argument("--only", nargs="+", metavar="NODE", choices=GRAPH_NODE_NAMES,
+                   help="start only these nodes (a graph across hosts: the same options on "
+                        "each host, each its own part)")
     p.add_argument("--namespace", default="", metavar="NS",
                    help="run the graph in ROS namespace NS (/arm1/joint_states, ...): two "
                         "arms in one domain, each in its own")
@@ -723,7 +739,7 @@ def bringup_main(argv: list[str] | None = None) -> int:
                         executor=a.executor, composed=a.composed, log_dir=a.log_dir,
                         domain=a.domain, force_domain=a.force_domain, kortex=a.kortex,
                         namespace=a.namespace,
-                        emulated=a.emulated)
+                        emulated=a.emulated, only=tuple(a.only) if a.only else None)
 
     def log(text: str) -> None:
         print(text, file=sys.stderr if text.startswith("ktc: error:") else sys.stdout, flush=True)

@@ -1,0 +1,395 @@
+"""Issue 12, item 6: the graph across two hosts. The bridge (`ktc bringup --only sim_bridge`)
+runs in one network namespace, the task QP, the inner loop and the recorder (`--only task_qp
+inner_loop recorder`) in another, joined by veth with a one-way delay d on each direction
+(`netns_hosts`: tc netem where the kernel has it, else a userspace netem on the link), over
+UDPv4 with static peers (config/fastdds_two_hosts.xml, its two addresses replaced by the
+namespaces'). Each side is a `ktc bringup` as a user starts it on each machine.
+
+The short version (the default suite): one lockstep run of the short protocol, ET with the
+paper's 1.25 kg payload, d = 1 ms:
+- the RMSE equals the headless run's (the bound of test_graph_lockstep: 2 %), since lockstep
+  is deterministic whatever the link's delay;
+- the state→command latency of the bag (`ktc analyse --json`: publish time of
+  /effort_command − that of the joint state it answers) is at least d (the state crossed the
+  delayed link: no shared memory, no loopback around it) and at most d plus the one-host
+  budget; a lockstep cycle (state to next state at the bridge) is at least the round trip
+  2 d: the command crossed back through the delay too;
+- each node runs in its host's namespace, and no socket there is bound to another address
+  or to the multicast discovery port (static peers only).
+
+`KTC_TWO_HOSTS_SWEEP=1` (`make two-hosts`): d = 0, 0.5, 1, 2 ms, each in lockstep and in real
+time, plus both on one host; prints the table of the README ("Bridge and controllers on two
+hosts") and asserts that the lockstep RMSE stays the headless one at every d and that the
+latency grows by d (slope 1 against the one-way delay; the lockstep cycle by 2 d, the round
+trip). Skipped with the reason where this machine refuses network namespaces.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from graph_helpers import (
+    children,
+    fast_config,
+    ktc_env,
+    make_graph,
+    module_domain,
+    run_graph,
+    stop_process,
+    wait_for,
+)
+from netns_hosts import CONTROL_IP, ROBOT_IP, NetnsHosts, NetnsUnavailableError
+
+from kinova_torque_ctrl.apps.analysis import BagAnalysis, analyse_bag
+from kinova_torque_ctrl.apps.bringup import GraphOptions, plan_graph
+from kinova_torque_ctrl.apps.experiment import HeadlessRun
+from kinova_torque_ctrl.bag import read_messages
+from kinova_torque_ctrl.core.paths import config_file
+from kinova_torque_ctrl.interfaces import messages as m
+
+DOMAIN = module_domain(22)
+DURATION = 2.0
+COMPENSATOR, PAYLOAD = "ET", 1.25  # section V: the residual against the unmodelled load
+SHORT_DELAY_MS = 1.0
+SWEEP_DELAYS_MS = (0.0, 0.5, 1.0, 2.0)
+SWEEP = os.environ.get("KTC_TWO_HOSTS_SWEEP", "") not in ("", "0")
+ONE_HOST_LATENCY_MS = 5.0  # what a lockstep tick may add on top of d (a loaded 2-core host)
+
+PROFILE = config_file("fastdds_two_hosts.xml")
+#: The shipped file's addresses, the only text a user edits (RFC 5737 documentation range).
+PLACEHOLDERS = {"robot": "192.0.2.1", "control": "192.0.2.2"}
+NS = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+CONTROLLERS = ("task_qp", "inner_loop", "recorder")
+
+
+# -- the profile ---------------------------------------------------------------------------------
+def profile_addresses(text: str) -> dict[str, list[str]]:
+    """{where: addresses} of a two-host profile: the allow-list, the initial peers, the
+    discovery and user unicast locators."""
+    root = ET.fromstring(text)
+
+    def addrs(path: str) -> list[str]:
+        return [e.text.strip() for e in root.iterfind(path, NS) if e.text]
+
+    rtps = "d:profiles/d:participant/d:rtps"
+    return {
+        "allow": addrs("d:profiles/d:transport_descriptors/d:transport_descriptor/"
+                       "d:interfaceWhiteList/d:address"),
+        "peers": addrs(f"{rtps}/d:builtin/d:initialPeersList/d:locator/d:udpv4/d:address"),
+        "meta": addrs(f"{rtps}/d:builtin/d:metatrafficUnicastLocatorList/d:locator/d:udpv4/"
+                      "d:address"),
+        "multicast": addrs(f"{rtps}/d:builtin/d:metatrafficMulticastLocatorList//d:address"),
+        "user": addrs(f"{rtps}/d:defaultUnicastLocatorList//d:address"),
+    }
+
+
+def two_host_profile(tmp: Path, robot: str = ROBOT_IP, control: str = CONTROL_IP) -> Path:
+    """The shipped profile with its two addresses replaced, as a user edits it."""
+    path = tmp / "fastdds_two_hosts.xml"
+    path.write_text(two_host_profile_text(PROFILE.read_text(), robot, control))
+    return path
+
+
+def two_host_profile_text(text: str, robot: str, control: str) -> str:
+    for role, new in (("robot", robot), ("control", control)):
+        text = text.replace(f">{PLACEHOLDERS[role]}<", f">{new}<")
+    return text
+
+
+def test_profile_names_only_the_two_peer_addresses():
+    """The file a user edits: UDPv4 alone (no shared memory), the two hosts' addresses in the
+    allow-list and the initial peers and nowhere else, no multicast locator; its addresses
+    are the documentation ones, which reach no host."""
+    text = PROFILE.read_text()
+    root = ET.fromstring(text)
+    a = profile_addresses(text)
+    both = [PLACEHOLDERS["robot"], PLACEHOLDERS["control"]]
+    assert a["allow"] == both and a["peers"] == both
+    assert a["meta"] == ["0.0.0.0"] and a["multicast"] == [] and a["user"] == []
+    assert root.findtext("d:profiles/d:participant/d:rtps/d:useBuiltinTransports",
+                         namespaces=NS) == "false"
+    kinds = [t.text for t in root.iterfind(
+        "d:profiles/d:transport_descriptors/d:transport_descriptor/d:type", NS)]
+    assert kinds == ["UDPv4"]
+    # Replacing the two addresses changes every place they occur, and nothing else.
+    edited = two_host_profile_text(text, "10.9.8.7", "10.9.8.6")
+    b = profile_addresses(edited)
+    assert b["allow"] == b["peers"] == ["10.9.8.7", "10.9.8.6"]
+    assert "192.0.2." not in re.sub(r"<!--.*?-->", "", edited, flags=re.S)  # (comments say it)
+    assert len(edited.splitlines()) == len(text.splitlines())
+
+
+
+# -- the two hosts ---------------------------------------------------------------------------------
+@pytest.fixture
+def make_hosts(request):
+    """NetnsHosts(delay_ms) made on demand, every one closed when the test ends, however it
+    ends (skips the test with the reason where this machine refuses them)."""
+    made: list[NetnsHosts] = []
+
+    def close_all() -> None:
+        for h in made:
+            h.close()
+        left = [x for h in made for x in h.leftovers()]
+        assert not left, f"left behind: {left}"
+
+    request.addfinalizer(close_all)
+
+    def make(delay_ms: float) -> NetnsHosts:
+        for h in made:  # one pair at a time (the names carry the pid)
+            h.close()
+        h = NetnsHosts(delay_ms=delay_ms)
+        made.append(h)
+        try:
+            return h.create()
+        except NetnsUnavailableError as exc:
+            pytest.skip(f"two test hosts not available here: {exc}")
+
+    return make
+
+
+@dataclass
+class Run:
+    """One experiment across the two hosts (or on one: `hosts` None)."""
+
+    delay_ms: float | None  # None: one host (loopback)
+    stepping: str
+    analysis: BagAnalysis
+    cycle_ms: dict[str, float]  # state to next state at the bridge (publish times)
+    netns: dict[str, int]  # node -> its network namespace's inode
+    sockets: dict[str, list[tuple[str, int]]]  # host -> bound UDP (address, port)
+
+    @property
+    def latency_ms(self) -> dict[str, float]:
+        timing = self.analysis.timing or {}
+        return timing.get("latency_ms") or {}
+
+    def row(self) -> dict:
+        return {"hosts": "one" if self.delay_ms is None else "two",
+                "delay_ms": self.delay_ms, "stepping": self.stepping,
+                "rmse_norm_mm": float(np.linalg.norm(list(self.analysis.rmse_mm.values()))),
+                "rmse_mm": self.analysis.rmse_mm,
+                "latency_median_ms": self.latency_ms.get("median"),
+                "latency_p99_ms": self.latency_ms.get("p99"),
+                "cycle_median_ms": self.cycle_ms.get("median"),
+                "cycle_p99_ms": self.cycle_ms.get("p99"),
+                "missed_ticks": (self.analysis.timing or {}).get("missed_ticks"),
+                "held_steps": (self.analysis.timing or {}).get("held_steps")}
+
+
+def graph_options(config: Path, stepping: str) -> list[str]:
+    """The choices both hosts get (one plan; each starts its part)."""
+    return ["--config", str(config), "--compensator", COMPENSATOR, "--payload", str(PAYLOAD),
+            "--duration", str(DURATION), f"--{stepping}", "--record", "--domain", str(DOMAIN)]
+
+
+def bound_udp(pid: int) -> list[tuple[str, int]]:
+    """(address, port) of every UDP socket of the process's network namespace."""
+    out = []
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        hexaddr, hexport = line.split()[1].split(":")
+        raw = bytes.fromhex(hexaddr)[::-1]
+        out.append((".".join(str(b) for b in raw), int(hexport, 16)))
+    return out
+
+
+def rtps_participants(socks: list[tuple[str, int]]) -> list[int]:
+    """The participant indices i of DOMAIN whose unicast pair (7410 + 250 d + 2 i, 7411 +
+    250 d + 2 i: the RTPS port mapping) is among `socks`."""
+    ports = {p for _, p in socks}
+    base = 7400 + 250 * DOMAIN
+    return [i for i in range(120) if base + 10 + 2 * i in ports and base + 11 + 2 * i in ports]
+
+
+def cycle_ms(bag: Path) -> dict[str, float]:
+    """Median and p99 of the interval between consecutive /joint_states at the bridge (their
+    publish times, in stamp order): in lockstep the whole loop, the round trip included."""
+    pub = {}
+    for b in read_messages(bag, topics=[m.JOINT_STATES]):
+        pub.setdefault(m.time_to_ns(b.message.header.stamp), b.publish_time_ns)
+    t = np.array([pub[s] for s in sorted(pub)], dtype=np.int64)
+    d = np.diff(t) / 1e6
+    d = d[d > 0]
+    return {"median": float(np.median(d)), "p99": float(np.quantile(d, 0.99))}
+
+
+def run_across(hosts: NetnsHosts, tmp: Path, stepping: str) -> Run:
+    """`ktc bringup --only ...` on each host, the controllers first; the bridge ends after
+    DURATION s of sim time, then the controllers are stopped (Ctrl-C) and the bag read."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    config = fast_config(tmp)
+    profile = two_host_profile(tmp)
+    procs: dict[str, subprocess.Popen] = {}
+    sockets: dict[str, list[tuple[str, int]]] = {}
+    netns: dict[str, int] = {}
+    try:
+        for side, ns, only in (("control", hosts.control, CONTROLLERS),
+                               ("robot", hosts.robot, ("sim_bridge",))):
+            env = ktc_env(tmp, DOMAIN)
+            env["KTC_DDS_PROFILE"] = str(profile)
+            env["TMPDIR"] = str(tmp / f"{side}_tmp")  # its own /tmp: domain locks per host
+            Path(env["TMPDIR"]).mkdir(exist_ok=True)
+            cmd = [sys.executable, "-m", "kinova_torque_ctrl.cli", "bringup", "--only", *only,
+                   *graph_options(config, stepping), "--bag-dir", str(tmp / "bags"),
+                   "--log-dir", str(tmp / f"{side}_logs")]
+            procs[side] = hosts.popen(ns, cmd, env, tmp / f"{side}_bringup.log")
+
+        def nodes_up() -> bool:
+            found = {**children(procs["control"].pid), **children(procs["robot"].pid)}
+            if any(p.poll() is not None for p in procs.values()):
+                return True
+            if set(found) >= {*CONTROLLERS, "sim_bridge"}:
+                netns.update({n: os.stat(f"/proc/{pid}/ns/net").st_ino
+                              for n, pid in found.items()})
+                return True
+            return False
+
+        assert wait_for(nodes_up, 60), _logs(tmp)
+        pids = {**children(procs["control"].pid), **children(procs["robot"].pid)}
+
+        def participants_up() -> bool:
+            """Every node's participant has bound its ports (then the sockets are read)."""
+            for side, name, n in (("control", "inner_loop", 3), ("robot", "sim_bridge", 1)):
+                try:
+                    sockets[side] = bound_udp(pids[name])
+                except OSError:  # (the node is gone: the wait below says why)
+                    return True
+                if len(rtps_participants(sockets[side])) < n:
+                    return False
+            return True
+
+        assert wait_for(participants_up, 60, step=0.2), _logs(tmp)
+        robot_code = procs["robot"].wait(timeout=120)
+        assert robot_code == 0, f"robot side exit {robot_code}: {_logs(tmp)}"
+    finally:
+        for p in procs.values():
+            stop_process(p)
+    assert procs["control"].returncode in (0, -signal.SIGINT), _logs(tmp)
+    bags = sorted((tmp / "bags").glob("*.mcap"))
+    assert len(bags) == 1, f"{bags}: {_logs(tmp)}"
+    return Run(hosts.delay_ms, stepping, analyse_bag(bags[0]), cycle_ms(bags[0]), netns,
+               sockets)
+
+
+def run_one_host(tmp: Path, stepping: str) -> Run:
+    """The same experiment with every node on this host (loopback), for the sweep's table."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    graph = make_graph(tmp, DOMAIN, compensator=COMPENSATOR, payload=PAYLOAD,
+                       duration=DURATION, stepping=stepping, record=True)
+    run_graph(graph)
+    assert graph.bag is not None
+    return Run(None, stepping, analyse_bag(graph.bag), cycle_ms(graph.bag), {}, {})
+
+
+def _logs(tmp: Path) -> str:
+    out = []
+    for f in sorted(tmp.glob("*_bringup.log")) + sorted(tmp.glob("*_logs/*.log")):
+        out.append(f"--- {f.name}\n{f.read_text(errors='replace')[-1500:]}")
+    return "\n".join(out)
+
+
+_headless: dict[str, BagAnalysis] = {}
+
+
+def headless(tmp: Path) -> BagAnalysis:
+    """The same plan's headless run, analysed like the graph's bag (once per session)."""
+    if "run" not in _headless:
+        tmp.mkdir(parents=True, exist_ok=True)
+        plan = plan_graph(GraphOptions(config=fast_config(tmp), compensator=COMPENSATOR,
+                                       payload=PAYLOAD, duration=DURATION, record=True))
+        bag = tmp / "headless.mcap"
+        HeadlessRun(plan.setup).run(bag, duration=DURATION)
+        _headless["run"] = analyse_bag(bag)
+    return _headless["run"]
+
+
+def assert_rmse_matches(run: Run, head: BagAnalysis) -> None:
+    """test_graph_lockstep's bound: per axis within 2 % (0.01 mm), the same window."""
+    g = run.analysis
+    assert g.window_s[0] == pytest.approx(head.window_s[0], abs=1e-9)
+    assert abs(g.samples - head.samples) <= 0.01 * head.samples
+    for axis in "xyz":
+        assert g.rmse_mm[axis] == pytest.approx(head.rmse_mm[axis], rel=0.02, abs=0.01), axis
+
+
+def assert_on_their_hosts(run: Run, hosts: NetnsHosts) -> None:
+    robot, control = hosts.inode(hosts.robot), hosts.inode(hosts.control)
+    assert run.netns == {"sim_bridge": robot, **{n: control for n in CONTROLLERS}}
+    mine = {"robot": ROBOT_IP, "control": CONTROL_IP}
+    multicast_port = 7400 + 250 * DOMAIN  # RTPS: discovery multicast, d0 = 0
+    for side, socks in run.sockets.items():
+        assert socks, side
+        # (the bringup's own probes may hold an ephemeral socket on any address: only the
+        # participants' RTPS ports, 7400 + 250 d and up, are the profile's)
+        rtps = [(a, p) for a, p in socks if 7400 + 250 * DOMAIN <= p < 7650 + 250 * DOMAIN]
+        assert rtps, socks
+        assert all(a == mine[side] for a, _ in rtps), (side, rtps)
+        assert multicast_port not in [p for _, p in socks], (side, socks)
+
+
+# -- the tests -------------------------------------------------------------------------------------
+def test_experiment_across_two_hosts(make_hosts, tmp_path):
+    """Lockstep across the delayed link: the headless RMSE, a latency of d and more, a cycle
+    of the round trip and more (module docstring)."""
+    hosts = make_hosts(SHORT_DELAY_MS)
+    run = run_across(hosts, tmp_path / "two", "lockstep")
+    print(json.dumps({"delay_kind": hosts.delay_kind, **run.row()}))
+    assert_on_their_hosts(run, hosts)
+    assert_rmse_matches(run, headless(tmp_path / "headless"))
+    lat, d = run.latency_ms, SHORT_DELAY_MS
+    assert d <= lat["median"] <= d + ONE_HOST_LATENCY_MS, lat
+    assert run.cycle_ms["median"] >= 2 * d, run.cycle_ms
+    # ... and the command's way back is delayed too: the cycle minus the way out.
+    assert run.cycle_ms["median"] - lat["median"] >= d * 0.9, (run.cycle_ms, lat)
+
+
+@pytest.mark.skipif(not SWEEP, reason="the delay sweep: KTC_TWO_HOSTS_SWEEP=1 "
+                                      "(make two-hosts)")
+def test_delay_sweep(make_hosts, tmp_path):
+    """d = 0, 0.5, 1, 2 ms in lockstep and real time, and one host: the table; the lockstep
+    RMSE is the headless one at every d; the latency's slope against d is 1 (one way), the
+    lockstep cycle's 2 (the round trip)."""
+    rows = []
+    runs: dict[tuple[float | None, str], Run] = {}
+    for stepping in ("lockstep", "realtime"):
+        runs[(None, stepping)] = run_one_host(tmp_path / f"one_{stepping}", stepping)
+    for d in SWEEP_DELAYS_MS:
+        hosts = make_hosts(d)
+        for stepping in ("lockstep", "realtime"):
+            run = run_across(hosts, tmp_path / f"two_{d}_{stepping}", stepping)
+            assert_on_their_hosts(run, hosts)
+            runs[(d, stepping)] = run
+    head = headless(tmp_path / "headless")
+    for run in runs.values():
+        rows.append(run.row())
+    print("\nheadless RMSE", head.rmse_mm, "delay by", hosts.delay_kind)
+    print(f"{'hosts':5} {'d ms':>5} {'stepping':9} {'RMSE mm':>8} {'lat med':>8} "
+          f"{'lat p99':>8} {'cyc med':>8} {'cyc p99':>8} {'missed':>6} {'held':>5}")
+    for r in rows:
+        print(f"{r['hosts']:5} {'' if r['delay_ms'] is None else r['delay_ms']:>5} "
+              f"{r['stepping']:9} {r['rmse_norm_mm']:8.3f} {r['latency_median_ms']:8.3f} "
+              f"{r['latency_p99_ms']:8.3f} {r['cycle_median_ms']:8.3f} "
+              f"{r['cycle_p99_ms']:8.3f} {r['missed_ticks']:>6} {r['held_steps']:>5}")
+    out = os.environ.get("KTC_TWO_HOSTS_JSON")
+    if out:
+        Path(out).write_text(json.dumps({"delay_kind": hosts.delay_kind, "rows": rows,
+                                         "headless_rmse_mm": head.rmse_mm}, indent=1))
+    for d in SWEEP_DELAYS_MS:
+        assert_rmse_matches(runs[(d, "lockstep")], head)
+    ds = np.array(SWEEP_DELAYS_MS)
+    for stepping in ("lockstep", "realtime"):
+        lat = np.array([runs[(d, stepping)].latency_ms["median"] for d in SWEEP_DELAYS_MS])
+        slope = np.polyfit(ds, lat, 1)[0]
+        assert 0.7 <= slope <= 1.5, (stepping, lat)
+    cyc = np.array([runs[(d, "lockstep")].cycle_ms["median"] for d in SWEEP_DELAYS_MS])
+    assert 1.5 <= np.polyfit(ds, cyc, 1)[0] <= 3.0, cyc
