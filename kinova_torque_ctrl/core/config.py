@@ -122,6 +122,11 @@ def unflatten(d: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # -- field readers ----------------------------------------------------------------------------
+#: An integer field is a count (>= 0) unless it says `nonneg=False`: `Fields.integer`'s default,
+#: and so the lower end of its declared IntegerRange (`numeric_range`).
+INTEGERS_NONNEG = True
+
+
 class Fields:
     """Reads typed fields from a nested dict, naming `source: dotted.field` in every error."""
 
@@ -167,7 +172,7 @@ class Fields:
         self._bounds(key, v, positive=positive, nonneg=nonneg, lo=lo, hi=hi)
         return v
 
-    def integer(self, key: str, default: int, *, nonneg: bool = True,
+    def integer(self, key: str, default: int, *, nonneg: bool = INTEGERS_NONNEG,
                 lo: int | None = None, hi: int | None = None) -> int:
         v = self.d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
@@ -177,14 +182,11 @@ class Fields:
 
     def _bounds(self, key: str, v: float, *, positive: bool = False, nonneg: bool = False,
                 lo: float | None = None, hi: float | None = None) -> None:
-        if positive and v <= 0:
-            self.fail(key, f"must be > 0, got {v}")
-        if nonneg and v < 0:
-            self.fail(key, f"must be >= 0, got {v}")
-        if lo is not None and v < lo:
-            self.fail(key, f"must be >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            self.fail(key, f"must be <= {hi}, got {v}")
+        rng = numeric_range({"positive": positive, "nonneg": nonneg, "lo": lo, "hi": hi},
+                            integer=False)  # nonneg as given: `integer` passed its default
+        why = rng.refusal(v) if rng is not None else None
+        if why:
+            self.fail(key, why)
 
     def vector(self, key: str, default: Any, n: int, *, positive: bool = False,
                nonneg: bool = False, broadcast: bool = True,
@@ -266,17 +268,55 @@ def param(default: Any = dataclasses.MISSING, *, doc: str, dynamic: bool = False
     return field(default=default, metadata=md)
 
 
+#: The ROS parameter types a config field can have (rcl_interfaces/ParameterType, by the
+#: names `ros2 param describe` prints, spaces as underscores).
+ROS_TYPES = ("bool", "integer", "double", "string", "double_array", "string_array")
+
+
+@dataclass(frozen=True)
+class NumericRange:
+    """The closed interval [lo, hi] a scalar field's reader accepts (`Fields._bounds`), `lo`
+    excluded when `lo_open` (a `positive` field: > 0). None: no bound on that side. What the
+    node declares as its FloatingPointRange / IntegerRange (`nodes.common.descriptor`)."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+
+    def refusal(self, v: float) -> str | None:
+        """Why `v` is outside (the reader's words), or None if inside."""
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"must be finite, got {v}"
+        if self.lo is not None and self.lo_open and v <= self.lo:
+            return f"must be > {self.lo}, got {v}"
+        if self.lo is not None and v < self.lo:
+            return f"must be >= {self.lo}, got {v}"
+        if self.hi is not None and v > self.hi:
+            return f"must be <= {self.hi}, got {v}"
+        return None
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One ROS parameter of a node, as declared: its dotted name, default (plain Python:
     lists, not arrays), description, constraints in words, and whether it may change while
-    the node runs (else it is read-only)."""
+    the node runs (else it is read-only).
+
+    `ros_type` is its ROS type (`ROS_TYPES`); `dynamic_typing` is true only where a field
+    truly takes more than one: a broadcast vector (one number for all joints, or n of them:
+    double or double_array) and an optional list whose default is empty or none (rclpy
+    infers a declared type from the default value, and an empty list has none). `range` is
+    the scalar's bounds as the reader checks them (None for arrays and strings: ROS ranges
+    apply to scalars only; their bounds are in `constraints` and the class refuses them)."""
 
     name: str
     default: Any
     description: str
     constraints: str = ""
     dynamic: bool = False
+    ros_type: str = "double"
+    dynamic_typing: bool = False
+    range: NumericRange | None = None
 
 
 def _plain(v: Any) -> Any:
@@ -319,12 +359,60 @@ def _default(f: dataclasses.Field) -> Any:
     return f.default_factory()  # type: ignore[misc,operator]
 
 
+#: A field's annotation (as `read_fields` reads it) -> its ROS type.
+_ROS_TYPE_OF = {"bool": "bool", "int": "integer", "float": "double", "str": "string",
+                "list": "string_array", "np.ndarray": "double_array",
+                "tuple[float, ...]": "double_array", "tuple[float, ...] | None": "double_array"}
+
+
+def numeric_range(checks: Mapping[str, Any], integer: bool) -> NumericRange | None:
+    """The interval a number field's checks (positive, nonneg, lo, hi) accept, as
+    `Fields._bounds` applies them; None when they bound neither side."""
+    lows: list[tuple[float, bool]] = []  # (bound, open)
+    if checks.get("positive"):
+        lows.append((0, True))
+    if checks.get("nonneg", INTEGERS_NONNEG if integer else False):
+        lows.append((0, False))
+    if checks.get("lo") is not None:
+        lows.append((checks["lo"], False))
+    # The tightest lower bound; at equal bounds the open one (> 0 is tighter than >= 0).
+    hi = checks.get("hi")
+    if not lows:
+        return None if hi is None else NumericRange(hi=hi)
+    lo, lo_open = max(lows, key=lambda b: (b[0], b[1]))
+    if integer and lo_open:  # > 0 among integers: >= 1
+        lo, lo_open = lo + 1, False
+    return NumericRange(lo=lo, hi=hi, lo_open=lo_open)
+
+
+def _ros_typing(f: dataclasses.Field) -> tuple[str, bool, NumericRange | None]:
+    """(ROS type, dynamic typing, range) of a `param` field."""
+    kind = str(f.type)
+    if kind not in _ROS_TYPE_OF:
+        raise TypeError(f"{f.name}: no ROS type for a field of type {kind}")
+    ros_type = _ROS_TYPE_OF[kind]
+    checks = f.metadata["checks"]
+    default = _default(f)
+    optional = default is None or (ros_type.endswith("_array") and len(default) == 0)
+    dynamic_typing = bool(checks.get("broadcast")) or optional
+    rng = (numeric_range(checks, ros_type == "integer")
+           if ros_type in ("integer", "double") else None)
+    return ros_type, dynamic_typing, rng
+
+
 def param_specs(cls: type, prefix: str = "") -> list[ParamSpec]:
-    """The ROS parameters a config class's fields are (`param`), named `prefix` + name."""
-    return [ParamSpec(prefix + (f.metadata["ros"] or f.name), _plain(_default(f)),
-                      f.metadata["doc"], _constraints(f.metadata["checks"]),
-                      f.metadata["dynamic"])
-            for f in _param_fields(cls)]
+    """The ROS parameters a config class's fields are (`param`), named `prefix` + name, each
+    with its ROS type and range derived from the field's annotation and checks."""
+    out = []
+    for f in _param_fields(cls):
+        ros_type, dynamic_typing, rng = _ros_typing(f)
+        default = _plain(_default(f))
+        if ros_type == "double" and isinstance(default, int):
+            default = float(default)  # rclpy types a declared parameter by its default
+        out.append(ParamSpec(prefix + (f.metadata["ros"] or f.name), default,
+                             f.metadata["doc"], _constraints(f.metadata["checks"]),
+                             f.metadata["dynamic"], ros_type, dynamic_typing, rng))
+    return out
 
 
 def param_names(cls: type) -> tuple[str, ...]:

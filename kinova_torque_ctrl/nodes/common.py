@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import array
 import faulthandler
+import math
 import os
 import signal
 import sys
@@ -22,10 +23,17 @@ import time
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import uninstall_signal_handlers
 
@@ -81,6 +89,13 @@ class GraphNode(Node):
     event handlers (incompatible-QoS/type warnings). Each handler is a waitable that the
     executor rebuilds into its wait set on every spin; with ~10 topics a node that cost
     hundreds of µs a tick. Pass `event_callbacks` explicitly to get them back."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        # Parameters: rcl declares what the params files and -p give this node, so that
+        # `declare_params` sees them through public API (and refuses unknown names).
+        kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
+        super().__init__(*args, **kwargs)
+        self.declares_overrides = bool(kwargs["automatically_declare_parameters_from_overrides"])
 
     def create_publisher(self, *args, **kwargs):  # type: ignore[override]
         kwargs.setdefault("event_callbacks",
@@ -187,30 +202,121 @@ def python_value(v: Any) -> Any:
     return list(v) if isinstance(v, array.array | tuple) else v
 
 
+#: rcl_interfaces/ParameterType of each `config.ROS_TYPES` name.
+ROS_TYPE = {"bool": ParameterType.PARAMETER_BOOL, "integer": ParameterType.PARAMETER_INTEGER,
+            "double": ParameterType.PARAMETER_DOUBLE, "string": ParameterType.PARAMETER_STRING,
+            "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+            "string_array": ParameterType.PARAMETER_STRING_ARRAY}
+#: Parameters rclpy declares on every node itself (the clock's, the type description
+#: service's): no config class's, never refused as unknown, left as rclpy declares them.
+ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+INT64 = (-(2 ** 63), 2 ** 63 - 1)
+
+
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """What `ros2 param describe` shows: the description, the constraints, read-only unless
-    it may change while running (rclpy then refuses a set with the reason). Typing is
-    dynamic: the config classes check the values (an integer 20 is a fine gain)."""
-    return ParameterDescriptor(description=spec.description,
-                               additional_constraints=spec.constraints,
-                               read_only=not spec.dynamic, dynamic_typing=True)
+    """What `ros2 param describe` and rqt_reconfigure show, and what rclpy checks a set
+    against before the node's callback (rclpy Node._apply_descriptor): the ROS type (dynamic
+    typing only where the field takes two, `ParamSpec`), the description, the constraints in
+    words, the range of a scalar with bounds, and read-only unless the field may change
+    while running.
+
+    ROS ranges are closed, [from_value, to_value]: an open end (`positive`: > 0) is the
+    next double after the bound, a missing end the largest finite double (or int64), so
+    that inf and NaN are out of range too."""
+    d = ParameterDescriptor(name=spec.name, description=spec.description,
+                            additional_constraints=spec.constraints,
+                            read_only=not spec.dynamic, dynamic_typing=spec.dynamic_typing)
+    if not spec.dynamic_typing:
+        d.type = ROS_TYPE[spec.ros_type]
+    r = spec.range
+    if r is not None and spec.ros_type == "double":
+        lo = -sys.float_info.max if r.lo is None else float(r.lo)
+        if r.lo_open:
+            lo = math.nextafter(lo, math.inf)
+        hi = sys.float_info.max if r.hi is None else float(r.hi)
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    elif r is not None and spec.ros_type == "integer":
+        d.integer_range = [IntegerRange(from_value=INT64[0] if r.lo is None else int(r.lo),
+                                        to_value=INT64[1] if r.hi is None else int(r.hi),
+                                        step=1)]
+    return d
+
+
+def typed_value(spec: ParamSpec, value: Any) -> Any:
+    """`value` as the parameter's ROS type where rcl typed it otherwise but it means the
+    same: an integer for a double (rcl reads `k_mass: 20` as INTEGER, and rclpy refuses
+    INTEGER for a DOUBLE parameter), integers in a double array. Anything else unchanged
+    (the descriptor then refuses it, or the config class, with the reason)."""
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    if spec.ros_type == "double" and number(value):
+        return float(value)
+    if spec.ros_type == "double_array":
+        if number(value):  # a broadcast field's one value for all (dynamic typing)
+            return float(value)
+        if isinstance(value, list | tuple | array.array) and value and all(
+                number(v) for v in value):
+            return [float(v) for v in value]
+    return value
+
+
+#: What a value of each ROS type is, in the config readers' words (`config.Fields`).
+TYPE_WORDS = {"bool": "true or false", "integer": "an integer", "double": "a number",
+              "string": "a string", "double_array": "a list of numbers",
+              "string_array": "a list of strings"}
+
+
+def refusal(spec: ParamSpec, value: Any, exc: Exception) -> str:
+    """Why a given value does not fit its descriptor, as the config class would say it (the
+    range's own words, `NumericRange.refusal`), else rclpy's reason."""
+    if not Parameter.Type(ROS_TYPE[spec.ros_type]).check(value):
+        return f"expected {TYPE_WORDS[spec.ros_type]}, got {value!r}"
+    why = spec.range.refusal(value) if spec.range is not None else None
+    if why:
+        return why
+    text = str(exc).split("Reason: ", 1)[-1]
+    return text.removesuffix(f": {spec.name}")
 
 
 def declare_params(node: Node, specs: list[ParamSpec]) -> dict[str, Any]:
-    """Declare `specs` (and the `/**` section's, `common_specs`) with their descriptors, the
-    params file's and `-p`'s values over the defaults; return the values, nested by their
-    dotted names (`pf.k_mass` -> {"pf": {"k_mass": ...}}) for the config classes to read.
-    A name the node does not have is refused (`watchdog_timout`: did you mean ...?)."""
+    """Declare `specs` (and the `/**` section's, `common_specs`) with their typed
+    descriptors, the params file's and `-p`'s values over the defaults; return the values,
+    nested by their dotted names (`pf.k_mass` -> {"pf": {"k_mass": ...}}) for the config
+    classes to read. A name the node does not have is refused (`watchdog_timout`: did you
+    mean ...?), and so is a value of the wrong type or out of range, with rclpy's reason.
+
+    Only public rclpy API: the node is built with `automatically_declare_parameters_from_
+    overrides` (GraphNode), so rcl itself has matched the params files and `-p` to this node
+    (node sections, `/**`, namespaces, remapped names) and declared each override, dynamically
+    typed. What was declared before this call is thus what was given (beside rclpy's own,
+    ROS_OWN_PARAMETERS); each known one then gets its descriptor (`Node.set_descriptor`, its
+    value converted to the declared type: `typed_value`), and the rest is declared with its
+    default. Call it before the node declares anything else."""
+    if not getattr(node, "declares_overrides", False):
+        raise TypeError(f"{node.get_name()}: declare_params needs a node built with "
+                        "automatically_declare_parameters_from_overrides=True (a GraphNode)")
     by_name = {p.name: p for p in [*common_specs(), *specs]}
-    overrides = getattr(node, "_parameter_overrides", {})  # what --params-file / -p gave
-    unknown = sorted(n for n in overrides if n not in by_name and n != "use_sim_time")
+    given = [n for n in node.list_parameters([], 0).names if n not in ROS_OWN_PARAMETERS]
+    unknown = sorted(n for n in given if n not in by_name)
     if unknown:
         near = sorted(by_name, key=lambda k: _distance(k, unknown[0]))[:3]
         raise ConfigError(f"{node.get_name()} parameters: {unknown[0]}: not a parameter of "
                           f"this node (did you mean {' or '.join(near)}?)")
-    # An empty list has no ROS type: declared unset, the config class's default applies.
+    for name in given:
+        spec = by_name[name]
+        value = python_value(node.get_parameter(name).value)
+        converted = Parameter(name, value=typed_value(spec, value)).get_parameter_value()
+        try:
+            node.set_descriptor(name, descriptor(spec), alternative_value=converted)
+        except ParameterException as exc:
+            raise ConfigError(f"{node.get_name()} parameters: {name}: "
+                              f"{refusal(spec, typed_value(spec, value), exc)}") from None
+    # An optional list's empty default has no ROS type: declared unset (dynamic typing), the
+    # config class's default applies.
     node.declare_parameters("", [(p.name, p.default if p.default != [] else None,
-                                  descriptor(p)) for p in by_name.values()])
+                                  descriptor(p)) for p in by_name.values()
+                                 if p.name not in given])
     values = {n: python_value(node.get_parameter(n).value) for n in by_name}
     return unflatten({n: v for n, v in values.items() if v is not None})
 
