@@ -33,6 +33,7 @@ from ..interfaces import messages as m
 from ..model import RobotModel
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
+from .tick_recorder import TickRecorder
 
 # The latched topics (/task/phase: on change only, late joiners need the last value).
 LATCHED_QOS = QosProfile(reliability=m.LATCHED_QOS.reliability,
@@ -177,6 +178,7 @@ class HeadlessRun:
             writer.add_metadata(PROTOCOL_METADATA, {"tracking_samples": str(planned),
                                                     "rate_hz": f"{1.0 / dt:g}"})
         phase = ""
+        recorder = TickRecorder(writer) if writer is not None else None
         wall0 = time.perf_counter()
         try:
             for k in range(n):
@@ -193,17 +195,19 @@ class HeadlessRun:
                 tracking[k] = out.reference.phase == "track"
                 fallbacks += il.fallback
                 saturated += il.saturated
-                if writer is not None:
+                if recorder is not None:
+                    t_ns = m.s_to_ns(st.t)
                     if out.reference.phase != phase:
                         phase = out.reference.phase
-                        writer.write(m.TASK_PHASE, m.phase(m.s_to_ns(st.t), phase),
-                                     m.s_to_ns(st.t))
-                    self._record(writer, st, out, il)
+                        recorder.write_phase(t_ns, phase)
+                    recorder.add(t_ns, st, out, il)
                 if on_tick is not None:
                     on_tick(k, st, out, il)
                 if heartbeat is not None and k % HEARTBEAT_TICKS == 0:
                     heartbeat(k * dt, n * dt)
         finally:
+            if recorder is not None and writer is not None and not writer.closed:
+                recorder.flush()  # the ticks of the last block (a failed write: closed)
             if writer is not None and not writer.closed:  # closed: a write failed
                 t_end = m.s_to_ns(plant.time)
                 writer.write(m.TASK_PHASE, m.phase(t_end, "done"), t_end)
@@ -239,6 +243,8 @@ class HeadlessRun:
 
     @staticmethod
     def _record(writer: BagWriter, st, out, il) -> None:
+        """One tick as ROS messages, serialised one at a time: the path `TickRecorder`
+        replaced (7x slower), kept as its reference (`test/test_headless_cdr.py`)."""
         t_ns = m.s_to_ns(st.t)
         w = writer.write  # no /clock: headless, the stamps are the sim time
         w(m.JOINT_STATES, m.joint_state(t_ns, st.q, st.qd, st.tau_applied), t_ns)

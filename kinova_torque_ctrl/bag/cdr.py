@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["cdr_size", "serialize"]
+__all__ = ["cdr_size", "padding", "serialize"]
 
 _ENCAPSULATION = 4  # the representation header before the payload
 
@@ -83,33 +83,42 @@ def _plan(cls: type) -> list[tuple[str, int, int, bool]]:
     return plan
 
 
-def _struct(msg: Any, off: int) -> int:
+def _struct(msg: Any, off: int, pads: list[tuple[int, int]] | None = None) -> int:
+    """The payload offset after ``msg`` laid out from ``off``; with ``pads``, each
+    alignment gap (start, length) is appended to it."""
+
+    def align(n: int) -> int:
+        gap = -off % n
+        if gap and pads is not None:
+            pads.append((off, gap))
+        return off + gap
+
     plan = _plan(type(msg))
     if not plan:  # an empty .msg gets one uint8 member in the generated C type
         return off + 1
     for name, op, size, prefix in plan:
         value = getattr(msg, name)
         if op == _PRIM:
-            off += -off % size + size
+            off = align(size) + size
             continue
         if op == _STR:
-            off += -off % 4 + 5 + len(value.encode("utf-8"))
+            off = align(4) + 5 + len(value.encode("utf-8"))
             continue
         if op == _STRUCT:
-            off = _struct(value, off)
+            off = _struct(value, off, pads)
             continue
         if prefix:
-            off += -off % 4 + 4
+            off = align(4) + 4
         if op == _PRIM_SEQ:
             n = len(value)
             if n:
-                off += -off % size + n * size
+                off = align(size) + n * size
         elif op == _STR_SEQ:
             for item in value:
-                off += -off % 4 + 5 + len(item.encode("utf-8"))
+                off = align(4) + 5 + len(item.encode("utf-8"))
         else:
             for item in value:
-                off = _struct(item, off)
+                off = _struct(item, off, pads)
     return off
 
 
@@ -119,6 +128,20 @@ def cdr_size(msg: Any) -> int | None:
         return _ENCAPSULATION + _struct(msg, 0)
     except _UnmeasurableError:
         return None
+
+
+def padding(msg: Any) -> list[tuple[int, int]]:
+    """The alignment gaps of ``msg``'s CDR as (byte offset, length), offsets counted from
+    the buffer's start (the 4-byte header included). Fast CDR leaves these bytes as it
+    found the buffer (uninitialised: they differ between two serialisations of one
+    message), so a byte-for-byte comparison with rclpy's output skips them. ValueError
+    for a type this module does not measure."""
+    pads: list[tuple[int, int]] = []
+    try:
+        _struct(msg, 0, pads)
+    except _UnmeasurableError as exc:
+        raise ValueError(f"cannot lay out {type(msg).__name__}: {exc}") from None
+    return [(_ENCAPSULATION + at, n) for at, n in pads]
 
 
 def serialize(msg: Any) -> bytes:

@@ -44,18 +44,22 @@ import subprocess
 import time
 import unicodedata
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 import yaml
 from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
     ChunkIndex,
     DataEnd,
     Footer,
+    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -270,9 +274,11 @@ class _McapWriterState:
     and indexes or summary offsets of records past the end of what is on disk. BagWriter cuts
     the file back to its last complete write; for ``Writer.finish()`` to write a summary that
     agrees with that file (chunk indexes, statistics, metadata indexes), this state must be set
-    back. mcap has no public API for it: ``Writer`` offers only ``start``, ``register_*``,
-    ``add_*``, ``flush`` and ``finish``; its state is in name-mangled ``__`` attributes; and a
-    fresh ``Writer`` cannot be told the chunk indexes or the counts of what is on disk. (The
+    back. mcap has no public API for it (nor for adding many messages at once, which
+    :meth:`add_messages` does, for :meth:`BagWriter.write_batch`): ``Writer`` offers only
+    ``start``, ``register_*``, ``add_*``, ``flush`` and ``finish``; its state is in
+    name-mangled ``__`` attributes; and a fresh ``Writer`` cannot be told the chunk indexes
+    or the counts of what is on disk. (The
     rest of BagWriter, crash safety included, uses the public API only: ``flush()`` ends a
     chunk, :class:`_DirectSink` hands every write to the OS.)
 
@@ -304,6 +310,41 @@ class _McapWriterState:
             return cls(writer)
         except AttributeError:
             return None
+
+    def add_messages(self, block: np.ndarray, widths: Sequence[int], channel_ids: Sequence[int],
+                     log_times: np.ndarray) -> None:
+        """Append the Message records of ``block`` (n, W) uint8 to the chunk in progress, as
+        n x len(widths) calls of ``Writer.add_message`` would: row j holds one record per
+        channel (``widths`` bytes each, in ``channel_ids`` order) at ``log_times[j]`` ns; the
+        chunk's message indexes, time range and count and the file's statistics follow.
+        The chunk is not ended here (the caller flushes when it is full)."""
+        cb = self.chunk_builder
+        n, width = block.shape
+        t_min, t_max = int(log_times.min()), int(log_times.max())
+        stats = self.statistics
+        if cb.num_messages == 0:
+            cb.message_start_time = t_min
+        else:
+            cb.message_start_time = min(cb.message_start_time, t_min)
+        cb.message_end_time = max(cb.message_end_time, t_max)
+        if stats.message_count == 0:
+            stats.message_start_time = t_min
+        else:
+            stats.message_start_time = min(stats.message_start_time, t_min)
+        stats.message_end_time = max(stats.message_end_time, t_max)
+        row_at = cb.count + np.arange(n, dtype=np.int64) * width
+        times = log_times.tolist()
+        col = 0
+        for cid, w in zip(channel_ids, widths, strict=True):
+            index = cb.message_indices.get(cid)
+            if index is None:
+                index = cb.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+            index.records.extend(zip(times, (row_at + col).tolist(), strict=True))
+            stats.channel_message_counts[cid] += n
+            col += w
+        cb.num_messages += n * len(widths)
+        stats.message_count += n * len(widths)
+        cb.record_writer.write(np.ascontiguousarray(block).tobytes())
 
     def set_back(self, good_pos: int, channel_counts: dict[int, int], start_ns: int,
                  end_ns: int) -> None:
@@ -528,6 +569,7 @@ class BagWriter:
         except OSError as exc:
             raise BagError(f"{self.path}: cannot create the bag: {exc.strerror or exc}") from None
         self._compression = compression if compression != "" else "none"
+        self._chunk_size = chunk_size
         self._writer = Writer(
             self._sink,  # type: ignore[arg-type]
             chunk_size=chunk_size,
@@ -754,6 +796,90 @@ class BagWriter:
             publish_time=publish_time_ns,
             sequence=info.message_count - 1,
         )
+
+    def write_batch(
+        self,
+        topics: Sequence[str],
+        rows: Sequence[np.ndarray],
+        log_time_ns: np.ndarray,
+    ) -> None:
+        """Write k messages on each of ``topics`` at once, in tick order: what calling
+        :meth:`write_serialized` for row 0 of every topic in turn, then row 1, ... would
+        write (the same records, sequence numbers, indexes and statistics; publish time =
+        log time), laid out with numpy instead of Python per message. A chunk ends at the
+        first row that takes it past ``chunk_size`` (mcap's rule, at a row's end).
+
+        Args:
+            topics: Registered topics.
+            rows: ``rows[i]`` (k, L_i) uint8: the CDR of topics[i]'s k messages (one length
+                per topic: a fixed layout, ``interfaces.wire`` ``encode_rows``).
+            log_time_ns: (k,) int, ns.
+
+        Raises:
+            KeyError: a topic not registered. ValueError: shapes that do not agree, a
+                negative time, or a closed bag (nothing is written then).
+            BagWriteError: the write failed (see the class); the bag is closed.
+        """
+        self._check_open()
+        infos = []
+        for topic in topics:
+            info = self._topics.get(topic)
+            if info is None:
+                raise KeyError(f"{self.path}: topic {topic} is not registered; call add_topic "
+                               "first")
+            infos.append(info)
+        t = np.asarray(log_time_ns, dtype=np.int64)
+        k = len(t)
+        if t.shape != (k,) or len(rows) != len(infos) or any(
+                r.ndim != 2 or r.shape[0] != k or r.dtype != np.uint8 for r in rows):
+            raise ValueError(f"{self.path}: write_batch: {len(topics)} topics need as many "
+                             f"(k, L) uint8 arrays of k = {k} rows (one per log time)")
+        if k == 0:
+            return
+        if t.min() < 0:
+            raise ValueError(f"{self.path}: timestamps must be >= 0 ns")
+        state = _McapWriterState.of(self._writer)
+        if state is None or state.chunk_builder is None:  # another mcap: one at a time
+            for j in range(k):
+                for topic, r in zip(topics, rows, strict=True):
+                    self.write_serialized(topic, r[j].tobytes(), int(t[j]))
+            return
+        # Each record: opcode (1), record length (8), channel id (2), sequence (4), log and
+        # publish time (8 + 8), the CDR (MCAP spec, "Message").
+        widths = [31 + r.shape[1] for r in rows]
+        block = np.empty((k, sum(widths)), np.uint8)
+        stamps = t.astype("<u8").view(np.uint8).reshape(k, 8)
+        col = 0
+        for info, r, w in zip(infos, rows, widths, strict=True):
+            head = block[:, col:col + 31]
+            head[:, 0] = Opcode.MESSAGE
+            head[:, 1:9] = np.array([w - 9], "<u8").view(np.uint8)
+            head[:, 9:11] = np.array([info.channel_id], "<u2").view(np.uint8)
+            seq = np.arange(info.message_count, info.message_count + k, dtype=np.int64)
+            head[:, 11:15] = (seq % 2**32).astype("<u4").view(np.uint8).reshape(k, 4)
+            head[:, 15:23] = stamps
+            head[:, 23:31] = stamps
+            block[:, col + 31:col + w] = r
+            col += w
+        width = col
+        ids = [info.channel_id for info in infos]
+        j = 0
+        while j < k:
+            room = self._chunk_size - state.chunk_builder.count
+            n = min(k - j, max(1, room // width + 1))  # the rows that take it past the size
+            tj = t[j:j + n]
+            # Counted first, as in write_serialized: a chunk written below holds them.
+            for info in infos:
+                info.message_count += n
+            self._count += n * len(infos)
+            t_min, t_max = int(tj.min()), int(tj.max())
+            if self._start_ns is None or t_min < self._start_ns:
+                self._start_ns = t_min
+            self._end_ns = max(self._end_ns, t_max)
+            state.add_messages(block[j:j + n], widths, ids, tj)
+            if state.chunk_builder.count > self._chunk_size:
+                self._call(self._writer.flush)
+            j += n
 
     def write(
         self,

@@ -105,6 +105,7 @@ class _Encoder:
         self._buf = w.buf
         self._stamp_at = stamp_at
         self._views = [np.frombuffer(self._buf, _F64, n, off) for off, n in arrays]
+        self._layout = list(arrays)  # (offset, length) of each array, for encode_rows
 
     def _encode(self, t_ns: int | None, arrays: Sequence[np.ndarray]) -> bytes:
         if self._stamp_at is not None and t_ns is not None:
@@ -112,6 +113,41 @@ class _Encoder:
         for view, a in zip(self._views, arrays, strict=True):
             view[:] = a  # a wrong length raises (numpy refuses to broadcast (6,) into (7,))
         return bytes(self._buf)
+
+    @property
+    def size(self) -> int:
+        """The message's length in bytes (the encapsulation header included)."""
+        return len(self._buf)
+
+    def encode_rows(self, t_ns: np.ndarray | None, arrays: Sequence[np.ndarray]) -> np.ndarray:
+        """k messages at once, the same layout as `_encode`'s: row i (of the (k, size) uint8
+        result) is the message at stamp `t_ns[i]` (ns, (k,) int) with row i of each array
+        ((k, n) float64, in the encoder's order). For a recorder that keeps its ticks in
+        arrays: one numpy copy per field for k messages, no Python per message.
+
+        ValueError: an array of another shape, or a stamp outside builtin_interfaces/Time
+        (0 <= sec < 2**31)."""
+        k = len(arrays[0]) if arrays else len(t_ns) if t_ns is not None else 0
+        out = np.empty((k, len(self._buf)), np.uint8)
+        out[:] = np.frombuffer(self._buf, np.uint8)
+        if self._stamp_at is not None and t_ns is not None:
+            t = np.asarray(t_ns, dtype=np.int64)
+            if t.shape != (k,):
+                raise ValueError(f"stamps: expected shape ({k},), got {t.shape}")
+            sec, nsec = np.divmod(t, NS)
+            if k and (sec.min() < 0 or sec.max() >= 2**31):
+                raise ValueError("stamps: seconds outside 0 .. 2**31 - 1")
+            at = self._stamp_at
+            out[:, at:at + 4] = sec.astype("<i4").view(np.uint8).reshape(k, 4)
+            out[:, at + 4:at + 8] = nsec.astype("<u4").view(np.uint8).reshape(k, 4)
+        if len(arrays) != len(self._layout):
+            raise ValueError(f"expected {len(self._layout)} arrays, got {len(arrays)}")
+        for (off, n), a in zip(self._layout, arrays, strict=True):
+            a = np.ascontiguousarray(a, dtype=_F64)
+            if a.shape != (k, n):
+                raise ValueError(f"expected an array of shape ({k}, {n}), got {a.shape}")
+            out[:, off:off + 8 * n] = a.view(np.uint8).reshape(k, 8 * n)
+        return out
 
 
 def _header(w: _Writer, frame_id: str) -> int:
