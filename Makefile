@@ -13,7 +13,7 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export AMENT_PREFIX_PATH := $(abspath $(VENV)):$(AMENT_PREFIX_PATH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: demo test test-stock lint typecheck bench bench-graph faults venv clean
+.PHONY: demo test test-stock lint typecheck bench bench-graph faults two-hosts venv clean
 
 venv: $(STAMP)
 
@@ -58,6 +58,13 @@ faults: $(STAMP)
 	KTC_FUZZ_EXAMPLES=1000 $(PY) -m pytest -q test/test_bag_fuzz.py
 	KTC_HOSTILE_EXAMPLES=300 $(PY) -m pytest -q test/test_hostile_params.py \
 		test/test_hostile_config.py
+
+# The graph across two hosts (two network namespaces, as root; skipped with the reason where
+# refused): the delay sweep, 0 / 0.5 / 1 / 2 ms each way, lockstep and real time, and one host;
+# prints the table of the README's "Bridge and controllers on two hosts" (KTC_TWO_HOSTS_JSON=FILE
+# also writes it as JSON). `make test` runs the short version.
+two-hosts: $(STAMP)
+	KTC_TWO_HOSTS_SWEEP=1 $(PY) -m pytest -q -s -rs test/test_two_hosts.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -51,7 +51,7 @@ from graph_helpers import (
 from netns_hosts import CONTROL_IP, ROBOT_IP, NetnsHosts, NetnsUnavailableError
 
 from kinova_torque_ctrl.apps.analysis import BagAnalysis, analyse_bag
-from kinova_torque_ctrl.apps.bringup import GraphOptions, plan_graph
+from kinova_torque_ctrl.apps.bringup import GraphOptions, bringup_main, plan_graph
 from kinova_torque_ctrl.apps.experiment import HeadlessRun
 from kinova_torque_ctrl.bag import read_messages
 from kinova_torque_ctrl.core.paths import config_file
@@ -128,6 +128,42 @@ def test_profile_names_only_the_two_peer_addresses():
     assert "192.0.2." not in re.sub(r"<!--.*?-->", "", edited, flags=re.S)  # (comments say it)
     assert len(edited.splitlines()) == len(text.splitlines())
 
+
+
+# -- one plan, two parts ---------------------------------------------------------------------------
+def test_each_host_starts_its_part_of_one_plan(tmp_path):
+    """`--only`: the robot PC's part and the control PC's, given the same options, are the
+    whole graph's nodes split in two, each with the very overrides of the one-host plan
+    (the bridge waits for the recorder on the other host; nobody's stepping differs)."""
+    config = fast_config(tmp_path)
+    common = dict(config=config, compensator=COMPENSATOR, payload=PAYLOAD, duration=DURATION,
+                  stepping="lockstep", record=True)
+    whole = plan_graph(GraphOptions(**common))
+    robot = plan_graph(GraphOptions(**common, only=("sim_bridge",)))
+    control = plan_graph(GraphOptions(**common, only=CONTROLLERS))
+    assert robot.nodes == ("sim_bridge",)
+    assert set(control.nodes) | set(robot.nodes) == set(whole.nodes)
+    assert control.nodes == tuple(n for n in whole.nodes if n in CONTROLLERS)  # start order
+    assert robot.overrides_yaml() == control.overrides_yaml() == whole.overrides_yaml()
+    assert whole.overrides["sim_bridge"]["wait_for_subscribers"] == 3
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--only", "recorder"], "--only recorder: needs --record"),
+    (["--only", "kortex_bridge"], "--only: kortex_bridge"),
+    (["--only", "sim_bridge", "--composed"], "not with --composed"),
+    (["--only", "camera"], "invalid choice: 'camera'"),
+])
+def test_only_refuses_what_cannot_run(args, says, capsys):
+    """A node the graph has not, or a part that cannot run alone: one line, exit 2, before
+    any domain is claimed or node started (`ktc bringup`'s own entry point)."""
+    try:
+        code = bringup_main(args)
+    except SystemExit as exc:  # argparse's refusal
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert says in err and "Traceback" not in err, err
 
 
 # -- the two hosts ---------------------------------------------------------------------------------
