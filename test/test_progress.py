@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 import time
 from pathlib import Path
@@ -265,3 +266,69 @@ def test_a_parallel_study_counts_its_runs_as_they_end_and_changes_no_result(
     for m in done:
         assert float(m["x"]) == pytest.approx(by_name[m["name"]]["rmse_mm"]["x"], abs=0.051)
     assert "\r" not in log.getvalue()
+
+
+# -- ktc demo: the sim time a bag being written has reached ------------------------------------
+def test_the_bag_clock_agrees_with_the_reader_on_a_bag_still_being_written(tmp_path):
+    """BagClock (record headers only) against bag_info (which reads the chunks), after each
+    chunk of a bag that is still open, and on the finished file."""
+    from kinova_torque_ctrl.apps.demo import BagClock
+    from kinova_torque_ctrl.bag import BEST_EFFORT_QOS, BagWriter, bag_info
+    from kinova_torque_ctrl.interfaces import messages as msg
+
+    path = tmp_path / "growing.mcap"
+    clock = BagClock(path)
+    assert clock.reached_s() is None  # no file yet
+    writer = BagWriter(path, chunk_size=4096)
+    writer.add_topic(msg.JOINT_STATES, msg.TOPIC_TYPES[msg.JOINT_STATES], BEST_EFFORT_QOS)
+    t0 = 1_000_000_000  # ns: a bag need not start at 0
+    seen = []
+    for k in range(400):
+        t = t0 + k * 1_000_000
+        writer.write(msg.JOINT_STATES, msg.joint_state(t, [0.0] * 7, [0.0] * 7, [0.0] * 7), t)
+        if k % 50 == 49:
+            writer.flush()
+            info = bag_info(path)  # read as a cut bag: up to its last complete chunk
+            got = clock.reached_s()
+            assert got is not None
+            assert got == pytest.approx((info.end_ns - info.start_ns) * 1e-9, abs=1e-9)
+            seen.append(got)
+    writer.close()
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(0.399)
+    assert clock.reached_s() == pytest.approx(bag_info(path).duration_s, abs=1e-9)
+    # past the end: the summary and footer records are read over, nothing is taken for time
+    assert clock.offset == path.stat().st_size - 8  # all but the closing magic
+
+
+@pytest.mark.skipif(os.environ.get("KTC_DEMO_PROGRESS") != "1",
+                    reason="a graph run (~20-60 s here): KTC_DEMO_PROGRESS=1 runs it; CI has "
+                           "the bag clock and the probe's heartbeats above")
+def test_demo_progress_counts_the_graph_runs_and_leaves_stdout_alone(
+        tmp_path, short_config, monkeypatch, capsys):
+    """`ktc demo` of one study run through the real graph (lockstep, recorded): stderr, a
+    terminal, shows the sim time the bag reached, rising to the protocol's; one line when
+    the run ends, with the RMSE the table on stdout prints; stdout holds no progress."""
+    from kinova_torque_ctrl.apps import demo
+
+    for k, v in ros_env(DOMAIN, tmp_path).items():
+        monkeypatch.setenv(k, v)
+    one = [r for r in study_mod.load_study() if r.name == "free_PF"]
+    monkeypatch.setattr(demo, "load_study", lambda: one)
+    # the figures are test_figures.py's; here they would take half the time
+    monkeypatch.setattr(demo, "write_grouped", lambda *a, **k: [])
+    err = Terminal()
+    monkeypatch.setattr("sys.stderr", err)
+    code = demo.demo_main(["--config", str(short_config), "--bag-dir", str(tmp_path / "bags")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    text = err.getvalue()
+    assert "ktc demo" not in out and "\r" not in out and "ETA" not in out
+    [done] = done_lines("\n".join(screen(text)))
+    assert (done["i"], done["n"], done["name"], done["eta"]) == ("1", "1", "free_PF", "0.0")
+    row = next(line for line in out.splitlines() if line.strip().startswith("ID + PF"))
+    assert f"{float(done['x']):.1f}" == row.split()[3]  # the table's x, to its 0.1 mm
+    duration = float(re.search(r"free_PF: .*?, ([\d.]+) s in lockstep", out)[1])
+    sims = [(float(a), float(b)) for a, b in re.findall(r"sim ([\d.]+)/([\d.]+) s", text)]
+    assert sims, text  # at least one heartbeat: the run takes seconds, the probe 1 s
+    assert all(b == pytest.approx(duration, abs=0.051) and 0 <= a <= b for a, b in sims)
+    assert [a for a, _ in sims] == sorted(a for a, _ in sims)

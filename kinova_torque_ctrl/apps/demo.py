@@ -11,17 +11,25 @@ In lockstep the bridge's watchdog counts the steps the graph failed to answer (s
 a slow tick on a busy machine changes nothing and every run is the deterministic one; a step
 that was not answered (a node died: `dead_graph_timeout` of wall time without an answer)
 would be reported.
+
+Progress (`apps.progress`) goes to stderr, stdout unchanged: a line as each run ends (its
+RMSE read back from its bag) and, within a run, the sim time its bag has reached
+(`BagClock`); a bar on a terminal; --quiet for none.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
+import struct
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from mcap.opcode import Opcode
 
 from ..bag import bag_info, check_bag_dir
 from ..core.config import load_setup
@@ -29,7 +37,71 @@ from .analysis import BagAnalysis, analyse_bag
 from .bringup import Graph, GraphOptions
 from .figures import write_grouped
 from .paper_table import format_table, table_rows
-from .study import load_study
+from .progress import Progress
+from .study import StudyRun, load_study
+
+_RECORD_HEAD = struct.Struct("<BQ")  # MCAP record: opcode u8, content length u64 (LE)
+_CHUNK_TIMES = struct.Struct("<QQ")  # a Chunk's message_start_time, message_end_time (ns)
+
+
+class BagClock:
+    """The log time a bag still being written has reached, from its complete chunks.
+
+    MCAP (its spec, "Records"): after the 8-byte magic each record is an opcode (u8), a
+    content length (u64, little-endian) and the content; a Chunk's content begins with the
+    message_start_time and message_end_time (u64 ns) of the messages in it. The recorder
+    puts each chunk on disk whole when it is full (`bag.writer`), so the last chunk's end
+    less the first chunk's start is the sim time recorded so far. Each call reads only the
+    record headers written since the last (17 bytes a record, 16 more a chunk), never a
+    chunk's data: cheap beside the graph, however large the bag grows."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 8  # past the magic
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+
+    def reached_s(self) -> float | None:
+        """Seconds of log time in the bag's complete chunks (None: no chunk yet)."""
+        try:
+            f = open(self.path, "rb")
+        except OSError:  # not created yet
+            return None
+        with f:
+            size = os.fstat(f.fileno()).st_size
+            while self.offset + _RECORD_HEAD.size <= size:
+                f.seek(self.offset)
+                opcode, length = _RECORD_HEAD.unpack(f.read(_RECORD_HEAD.size))
+                end = self.offset + _RECORD_HEAD.size + length
+                if end > size:
+                    break  # the record is still being written
+                if opcode == Opcode.CHUNK and length >= _CHUNK_TIMES.size:
+                    start_ns, end_ns = _CHUNK_TIMES.unpack(f.read(_CHUNK_TIMES.size))
+                    if self.first_ns is None:
+                        self.first_ns = start_ns
+                    self.last_ns = max(end_ns, self.last_ns or 0)
+                self.offset = end
+        if self.first_ns is None or self.last_ns is None:
+            return None
+        return max(0.0, (self.last_ns - self.first_ns) * 1e-9)
+
+
+def _plan(run: StudyRun, config: Path | None, periods: int | None
+          ) -> tuple[dict[str, Any], dict[str, Any], float]:
+    """A study run's inner-loop and task-QP overrides, and its graph's duration (s of sim
+    time: the protocol, and 50 ms for the last tick to be recorded)."""
+    inner: dict[str, Any] = {"compensator": run.compensator}
+    if run.pf:
+        inner["pf"] = run.pf
+    if run.et_lambda is not None:
+        inner["et"] = {"lambda": run.et_lambda}
+    qp: dict[str, Any] = {}
+    if periods is not None:
+        qp = {"reference": {"periods": periods}}
+    ref = load_setup(config, {"inner_loop": inner, "task_qp": qp}).reference
+    duration = (ref.settle_time + ref.approach_time + ref.ramp_time
+                + ref.periods * 2 * math.pi / ref.omega + 0.05)
+    return inner, qp, duration
 
 
 def demo_main(argv: list[str] | None = None) -> int:
@@ -37,24 +109,35 @@ def demo_main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--periods", type=int, default=None, help="circles per run (default 2)")
     p.add_argument("--bag-dir", type=Path, default=Path("bags"))
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (stdout is the same either way)")
     a = p.parse_args(argv)
     check_bag_dir(a.bag_dir)  # a file or an unwritable folder: refused before any graph runs
+    runs = load_study()
+    plans = [_plan(run, a.config, a.periods) for run in runs]
+    # Runs weighed by their sim seconds: the ETA of a long run is not that of a short one.
+    prog = Progress("ktc demo", len(runs), weights=[d for _, _, d in plans],
+                    enabled=not a.quiet)
+    try:
+        return _run_all(a, runs, plans, prog)
+    finally:
+        prog.close()
+
+
+def _run_all(a: argparse.Namespace, runs: list[StudyRun],
+             plans: list[tuple[dict[str, Any], dict[str, Any], float]], prog: Progress
+             ) -> int:
+    """Each run's graph in turn, then the table from the bags (stdout), progress on
+    `prog`."""
+    def say(*args: Any, **kw: Any) -> None:
+        """print, to stdout as ever; a terminal's progress bar taken off its line first."""
+        prog.clear()
+        print(*args, **kw)
+
     results: list[BagAnalysis] = []
     wall0 = time.monotonic()
     sim_total = 0.0
-    for run in load_study():
-        inner: dict[str, Any] = {"compensator": run.compensator}
-        if run.pf:
-            inner["pf"] = run.pf
-        if run.et_lambda is not None:
-            inner["et"] = {"lambda": run.et_lambda}
-        qp: dict[str, Any] = {}
-        if a.periods is not None:
-            qp = {"reference": {"periods": a.periods}}
-        setup = load_setup(a.config, {"inner_loop": inner, "task_qp": qp})
-        ref = setup.reference
-        duration = (ref.settle_time + ref.approach_time + ref.ramp_time
-                    + ref.periods * 2 * math.pi / ref.omega + 0.05)
+    for i, (run, (inner, qp, duration)) in enumerate(zip(runs, plans, strict=True)):
         said: list[str] = []  # what the graph says about its processes: shown on a failure
         with tempfile.TemporaryDirectory(prefix="ktc_demo_") as logs:
             graph = Graph(GraphOptions(
@@ -63,19 +146,29 @@ def demo_main(argv: list[str] | None = None) -> int:
                 bag_name=run.name,
                 params={"inner_loop": inner, "task_qp": qp},
                 log_dir=Path(logs)), log=said.append)
-            print(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
-                  "lockstep ...", flush=True)
+            say(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
+                "lockstep ...", flush=True)
+            prog.begin(run.name, index=i)
             t0 = time.monotonic()
-            code = graph.run()
+            assert graph.bag is not None  # record=True: the graph names its bag up front
+            clock = BagClock(graph.bag)
+
+            def reached(clock: BagClock = clock, duration: float = duration
+                        ) -> tuple[float, float] | None:
+                got = clock.reached_s()
+                return None if got is None else (min(got, duration), duration)
+
+            with prog.ticking(1.0, probe=reached):
+                code = graph.run()
             wall = time.monotonic() - t0
             summary = graph.log_path("sim_bridge").read_text(errors="replace")
             held = re.search(r"(\d+) ticks \(\d+ commanded, (\d+) held, (\d+) unanswered\)",
                              summary)
             if held and int(held.group(2)) + int(held.group(3)) > 0:
                 # The graph stopped answering: the run is no longer the deterministic one.
-                print(f"  warning: {held.group(2)} held and {held.group(3)} unanswered of "
-                      f"{held.group(1)} steps (a node stopped answering): this row is not "
-                      "the deterministic lockstep run")
+                say(f"  warning: {held.group(2)} held and {held.group(3)} unanswered of "
+                    f"{held.group(1)} steps (a node stopped answering): this row is not "
+                    "the deterministic lockstep run")
             finished = (graph.procs["sim_bridge"].returncode == 0 and "reached" in summary
                         and graph.bag is not None and graph.bag.exists()
                         and bag_info(graph.bag).complete)
@@ -83,26 +176,27 @@ def demo_main(argv: list[str] | None = None) -> int:
                 # The run and its bag are whole; a node was slow to exit afterwards (rclpy's
                 # teardown can hang): say so, and keep the row.
                 trouble = [x for x in said if not x.startswith(("bag:", "sim_bridge stopped"))]
-                print("  warning: " + ("; ".join(trouble) or f"the graph exited {code}"))
+                say("  warning: " + ("; ".join(trouble) or f"the graph exited {code}"))
             if not finished:
                 for log in sorted(Path(logs).glob("*.log")):
-                    print(f"--- {log.name}\n{log.read_text()[-2000:]}")
-                print("\n".join(said))
-                print(f"ktc demo: the graph of {run.name} failed (exit {code})")
+                    say(f"--- {log.name}\n{log.read_text()[-2000:]}")
+                say("\n".join(said))
+                say(f"ktc demo: the graph of {run.name} failed (exit {code})")
                 return 1
         assert graph.bag is not None  # `finished` checked it
         res = analyse_bag(graph.bag)
         for w in res.warnings:
-            print(f"  warning: {w}")
+            say(f"  warning: {w}")
         sim_total += duration
-        print(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
+        say(f"  {wall:.1f} s wall ({duration / wall:.2f}x real time), bag {graph.bag}")
+        prog.done(run.name, res.rmse_mm, index=i)
         results.append(res)
     rows = table_rows(results)
-    print("\nSection V through the ROS graph (lockstep), RMSE read back from the bags\n")
-    print(format_table(rows))
+    say("\nSection V through the ROS graph (lockstep), RMSE read back from the bags\n")
+    say(format_table(rows))
     figures = a.bag_dir / time.strftime("figures_%Y%m%d_%H%M%S")
     written = write_grouped(results, rows, figures)
-    print(f"{len(written)} figures (PNG and SVG) in {figures}: `ktc analyse "
-          f"{a.bag_dir}/*.mcap --table --plots DIR` makes them again")
-    print(f"{sim_total:.0f} s simulated in {time.monotonic() - wall0:.0f} s")
+    say(f"{len(written)} figures (PNG and SVG) in {figures}: `ktc analyse "
+        f"{a.bag_dir}/*.mcap --table --plots DIR` makes them again")
+    say(f"{sim_total:.0f} s simulated in {time.monotonic() - wall0:.0f} s")
     return 0

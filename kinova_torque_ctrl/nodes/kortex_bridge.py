@@ -76,9 +76,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from ..core.config import Fields, ParamSpec, param_specs, read_fields
 from ..core.gen3 import NV
+from ..core.paths import default_urdf
 from ..core.process_status import describe_exit
 from ..hardware.bridge_core import BridgeConfig
 from ..hardware.cyclic_process import (
@@ -96,6 +98,7 @@ from ..interfaces import messages as m
 from ..interfaces import wire
 from ..sim.plant_config import plant_param_specs
 from .common import (
+    LATCHED_QOS,
     STREAM_QOS,
     GraphNode,
     common_specs,
@@ -283,6 +286,9 @@ class KortexBridgeNode(GraphNode):
                           if self.lockstep else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, m.ROBOT_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
+        # The package's URDF for robot_state_publisher, RViz and Foxglove: latched, sent once.
+        self.description_pub = self.create_publisher(String, m.ROBOT_DESCRIPTION, LATCHED_QOS)
+        self.description_pub.publish(String(data=default_urdf().read_text()))
         self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
                                  STREAM_QOS, raw=True)
         self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,

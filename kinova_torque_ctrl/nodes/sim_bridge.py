@@ -24,6 +24,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from ..control.safety import SafeHold
 from ..core.config import ModelConfig
@@ -34,6 +35,7 @@ from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
 from ..sim.stepper import BridgeParams, Stepper
 from .common import (
+    LATCHED_QOS,
     STREAM_QOS,
     GraphNode,
     Throttled,
@@ -79,6 +81,9 @@ class SimBridgeNode(GraphNode):
         self.guard.require()  # alone in the domain, or exit 4 before any endpoint exists
         self.state_pub = self.create_publisher(JointState, m.relative(m.JOINT_STATES), STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
+        # The URDF for robot_state_publisher, RViz and Foxglove: latched, sent once.
+        self.description_pub = self.create_publisher(String, m.ROBOT_DESCRIPTION, LATCHED_QOS)
+        self.description_pub.publish(String(data=model.urdf.read_text()))
         self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
                                  STREAM_QOS, raw=True)
         # Wall-clock timer whatever use_sim_time says: this node makes the sim time.

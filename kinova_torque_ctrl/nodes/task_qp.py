@@ -15,13 +15,16 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from ..control import TaskController
 from ..core.config import ModelConfig, ReferenceConfig, TaskConfig
 from ..core.gen3 import NV
 from ..interfaces import messages as m
 from ..interfaces import wire
+from ..interfaces.visualisation import TaskMarkers
 from ..model import RobotModel
+from ..model.tool_wrench import quaternion_xyzw
 from .common import (
     LATCHED_QOS,
     STREAM_QOS,
@@ -60,6 +63,10 @@ class TaskQPNode(GraphNode):
         self.phase = ""
         self.acc_enc = wire.JointTrajectoryEncoder()
         self.pose_enc = wire.PoseStampedEncoder(m.FRAME)
+        # The reference circle and the tool's path for RViz / Foxglove, a few times a second
+        # (latched: a viewer started later gets the last one).
+        self.markers = TaskMarkers()
+        self.marker_pub = self.create_publisher(MarkerArray, m.TASK_MARKERS, LATCHED_QOS)
         self.acc_pub = self.create_publisher(JointTrajectory, m.relative(m.COMMANDED_ACCELERATION),
                                              STREAM_QOS)
         self.ref_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_REFERENCE), STREAM_QOS)
@@ -85,6 +92,7 @@ class TaskQPNode(GraphNode):
                 "its pose")
             self.task.restart()
             self.last_stamp, self.last_msg, self.phase = -1, None, ""
+            self.markers.restart()
         elif t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
             if t_ns == self.last_stamp and self.last_msg is not None:
                 self.acc_pub.publish(self.last_msg)
@@ -102,7 +110,11 @@ class TaskQPNode(GraphNode):
         self.last_msg = self.acc_enc.encode(t_ns, out.qdd_c)
         self.acc_pub.publish(self.last_msg)
         self.ref_pub.publish(self.pose_enc.encode(t_ns, out.reference.position))
-        self.state_pub.publish(self.pose_enc.encode(t_ns, out.position))
+        self.state_pub.publish(self.pose_enc.encode(t_ns, out.position,
+                                                    quaternion_xyzw(out.dyn.rotation)))
+        markers = self.markers.update(t_ns, out.position, self.task.reference)
+        if markers is not None:
+            self.marker_pub.publish(markers)
         if out.reference.phase != self.phase:
             self.phase = out.reference.phase
             self.phase_pub.publish(m.phase(t_ns, self.phase))
