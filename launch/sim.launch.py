@@ -68,6 +68,16 @@ def _nodes(context):
                     parameters=[*(str(files[f]) for f in plan.files[name]), overrides],
                     on_exit=stop)
 
+    # /tf: the package publishes none (tf2_msgs is not among the wheels it is tested with);
+    # on a full install robot_state_publisher makes /tf of every link from /joint_states and
+    # the URDF (README, "Visualise"), for RViz's RobotModel and TF displays. To run it with
+    # the graph, add to the list returned below:
+    #   Node(package="robot_state_publisher", executable="robot_state_publisher",
+    #        namespace=plan.namespace or None, remappings=list(plan.remaps),
+    #        parameters=[{"robot_description": default_urdf().read_text(),
+    #                     "use_sim_time": True}])
+    # (default_urdf from kinova_torque_ctrl.core.paths: the text the bridge publishes on
+    # robot_description; /joint_states names the URDF's joints, test_visualisation.py).
     return [node(n) for n in plan.nodes]
 
 

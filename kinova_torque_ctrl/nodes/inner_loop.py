@@ -2,10 +2,11 @@
 
 Takes /joint_states and /commanded_acceleration; publishes /effort_command (stamp = the
 state's), its /effort_controller/commands mirror (`publish_float64_array`),
-/inner_loop/external_joint_torques (u_r) and /inner_loop/diagnostics (`m.DIAGNOSTICS_LAYOUT`:
-the state's stamp, then the tick's power logging). The previous applied torque is the joint
-state's effort field. A joint state older than `max_state_age` (s of this node's clock) is
-not answered.
+/inner_loop/external_joint_torques (u_r), inner_loop/external_wrench (F̂ from u_r, every
+`wrench_decimation`-th tick: `model.tool_wrench`) and /inner_loop/diagnostics
+(`m.DIAGNOSTICS_LAYOUT`: the state's stamp, then the tick's power logging). The previous
+applied torque is the joint state's effort field. A joint state older than `max_state_age`
+(s of this node's clock) is not answered.
 
 How a state is paired with a q̈c depends on `stepping`:
 - lockstep: the command answers a state once the q̈c stamped with that very state is there

@@ -1,7 +1,8 @@
 """sim_bridge: the MuJoCo plant on the graph (a `sim.stepper.Stepper`).
 
 Publishes /joint_states (stamp = sim time; effort = the torque applied over the last step)
-and /clock; takes /effort_command. Parameters: the `sim_bridge` section of the params file
+and /clock, and robot_description (the URDF, latched); takes /effort_command. Parameters:
+the `sim_bridge` section of the params file
 (`stepping`, `watchdog_timeout`, `dead_graph_timeout`, `hold_damping`, `duration`, `plant.*`;
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
 subscribers, then that many seconds, so that a recorder sees the run from t = 0).

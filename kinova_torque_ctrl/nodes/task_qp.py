@@ -1,7 +1,9 @@
 """task_qp: the outer loop (a `control.TaskController`) on the graph.
 
 Takes /joint_states; publishes /commanded_acceleration (stamp = the joint state's),
-/task/reference, /task/state and /task/phase (on change, latched). The reference starts from
+/task/reference, /task/state (the tool's position and orientation) and /task/phase (on
+change, latched), and task/markers (the reference circle and the tool's path, latched, a
+few times a second: `interfaces.visualisation`). The reference starts from
 the first joint state received. A failed QP gives NaN q̈c, published as is: the inner loop
 then holds safe. Parameters: `task.*`, `reference.*` and the `/**` section's `model.*`.
 The 1 kHz messages are taken and published as CDR bytes (`wire`).
