@@ -225,3 +225,20 @@ def test_namespace_names():
     assert m.graph_namespace({m.NAMESPACE_KEY: "/arm2"}, ns1) == "/arm2"  # it says
     with pytest.raises(ValueError, match="2 namespaces"):
         m.graph_namespace({}, [*ns1, m.in_namespace(m.TASK_STATE, "/arm2")])
+
+
+def test_bringup_refuses_a_bad_namespace_in_one_line(capsys, tmp_path):
+    from kinova_torque_ctrl.apps.bringup import bringup_main
+
+    assert bringup_main(["--namespace", "1arm", "--log-dir", str(tmp_path / "logs")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ktc: error: --namespace: '1arm' is not a ROS")
+    assert not (tmp_path / "logs").exists()  # nothing started
+
+
+def test_two_sims_on_one_clock_are_told_the_missing_remap():
+    from kinova_torque_ctrl.nodes.graph_guard import GraphGuard
+
+    hint = GraphGuard._clock_hint(["another publisher of /clock: /arm1/sim_bridge (pid 7)"])
+    assert "-r /clock:=clock" in hint and "--namespace" in hint
+    assert GraphGuard._clock_hint(["another publisher of /arm1/joint_states: x"]) == ""
