@@ -77,6 +77,36 @@ def cmd_study(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(a: argparse.Namespace) -> int:
+    from ..apps.progress import Progress
+    from ..apps.sweep import format_summary, run_sweep
+
+    def skipped(n: int, total: int) -> None:
+        if n and not a.quiet:
+            print(f"ktc sweep: {n} of {total} runs already done in {a.out}, skipped "
+                  "(--force runs them again)", file=sys.stderr)
+
+    res = run_sweep(a.file, a.out, jobs=a.jobs, scheduler=a.scheduler, force=a.force,
+                    progress=lambda n: Progress("ktc sweep", n, enabled=not a.quiet),
+                    on_skip=skipped)
+    print(format_summary(res.rows))
+    print(f"\n{len(res.rows)} runs ({res.ran} run now, {res.skipped} already done); "
+          f"summary: {res.out_dir / 'summary.csv'}, {res.out_dir / 'summary.json'}")
+    if res.failed:
+        error(f"{len(res.failed)} of {len(res.rows)} runs failed (their errors are in the "
+              "table and their rows)")
+        return 1
+    return 0
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    from ..apps.report import write_report
+
+    page = write_report(a.study_dir, out=a.out, force=a.force)
+    print(page)
+    return 0
+
+
 def cmd_check(a: argparse.Namespace) -> int:
     """The model and plant cross-check, for a person to read."""
     from ..core.config import HOME_Q
@@ -256,6 +286,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     _add_run_args(s)
     s.set_defaults(func=cmd_study)
+
+    sw = sub.add_parser("sweep", help="a grid or list of headless runs from a YAML file, "
+                                      "in parallel, resumable")
+    sw.add_argument("file", help="the sweep file (e.g. config/studies/paper.yaml)")
+    sw.add_argument("--out", default="sweep", metavar="DIR",
+                    help="folder for the runs' rows, bags and summary (default: sweep)")
+    sw.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="worker processes (default: from the cores and the runs; 1: serial)")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run on this Dask distributed scheduler instead (tcp://host:8786)")
+    resume = sw.add_mutually_exclusive_group()
+    resume.add_argument("--resume", action="store_true", default=True,
+                        help="skip the runs already done in DIR (the default)")
+    resume.add_argument("--force", action="store_true",
+                        help="run every run again (new bags beside the old)")
+    sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sw.set_defaults(func=cmd_sweep)
+
+    rep = sub.add_parser("report", help="one Markdown page of a sweep: table, figures, "
+                                        "robustness map")
+    rep.add_argument("study_dir", type=Path, help="a `ktc sweep --out` folder")
+    rep.add_argument("--out", type=Path, default=None, metavar="FILE.md",
+                     help="the page (default: STUDY_DIR/report.md; figures beside it)")
+    rep.add_argument("--force", action="store_true", help="replace an existing page")
+    rep.set_defaults(func=cmd_report)
 
     c = sub.add_parser("check", help="model and plant cross-check")
     c.set_defaults(func=cmd_check)

@@ -1,0 +1,276 @@
+"""`ktc report STUDY_DIR`: one Markdown page of a `ktc sweep` folder, the way a reader of the
+paper would look at it.
+
+The page (default STUDY_DIR/report.md; its files in `<page stem>_files/` beside it):
+
+1. the sweep: its file, description, params file, base fields and grid axes;
+2. the table: one line a run (its swept fields, status, RMSE per axis and its norm
+   ‖(RMSE_x, RMSE_y, RMSE_z)‖ in mm, the largest error, the paper's RMSE where the run is one
+   of the paper's, the run's speed), the figures straight from its JSON row;
+3. a robustness map when the grid has two fields: the RMSE norm (mm) over them as a heat
+   map, one panel a run entry (e.g. a compensator), failed runs grey;
+4. the runs overlaid by table (free motion, payload: the paper's Figs. 1–6), when the sweep
+   has at most `MAX_OVERLAID` runs (`figures.write_grouped`);
+5. per run: the bag's analysis (`analysis.analyse_bag`: its window, samples, RMSE from the
+   bag) and its figures (`figures.write_figures`: path, error, torque, residual, energy).
+
+Nothing is computed twice: the table is the rows', the figures the analysis'. An existing
+page or figure is replaced only with `force` (FileExistsError naming it, before anything is
+written); a folder that is not a sweep's is refused (ConfigError).
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+
+from ..core.config import ConfigError
+from .sweep import MANIFEST, read_row, row_path
+
+#: At most this many runs are overlaid in one set of figures (beyond, the lines are a blur).
+MAX_OVERLAID = 8
+ROBUSTNESS_PNG = "robustness.png"
+
+
+def load_study_dir(study_dir: Path | str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The sweep's manifest and one row a run, in the sweep's order (a run without a row:
+    {"status": "not run"}). ConfigError when the folder is missing or not a sweep's."""
+    d = Path(study_dir)
+    if not d.is_dir():
+        raise ConfigError(f"{d}: no such folder (a `ktc sweep --out` folder is expected)")
+    manifest_path = d / MANIFEST
+    if not manifest_path.is_file():
+        raise ConfigError(f"{d}: not a sweep folder (no {MANIFEST}; `ktc sweep FILE --out "
+                          f"{d}` makes one)")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        runs = manifest["runs"]
+        names = [str(r["name"]) for r in runs]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{manifest_path}: not a sweep manifest: {exc!r}") from None
+    rows = []
+    for r, name in zip(runs, names, strict=True):
+        row = read_row(row_path(d, name))
+        rows.append(row if row is not None else {**r, "status": "not run", "error": None})
+    return manifest, rows
+
+
+def _cell(v: Any) -> str:
+    text = v if isinstance(v, str) else json.dumps(v)
+    return text.replace("|", "\\|")
+
+
+def _mm(v: Any) -> str:
+    return f"{float(v):.3f}" if isinstance(v, int | float) and math.isfinite(v) else "—"
+
+
+def _link(page_dir: Path, target: Path) -> str:
+    return quote(str(target.relative_to(page_dir)))
+
+
+def table_markdown(manifest: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> str:
+    """The runs as a Markdown table (RMSE to 3 decimals, mm, from the rows)."""
+    swept = list(dict.fromkeys(k for r in rows for k in (r.get("swept") or {})))
+    paper = any((r.get("meta") or {}).get("paper_rmse_mm") for r in rows)
+    head = ["run", *swept, "status", "RMSE x", "RMSE y", "RMSE z", "RMSE norm",
+            "max error"]
+    if paper:
+        head += ["paper x", "paper y", "paper z"]
+    head += ["speed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        e = r.get("rmse_mm") or {}
+        cells = [_cell(r["name"]), *(_cell((r.get("swept") or {}).get(k, "")) for k in swept)]
+        status = str(r.get("status"))
+        if r.get("error"):
+            status += ": " + _cell(r["error"])
+        cells += [status, _mm(e.get("x")), _mm(e.get("y")), _mm(e.get("z")),
+                  _mm(r.get("rmse_norm_mm")), _mm(r.get("max_error_mm"))]
+        if paper:
+            p = (r.get("meta") or {}).get("paper_rmse_mm") or {}
+            cells += [_mm(p.get("x")), _mm(p.get("y")), _mm(p.get("z"))]
+        speed = r.get("speed")
+        cells.append(f"{speed:.2f}×" if isinstance(speed, int | float) else "—")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("RMSE in mm over the tracking phase, per axis and its norm "
+                 "‖(RMSE x, RMSE y, RMSE z)‖; max error: the largest ‖position − reference‖; "
+                 "speed: sim time over wall time of the run with its bag.")
+    return "\n".join(lines)
+
+
+def robustness_groups(manifest: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]
+                      ) -> tuple[list[str], dict[str, np.ndarray]] | None:
+    """With two grid fields (a, b): {group: (len(a), len(b)) RMSE norm in mm, NaN where a run
+    failed}, a group a run entry (the fields that are not the grid's); None otherwise."""
+    axes = manifest.get("axes") or {}
+    if len(axes) != 2:
+        return None
+    (fa, va), (fb, vb) = axes.items()
+    maps: dict[str, np.ndarray] = {}
+    for r in rows:
+        values = r.get("values") or {}
+        rest = {k: v for k, v in (r.get("swept") or {}).items() if k not in axes}
+        group = ", ".join(f"{k}={v}" for k, v in rest.items()) or "all runs"
+        try:
+            i, j = va.index(values.get(fa)), vb.index(values.get(fb))
+        except ValueError:
+            continue
+        m = maps.setdefault(group, np.full((len(va), len(vb)), np.nan))
+        norm = r.get("rmse_norm_mm")
+        if r.get("status") == "ok" and isinstance(norm, int | float):
+            m[i, j] = float(norm)
+    return [fa, fb], maps
+
+
+def robustness_figure(fields: list[str], axes: Mapping[str, list[Any]],
+                      maps: Mapping[str, np.ndarray], out: Path) -> Path:
+    """A heat map a group, one colour scale for all (viridis; grey: failed), each cell
+    labelled with its RMSE norm (mm). Written as PNG to `out` (beside, then renamed)."""
+    import os
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fa, fb = fields
+    va, vb = axes[fa], axes[fb]
+    n = len(maps)
+    fig = Figure(figsize=(1.2 * len(vb) * n + 2.5, 1.0 * len(va) + 1.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    finite = [m[np.isfinite(m)] for m in maps.values()]
+    allv = np.concatenate(finite) if finite else np.empty(0)
+    lo, hi = (float(allv.min()), float(allv.max())) if allv.size else (0.0, 1.0)
+    import matplotlib
+
+    cmap = matplotlib.colormaps["viridis"].copy()
+    cmap.set_bad("0.75")
+    axs = fig.subplots(1, n, squeeze=False)[0]
+    image = None
+    for ax, (group, m) in zip(axs, maps.items(), strict=True):
+        image = ax.imshow(np.ma.masked_invalid(m), origin="lower", cmap=cmap, vmin=lo,
+                          vmax=hi if hi > lo else lo + 1.0, aspect="auto")
+        ax.set_xticks(range(len(vb)), [str(v) for v in vb])
+        ax.set_yticks(range(len(va)), [str(v) for v in va])
+        ax.set_xlabel(fb)
+        ax.set_ylabel(fa)
+        ax.set_title(group, fontsize=10)
+        for i in range(len(va)):
+            for j in range(len(vb)):
+                text = "failed" if not np.isfinite(m[i, j]) else f"{m[i, j]:.1f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=8,
+                        color="white" if np.isfinite(m[i, j]) and m[i, j] < (lo + hi) / 2
+                        else "black")
+    assert image is not None
+    fig.colorbar(image, ax=list(axs), label="RMSE norm (mm)")
+    fig.suptitle("Robustness map: tracking RMSE norm")
+    tmp = out.with_name(f".{out.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=120)
+    os.replace(tmp, out)
+    return out
+
+
+def write_report(study_dir: Path | str, out: Path | str | None = None,
+                 force: bool = False) -> Path:
+    """Write the page (see the module docstring); returns its path."""
+    from ..bag import BagError
+    from .analysis import BagAnalysis, analyse_bag
+    from .figures import check_targets, figure_targets, write_figures, write_grouped
+
+    d = Path(study_dir)
+    manifest, rows = load_study_dir(d)
+    page = Path(out) if out is not None else d / "report.md"
+    files = page.parent / f"{page.stem}_files"
+    if page.exists() and not force:
+        raise FileExistsError(errno.EEXIST, "exists (--force replaces it)", str(page))
+    # Analyse every bag first: the targets are known (and checked) before anything is written.
+    analyses: dict[str, BagAnalysis | str] = {}
+    for r in rows:
+        if r.get("status") != "ok" or not r.get("bag"):
+            continue
+        try:
+            analyses[r["name"]] = analyse_bag(d / str(r["bag"]))
+        except (BagError, OSError) as exc:
+            analyses[r["name"]] = f"the bag cannot be analysed: {exc}"
+    done = {k: a for k, a in analyses.items() if not isinstance(a, str)}
+    overlaid = len(done) <= MAX_OVERLAID and len(done) > 1
+    robust = robustness_groups(manifest, rows)
+    if not force:
+        for name, a in done.items():
+            check_targets([a.series], files / name)
+        if robust is not None and (files / ROBUSTNESS_PNG).exists():
+            raise FileExistsError(errno.EEXIST, "exists (--force replaces it)",
+                                  str(files / ROBUSTNESS_PNG))
+    files.mkdir(parents=True, exist_ok=True)
+    pdir = page.parent
+    # First written: write_grouped checks its own targets before it draws (nothing else is
+    # written yet when it refuses).
+    grouped = (write_grouped(list(done.values()), None, files / "overlaid", overwrite=force)
+               if overlaid else [])
+
+    title = manifest.get("description") or Path(str(manifest.get("sweep", d))).name
+    ok = sum(r.get("status") == "ok" for r in rows)
+    md = [f"# Sweep report: {title}", "",
+          f"- sweep file: `{manifest.get('sweep')}`",
+          f"- params file: `{manifest.get('config') or 'the package default (gen3_sim.yaml)'}`",
+          f"- runs: {len(rows)} ({ok} ok, {len(rows) - ok} not)", ]
+    if manifest.get("base"):
+        md.append("- every run: " + ", ".join(f"`{k}` = {_cell(v)}"
+                                              for k, v in manifest["base"].items()))
+    if manifest.get("axes"):
+        md.append("- grid: " + "; ".join(f"`{k}` ∈ {_cell(v)}"
+                                         for k, v in manifest["axes"].items()))
+    md += ["", "## Runs", "", table_markdown(manifest, rows), ""]
+    if robust is not None:
+        fields, maps = robust
+        png = robustness_figure(fields, manifest["axes"], maps, files / ROBUSTNESS_PNG)
+        md += ["## Robustness map", "",
+               f"The RMSE norm (mm) over `{fields[0]}` and `{fields[1]}`"
+               + (", one panel a run entry." if len(maps) > 1 else "."), "",
+               f"![robustness map]({_link(pdir, png)})", ""]
+    if overlaid:
+        md += ["## All runs overlaid", "",
+               "One colour a run; free motion and payload runs apart (the paper's Figs. 1–3 "
+               "and 4–6).", ""]
+        for p in grouped:
+            if p.suffix == ".png":
+                rel = p.parent.relative_to(files / "overlaid")
+                caption = f"{p.stem}" + (f" ({rel})" if str(rel) != "." else "")
+                md.append(f"![{caption}]({_link(pdir, p)})")
+        md.append("")
+    md += ["## Each run", ""]
+    for r in rows:
+        name = r["name"]
+        md += [f"### {name}", ""]
+        got = analyses.get(name)
+        if got is None:
+            md += [f"No figures: the run is {r.get('status')}"
+                   + (f" ({r['error']})." if r.get("error") else "."), ""]
+            continue
+        if isinstance(got, str):
+            md += [got, ""]
+            continue
+        a = got
+        e = a.rmse_mm
+        lo, hi = a.window_s
+        md += [f"Bag `{r['bag']}`: {a.compensator}, "
+               + (f"{a.payload_kg:g} kg, " if a.payload_kg is not None else "")
+               + f"window {lo:.3f}–{hi:.3f} s, {a.samples} samples; RMSE from the bag "
+               f"x {e['x']:.3f} y {e['y']:.3f} z {e['z']:.3f} mm"
+               + ("" if a.complete else " (the bag is damaged)")
+               + ("; " + "; ".join(a.warnings) if a.warnings else "") + ".", ""]
+        written = write_figures([a.series], files / name, overwrite=True)
+        md += [f"![{p.stem}]({_link(pdir, p)})" for p in written if p.suffix == ".png"]
+        md.append("")
+        assert set(written) == set(figure_targets([a.series], files / name))
+    tmp = page.with_name(f".{page.name}.tmp")
+    tmp.write_text("\n".join(md))
+    tmp.replace(page)
+    return page
+
