@@ -28,14 +28,14 @@ def inner_loop(tmp_path_factory):
 
 @pytest.mark.parametrize("name, value, words", [
     ("compensator", "XY", "must be one of"),
-    ("compensator", 3, "must be one of"),
-    ("pf.k_mass", -1.0, "must be >= 0"),
+    ("compensator", 3, "Wrong parameter type"),  # the descriptor's type, before the callback
+    ("pf.k_mass", -1.0, "out of range"),  # the descriptor's range, before the callback
     ("et.lambda", 2500.0, "Λ dt must be <= 1"),  # issue 8 row 2: unstable at 1 kHz
     ("pf.k_mass", 5000.0, "must be <= 1"),
-    ("max_state_age", float("inf"), "must be finite"),  # issue 8 row 1: OverflowError before
-    ("max_state_age", 1e300, "must be <= 1"),
-    ("max_acceleration_age", float("nan"), "must be finite"),
-    ("pf.k_identity", "ten", "expected a finite number"),
+    ("max_state_age", float("inf"), "out of range"),  # issue 8 row 1: OverflowError before
+    ("max_state_age", 1e300, "out of range"),
+    ("max_acceleration_age", float("nan"), "out of range"),
+    ("pf.k_identity", "ten", "Wrong parameter type"),
     ("et.lambda", [1.0, 2.0, 3.0], "expected 1 or 7 values"),
     ("et.lambda", [15.0, 15.0, 15.0, -1.0, 15.0, 15.0, 15.0], "must be > 0"),
     ("switch_blend_time", 0.5, "read-only")  # fixed while running,

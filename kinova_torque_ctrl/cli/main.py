@@ -369,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, helptext in (("bringup", "start the ROS graph (sim or Kortex bridge, QP, loop)"),
                            ("switch", "switch the running inner loop: ktc switch ET"),
-                           ("param", "ktc param get|set NODE NAME [VALUE]"),
+                           ("param", "a node's parameters: ktc param "
+                                     "list|get|set|describe|dump|load NODE ..."),
                            ("demo", "the paper's study through the ROS graph")):
         r = sub.add_parser(name, help=helptext, add_help=False)
         r.add_argument("rest", nargs=argparse.REMAINDER)

@@ -302,12 +302,17 @@ class ParamSpec:
     lists, not arrays), description, constraints in words, and whether it may change while
     the node runs (else it is read-only).
 
-    `ros_type` is its ROS type (`ROS_TYPES`); `dynamic_typing` is true only where a field
-    truly takes more than one: a broadcast vector (one number for all joints, or n of them:
-    double or double_array) and an optional list whose default is empty or none (rclpy
-    infers a declared type from the default value, and an empty list has none). `range` is
-    the scalar's bounds as the reader checks them (None for arrays and strings: ROS ranges
-    apply to scalars only; their bounds are in `constraints` and the class refuses them)."""
+    `ros_type` is its ROS type (`ROS_TYPES`); `length` the number of values of a vector
+    field, which a params file may also give as one value for all (`broadcast`: the node
+    declares the n values). `dynamic_typing` is true only where a running parameter truly
+    takes more than one type: a broadcast vector that may change while running (`et.lambda`:
+    `ros2 param set /inner_loop et.lambda 20.0` sets one Λ for all joints, a double, or
+    7 of them, a double array) and an optional list whose default is empty or none (rclpy
+    infers a declared type from the default value, and an empty list has none; a statically
+    typed parameter left unset makes the get_parameters service answer nothing for a request
+    naming it, which `ros2 param dump` sends). `range` is the scalar's bounds as the reader
+    checks them (None for arrays and strings: ROS ranges apply to scalars only; their bounds
+    are in `constraints` and the class refuses them)."""
 
     name: str
     default: Any
@@ -317,6 +322,8 @@ class ParamSpec:
     ros_type: str = "double"
     dynamic_typing: bool = False
     range: NumericRange | None = None
+    length: int | None = None
+    broadcast: bool = False
 
 
 def _plain(v: Any) -> Any:
@@ -394,7 +401,7 @@ def _ros_typing(f: dataclasses.Field) -> tuple[str, bool, NumericRange | None]:
     checks = f.metadata["checks"]
     default = _default(f)
     optional = default is None or (ros_type.endswith("_array") and len(default) == 0)
-    dynamic_typing = bool(checks.get("broadcast")) or optional
+    dynamic_typing = (bool(checks.get("broadcast")) and f.metadata["dynamic"]) or optional
     rng = (numeric_range(checks, ros_type == "integer")
            if ros_type in ("integer", "double") else None)
     return ros_type, dynamic_typing, rng
@@ -409,9 +416,11 @@ def param_specs(cls: type, prefix: str = "") -> list[ParamSpec]:
         default = _plain(_default(f))
         if ros_type == "double" and isinstance(default, int):
             default = float(default)  # rclpy types a declared parameter by its default
+        checks = f.metadata["checks"]
         out.append(ParamSpec(prefix + (f.metadata["ros"] or f.name), default,
-                             f.metadata["doc"], _constraints(f.metadata["checks"]),
-                             f.metadata["dynamic"], ros_type, dynamic_typing, rng))
+                             f.metadata["doc"], _constraints(checks), f.metadata["dynamic"],
+                             ros_type, dynamic_typing, rng, checks.get("n"),
+                             bool(checks.get("broadcast"))))
     return out
 
 

@@ -245,15 +245,19 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 def typed_value(spec: ParamSpec, value: Any) -> Any:
     """`value` as the parameter's ROS type where rcl typed it otherwise but it means the
     same: an integer for a double (rcl reads `k_mass: 20` as INTEGER, and rclpy refuses
-    INTEGER for a DOUBLE parameter), integers in a double array. Anything else unchanged
-    (the descriptor then refuses it, or the config class, with the reason)."""
+    INTEGER for a DOUBLE parameter), integers in a double array, and a broadcast vector's one
+    value for all as its n values (a dynamically typed one keeps the one value: it may be
+    set so while running). Anything else unchanged (the descriptor then refuses it, or the
+    config class, with the reason)."""
     def number(v: Any) -> bool:
         return isinstance(v, int | float) and not isinstance(v, bool)
 
     if spec.ros_type == "double" and number(value):
         return float(value)
     if spec.ros_type == "double_array":
-        if number(value):  # a broadcast field's one value for all (dynamic typing)
+        if number(value) and spec.broadcast and spec.length and not spec.dynamic_typing:
+            return [float(value)] * spec.length
+        if number(value):  # a dynamically typed broadcast field's one value for all
             return float(value)
         if isinstance(value, list | tuple | array.array) and value and all(
                 number(v) for v in value):
