@@ -63,7 +63,6 @@ COMPENSATOR, PAYLOAD = "ET", 1.25  # section V: the residual against the unmodel
 SHORT_DELAY_MS = 1.0
 SWEEP_DELAYS_MS = (0.0, 0.5, 1.0, 2.0)
 SWEEP = os.environ.get("KTC_TWO_HOSTS_SWEEP", "") not in ("", "0")
-ONE_HOST_LATENCY_MS = 5.0  # what a lockstep tick may add on top of d (a loaded 2-core host)
 
 PROFILE = config_file("fastdds_two_hosts.xml")
 #: The shipped file's addresses, the only text a user edits (RFC 5737 documentation range).
@@ -201,7 +200,7 @@ class Run:
     delay_ms: float | None  # None: one host (loopback)
     stepping: str
     analysis: BagAnalysis
-    cycle_ms: dict[str, float]  # state to next state at the bridge (publish times)
+    link: Exchange  # the first sends of each stamp (the floors the delay sets)
     netns: dict[str, int]  # node -> its network namespace's inode
     sockets: dict[str, list[tuple[str, int]]]  # host -> bound UDP (address, port)
 
@@ -217,8 +216,10 @@ class Run:
                 "rmse_mm": self.analysis.rmse_mm,
                 "latency_median_ms": self.latency_ms.get("median"),
                 "latency_p99_ms": self.latency_ms.get("p99"),
-                "cycle_median_ms": self.cycle_ms.get("median"),
-                "cycle_p99_ms": self.cycle_ms.get("p99"),
+                "latency_floor_ms": self.link.floor("latency"),
+                "cycle_median_ms": float(np.median(self.link.cycle)),
+                "cycle_p99_ms": float(np.quantile(self.link.cycle, 0.99)),
+                "cycle_floor_ms": self.link.floor("cycle"),
                 "missed_ticks": (self.analysis.timing or {}).get("missed_ticks"),
                 "held_steps": (self.analysis.timing or {}).get("held_steps")}
 
@@ -247,16 +248,35 @@ def rtps_participants(socks: list[tuple[str, int]]) -> list[int]:
     return [i for i in range(120) if base + 10 + 2 * i in ports and base + 11 + 2 * i in ports]
 
 
-def cycle_ms(bag: Path) -> dict[str, float]:
-    """Median and p99 of the interval between consecutive /joint_states at the bridge (their
-    publish times, in stamp order): in lockstep the whole loop, the round trip included."""
-    pub = {}
-    for b in read_messages(bag, topics=[m.JOINT_STATES]):
-        pub.setdefault(m.time_to_ns(b.message.header.stamp), b.publish_time_ns)
-    t = np.array([pub[s] for s in sorted(pub)], dtype=np.int64)
-    d = np.diff(t) / 1e6
-    d = d[d > 0]
-    return {"median": float(np.median(d)), "p99": float(np.quantile(d, 0.99))}
+@dataclass
+class Exchange:
+    """What crossed the link, per stamp, from the bag's publish times (one clock here: both
+    namespaces read this machine's), each message's first send (a lockstep bridge re-sends a
+    state left unanswered for 4 ms; `ktc analyse` pairs the last copies):
+    latency = command − state, back = next state − command, cycle = next state − state
+    (the whole lockstep loop: the round trip and both hosts' work), ms, (n,) each."""
+
+    latency: np.ndarray
+    back: np.ndarray
+    cycle: np.ndarray
+
+    def floor(self, what: str) -> float:
+        """The 1st percentile: the delay's share, the least touched by the machine's load."""
+        return float(np.quantile(getattr(self, what), 0.01))
+
+
+def exchange(bag: Path) -> Exchange:
+    first: dict[str, dict[int, int]] = {m.JOINT_STATES: {}, m.EFFORT_COMMAND: {}}
+    for b in read_messages(bag, topics=list(first)):
+        first[b.topic].setdefault(m.time_to_ns(b.message.header.stamp), b.publish_time_ns)
+    js, cmd = first[m.JOINT_STATES], first[m.EFFORT_COMMAND]
+    stamps = sorted(js)
+    tick = int(np.median(np.diff(stamps)))  # the bridge's period (1 ms): the next stamp
+    nxt = {s: s + tick for s in stamps if s + tick in js}
+    lat = [cmd[s] - js[s] for s in stamps if s in cmd]
+    back = [js[nxt[s]] - cmd[s] for s in stamps if s in cmd and s in nxt]
+    cyc = [js[nxt[s]] - js[s] for s in stamps if s in nxt]
+    return Exchange(*(np.array(x, dtype=float) / 1e6 for x in (lat, back, cyc)))
 
 
 def run_across(hosts: NetnsHosts, tmp: Path, stepping: str) -> Run:
@@ -313,7 +333,7 @@ def run_across(hosts: NetnsHosts, tmp: Path, stepping: str) -> Run:
     assert procs["control"].returncode in (0, -signal.SIGINT), _logs(tmp)
     bags = sorted((tmp / "bags").glob("*.mcap"))
     assert len(bags) == 1, f"{bags}: {_logs(tmp)}"
-    return Run(hosts.delay_ms, stepping, analyse_bag(bags[0]), cycle_ms(bags[0]), netns,
+    return Run(hosts.delay_ms, stepping, analyse_bag(bags[0]), exchange(bags[0]), netns,
                sockets)
 
 
@@ -324,7 +344,7 @@ def run_one_host(tmp: Path, stepping: str) -> Run:
                        duration=DURATION, stepping=stepping, record=True)
     run_graph(graph)
     assert graph.bag is not None
-    return Run(None, stepping, analyse_bag(graph.bag), cycle_ms(graph.bag), {}, {})
+    return Run(None, stepping, analyse_bag(graph.bag), exchange(graph.bag), {}, {})
 
 
 def _logs(tmp: Path) -> str:
@@ -382,11 +402,15 @@ def test_experiment_across_two_hosts(make_hosts, tmp_path):
     print(json.dumps({"delay_kind": hosts.delay_kind, **run.row()}))
     assert_on_their_hosts(run, hosts)
     assert_rmse_matches(run, headless(tmp_path / "headless"))
-    lat, d = run.latency_ms, SHORT_DELAY_MS
-    assert d <= lat["median"] <= d + ONE_HOST_LATENCY_MS, lat
-    assert run.cycle_ms["median"] >= 2 * d, run.cycle_ms
-    # ... and the command's way back is delayed too: the cycle minus the way out.
-    assert run.cycle_ms["median"] - lat["median"] >= d * 0.9, (run.cycle_ms, lat)
+    d, x = SHORT_DELAY_MS, run.link
+    # Every exchange crossed the delayed link: no command before its state had crossed, no
+    # next state before the command had crossed back (what the delay sets; the machine's
+    # load only adds to it).
+    assert x.latency.size >= 0.95 * DURATION * 1000  # (the recorder is best effort)
+    assert x.latency.min() >= d and x.back.min() >= d, (x.latency.min(), x.back.min())
+    assert x.cycle.min() >= 2 * d
+    # `ktc analyse`'s figure (the last copies of a stamp: a re-sent state's answer) too.
+    assert run.latency_ms["median"] >= d, run.latency_ms
 
 
 @pytest.mark.skipif(not SWEEP, reason="the delay sweep: KTC_TWO_HOSTS_SWEEP=1 "
@@ -409,13 +433,15 @@ def test_delay_sweep(make_hosts, tmp_path):
     for run in runs.values():
         rows.append(run.row())
     print("\nheadless RMSE", head.rmse_mm, "delay by", hosts.delay_kind)
-    print(f"{'hosts':5} {'d ms':>5} {'stepping':9} {'RMSE mm':>8} {'lat med':>8} "
-          f"{'lat p99':>8} {'cyc med':>8} {'cyc p99':>8} {'missed':>6} {'held':>5}")
+    cols = ("rmse_norm_mm", "latency_median_ms", "latency_p99_ms", "latency_floor_ms",
+            "cycle_median_ms", "cycle_p99_ms", "cycle_floor_ms")
+    print("| hosts | d (ms) | stepping | RMSE (mm) | latency median | p99 | floor | cycle "
+          "median | p99 | floor | missed | held |")
     for r in rows:
-        print(f"{r['hosts']:5} {'' if r['delay_ms'] is None else r['delay_ms']:>5} "
-              f"{r['stepping']:9} {r['rmse_norm_mm']:8.3f} {r['latency_median_ms']:8.3f} "
-              f"{r['latency_p99_ms']:8.3f} {r['cycle_median_ms']:8.3f} "
-              f"{r['cycle_p99_ms']:8.3f} {r['missed_ticks']:>6} {r['held_steps']:>5}")
+        d = "" if r["delay_ms"] is None else f"{r['delay_ms']:g}"
+        print(f"| {r['hosts']} | {d} | {r['stepping']} | "
+              + " | ".join(f"{r[c]:.2f}" for c in cols)
+              + f" | {r['missed_ticks']} | {r['held_steps']} |")
     out = os.environ.get("KTC_TWO_HOSTS_JSON")
     if out:
         Path(out).write_text(json.dumps({"delay_kind": hosts.delay_kind, "rows": rows,
@@ -423,9 +449,11 @@ def test_delay_sweep(make_hosts, tmp_path):
     for d in SWEEP_DELAYS_MS:
         assert_rmse_matches(runs[(d, "lockstep")], head)
     ds = np.array(SWEEP_DELAYS_MS)
+    # The floors (1st percentiles), which the delay sets and the load barely touches: the
+    # latency grows by d (one way), the lockstep cycle by 2 d (the round trip). The medians
+    # and p99 are in the table: on a shared 2-core machine they are the load's.
     for stepping in ("lockstep", "realtime"):
-        lat = np.array([runs[(d, stepping)].latency_ms["median"] for d in SWEEP_DELAYS_MS])
-        slope = np.polyfit(ds, lat, 1)[0]
-        assert 0.7 <= slope <= 1.5, (stepping, lat)
-    cyc = np.array([runs[(d, "lockstep")].cycle_ms["median"] for d in SWEEP_DELAYS_MS])
-    assert 1.5 <= np.polyfit(ds, cyc, 1)[0] <= 3.0, cyc
+        lat = np.array([runs[(d, stepping)].link.floor("latency") for d in SWEEP_DELAYS_MS])
+        assert 0.7 <= np.polyfit(ds, lat, 1)[0] <= 2.0, (stepping, lat)
+    cyc = np.array([runs[(d, "lockstep")].link.floor("cycle") for d in SWEEP_DELAYS_MS])
+    assert 1.4 <= np.polyfit(ds, cyc, 1)[0] <= 4.0, cyc

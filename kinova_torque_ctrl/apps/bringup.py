@@ -18,6 +18,12 @@ came, stamps and /clock in emulation time, so the rest of the graph runs on sim 
 real time the stamps are the wall clock and no node uses sim time) and `--duration`; the
 real arm also gets config/gen3_kortex.yaml (its address, limits) and runs in real time only.
 
+`--only NODE...` starts only those nodes of the same plan (a graph across hosts: each host
+runs `ktc bringup` with the same options and its own `--only`, e.g. the bridge on the robot
+PC and the task QP, the inner loop and the recorder on another; README, "Bridge and
+controllers on two hosts"). The overrides are the whole graph's, so the bridge still waits
+for the recorder on the other host; a bag is named only where the recorder runs.
+
 One graph per ROS domain. `ktc bringup` without ROS_DOMAIN_ID (or `--domain`) takes the
 first free domain of 42-59, 1-41 (`KTC_ROS_DOMAINS`, e.g. "20-29", says which to try) and
 prints it; a domain given explicitly that is in use is refused (exit 5, the nodes found
