@@ -7,9 +7,11 @@ the `sim_bridge` section of the params file
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
 subscribers, then that many seconds, so that a recorder sees the run from t = 0).
 
-One plant per ROS domain (`graph_guard.GraphGuard`): at start, before it has any endpoint, the
-bridge refuses to run (one line naming the other nodes, exit 4) if the domain has another
-publisher of /joint_states or /clock, two of /effort_command, or another /sim_bridge; while
+One plant per namespace of a ROS domain (`graph_guard.GraphGuard`; the topics relative, so
+`-r __ns:=/arm1` makes them /arm1/joint_states, ...: README "Two arms"): at start, before it
+has any endpoint, the bridge refuses to run (one line naming the other nodes, exit 4) if the
+domain has another publisher of /joint_states or /clock, two of /effort_command, or another
+/sim_bridge (each as this node resolves the name); while
 running it checks again every second and stops (exit 4) on a second publisher or source,
 or on a second /sim_bridge still there after 10 s.
 
