@@ -269,35 +269,65 @@ def test_a_parallel_study_counts_its_runs_as_they_end_and_changes_no_result(
 
 
 # -- ktc demo: the sim time a bag being written has reached ------------------------------------
-def test_the_bag_clock_agrees_with_the_reader_on_a_bag_still_being_written(tmp_path):
-    """BagClock (record headers only) against bag_info (which reads the chunks), after each
-    chunk of a bag that is still open, and on the finished file."""
+def test_the_bag_clock_reads_the_sim_time_of_a_bag_still_being_written(tmp_path):
+    """BagClock (record headers only) after each chunk of a bag that is still open: the
+    latest stamp written, as bag_info (which reads the chunks) gives it too; a chunk that
+    holds a wall-clock stamp (a parameter event before the first /clock) is passed over."""
     from kinova_torque_ctrl.apps.demo import BagClock
     from kinova_torque_ctrl.bag import BEST_EFFORT_QOS, BagWriter, bag_info
     from kinova_torque_ctrl.interfaces import messages as msg
 
     path = tmp_path / "growing.mcap"
-    clock = BagClock(path)
+    clock = BagClock(path, horizon_s=10.0)
     assert clock.reached_s() is None  # no file yet
     writer = BagWriter(path, chunk_size=4096)
     writer.add_topic(msg.JOINT_STATES, msg.TOPIC_TYPES[msg.JOINT_STATES], BEST_EFFORT_QOS)
-    t0 = 1_000_000_000  # ns: a bag need not start at 0
-    seen = []
-    for k in range(400):
-        t = t0 + k * 1_000_000
+
+    def state(t: int) -> None:
         writer.write(msg.JOINT_STATES, msg.joint_state(t, [0.0] * 7, [0.0] * 7, [0.0] * 7), t)
+
+    wall = 1_765_000_000 * 10**9  # ns: a wall-clock stamp
+    state(0)
+    state(wall)  # the first chunk ends at a wall-clock time
+    writer.flush()
+    assert clock.reached_s() is None
+    seen = []
+    for k in range(1, 400):
+        state(k * 1_000_000)
         if k % 50 == 49:
             writer.flush()
-            info = bag_info(path)  # read as a cut bag: up to its last complete chunk
             got = clock.reached_s()
-            assert got is not None
-            assert got == pytest.approx((info.end_ns - info.start_ns) * 1e-9, abs=1e-9)
+            assert got == pytest.approx(k * 1e-3, abs=1e-12)  # the latest stamp written
             seen.append(got)
+    assert bag_info(path).end_ns == wall  # the reader sees the wall stamp; the clock not
     writer.close()
-    assert seen == sorted(seen) and seen[-1] == pytest.approx(0.399)
-    assert clock.reached_s() == pytest.approx(bag_info(path).duration_s, abs=1e-9)
+    assert seen == sorted(seen) and clock.reached_s() == pytest.approx(0.399)
     # past the end: the summary and footer records are read over, nothing is taken for time
     assert clock.offset == path.stat().st_size - 8  # all but the closing magic
+
+
+def test_the_bag_clock_on_a_bag_of_sim_stamps_agrees_with_the_reader(tmp_path):
+    from kinova_torque_ctrl.apps.demo import BagClock
+    from kinova_torque_ctrl.bag import BEST_EFFORT_QOS, BagWriter, bag_info
+    from kinova_torque_ctrl.interfaces import messages as msg
+
+    path = tmp_path / "run.mcap"
+    clock = BagClock(path, horizon_s=100.0)
+    writer = BagWriter(path, chunk_size=2048)
+    writer.add_topic(msg.TASK_STATE, msg.TOPIC_TYPES[msg.TASK_STATE], BEST_EFFORT_QOS)
+    compared = 0
+    for k in range(300):
+        t = 500_000_000 + k * 3_000_000
+        writer.write(msg.TASK_STATE, msg.pose_stamped(t, [0.1, 0.2, 0.3]), t)
+        if k % 37 == 36:
+            got = clock.reached_s()
+            info = bag_info(path)  # read as a cut bag: up to its last complete chunk
+            if info.message_count:
+                assert got == pytest.approx(info.end_ns * 1e-9, abs=1e-12)
+                compared += 1
+    assert compared >= 5
+    writer.close()
+    assert clock.reached_s() == pytest.approx(bag_info(path).end_ns * 1e-9, abs=1e-12)
 
 
 @pytest.mark.skipif(os.environ.get("KTC_DEMO_PROGRESS") != "1",

@@ -45,24 +45,27 @@ _CHUNK_TIMES = struct.Struct("<QQ")  # a Chunk's message_start_time, message_end
 
 
 class BagClock:
-    """The log time a bag still being written has reached, from its complete chunks.
+    """The sim time a graph's bag still being written has reached, from its complete chunks.
 
     MCAP (its spec, "Records"): after the 8-byte magic each record is an opcode (u8), a
     content length (u64, little-endian) and the content; a Chunk's content begins with the
     message_start_time and message_end_time (u64 ns) of the messages in it. The recorder
-    puts each chunk on disk whole when it is full (`bag.writer`), so the last chunk's end
-    less the first chunk's start is the sim time recorded so far. Each call reads only the
-    record headers written since the last (17 bytes a record, 16 more a chunk), never a
-    chunk's data: cheap beside the graph, however large the bag grows."""
+    puts each chunk on disk whole when it is full (`bag.writer`) and logs in the graph's sim
+    time, from 0 at the plant's start (`nodes.recorder`, time base "sim"); the latest chunk
+    end is the sim time recorded so far. Before the first /clock a message is logged at its
+    own stamp, which for a node's parameter events is the wall clock (some 1.7e9 s): a chunk
+    ending past `horizon_s` is such a chunk, not a sim time, and is passed over. Each call
+    reads only the record headers written since the last (17 bytes a record, 16 more a
+    chunk), never a chunk's data: cheap beside the graph, however large the bag grows."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, horizon_s: float) -> None:
         self.path = path
+        self.horizon_ns = int(horizon_s * 1e9)
         self.offset = 8  # past the magic
-        self.first_ns: int | None = None
         self.last_ns: int | None = None
 
     def reached_s(self) -> float | None:
-        """Seconds of log time in the bag's complete chunks (None: no chunk yet)."""
+        """Seconds of sim time in the bag's complete chunks (None: no chunk yet)."""
         try:
             f = open(self.path, "rb")
         except OSError:  # not created yet
@@ -76,14 +79,11 @@ class BagClock:
                 if end > size:
                     break  # the record is still being written
                 if opcode == Opcode.CHUNK and length >= _CHUNK_TIMES.size:
-                    start_ns, end_ns = _CHUNK_TIMES.unpack(f.read(_CHUNK_TIMES.size))
-                    if self.first_ns is None:
-                        self.first_ns = start_ns
-                    self.last_ns = max(end_ns, self.last_ns or 0)
+                    _, end_ns = _CHUNK_TIMES.unpack(f.read(_CHUNK_TIMES.size))
+                    if end_ns <= self.horizon_ns:
+                        self.last_ns = max(end_ns, self.last_ns or 0)
                 self.offset = end
-        if self.first_ns is None or self.last_ns is None:
-            return None
-        return max(0.0, (self.last_ns - self.first_ns) * 1e-9)
+        return None if self.last_ns is None else self.last_ns * 1e-9
 
 
 def _plan(run: StudyRun, config: Path | None, periods: int | None
@@ -151,7 +151,7 @@ def _run_all(a: argparse.Namespace, runs: list[StudyRun],
             prog.begin(run.name, index=i)
             t0 = time.monotonic()
             assert graph.bag is not None  # record=True: the graph names its bag up front
-            clock = BagClock(graph.bag)
+            clock = BagClock(graph.bag, horizon_s=10 * duration)
 
             def reached(clock: BagClock = clock, duration: float = duration
                         ) -> tuple[float, float] | None:
