@@ -13,7 +13,7 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export AMENT_PREFIX_PATH := $(abspath $(VENV)):$(AMENT_PREFIX_PATH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: demo test test-stock lint typecheck bench bench-graph faults two-hosts venv clean
+.PHONY: demo test test-stock lint typecheck bench bench-graph faults two-hosts report venv clean
 
 venv: $(STAMP)
 
@@ -65,6 +65,13 @@ faults: $(STAMP)
 # also writes it as JSON). `make test` runs the short version.
 two-hosts: $(STAMP)
 	KTC_TWO_HOSTS_SWEEP=1 $(PY) -m pytest -q -s -rs test/test_two_hosts.py
+
+# The paper's sweep and its page, from scratch: the five runs (config/studies/paper.yaml) in
+# parallel into a fresh build/report, then build/report/report.md with its figures.
+report: $(STAMP)
+	rm -rf build/report
+	$(VENV)/bin/ktc sweep config/studies/paper.yaml --out build/report
+	$(VENV)/bin/ktc report build/report
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

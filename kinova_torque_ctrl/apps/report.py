@@ -149,8 +149,7 @@ def robustness_figure(fields: list[str], axes: Mapping[str, list[Any]],
     lo, hi = (float(allv.min()), float(allv.max())) if allv.size else (0.0, 1.0)
     import matplotlib
 
-    cmap = matplotlib.colormaps["viridis"].copy()
-    cmap.set_bad("0.75")
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.75")
     axs = fig.subplots(1, n, squeeze=False)[0]
     image = None
     for ax, (group, m) in zip(axs, maps.items(), strict=True):
@@ -177,12 +176,24 @@ def robustness_figure(fields: list[str], axes: Mapping[str, list[Any]],
 
 
 def write_report(study_dir: Path | str, out: Path | str | None = None,
-                 force: bool = False) -> Path:
-    """Write the page (see the module docstring); returns its path."""
+                 force: bool = False, figures: Sequence[str] | None = None) -> Path:
+    """Write the page (see the module docstring); returns its path. `figures`: the names of
+    the per-run figures (`figures.FIGURES`; default all, and then the overlaid ones too)."""
     from ..bag import BagError
     from .analysis import BagAnalysis, analyse_bag
-    from .figures import check_targets, figure_targets, write_figures, write_grouped
+    from .figures import (
+        FIGURES,
+        check_targets,
+        figure_targets,
+        write_figures,
+        write_grouped,
+    )
 
+    if figures is not None:
+        unknown = [f for f in figures if f not in FIGURES] or ([] if figures else ["(none)"])
+        if unknown:
+            raise ConfigError(f"--figures: no figure {unknown[0]} (the figures: "
+                              f"{', '.join(FIGURES)})")
     d = Path(study_dir)
     manifest, rows = load_study_dir(d)
     page = Path(out) if out is not None else d / "report.md"
@@ -199,11 +210,11 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
         except (BagError, OSError) as exc:
             analyses[r["name"]] = f"the bag cannot be analysed: {exc}"
     done = {k: a for k, a in analyses.items() if not isinstance(a, str)}
-    overlaid = len(done) <= MAX_OVERLAID and len(done) > 1
+    overlaid = figures is None and 1 < len(done) <= MAX_OVERLAID
     robust = robustness_groups(manifest, rows)
     if not force:
         for name, a in done.items():
-            check_targets([a.series], files / name)
+            check_targets([a.series], files / name, figures)
         if robust is not None and (files / ROBUSTNESS_PNG).exists():
             raise FileExistsError(errno.EEXIST, "exists (--force replaces it)",
                                   str(files / ROBUSTNESS_PNG))
@@ -265,10 +276,10 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
                f"x {e['x']:.3f} y {e['y']:.3f} z {e['z']:.3f} mm"
                + ("" if a.complete else " (the bag is damaged)")
                + ("; " + "; ".join(a.warnings) if a.warnings else "") + ".", ""]
-        written = write_figures([a.series], files / name, overwrite=True)
+        written = write_figures([a.series], files / name, overwrite=True, names=figures)
         md += [f"![{p.stem}]({_link(pdir, p)})" for p in written if p.suffix == ".png"]
         md.append("")
-        assert set(written) == set(figure_targets([a.series], files / name))
+        assert set(written) == set(figure_targets([a.series], files / name, figures))
     tmp = page.with_name(f".{page.name}.tmp")
     tmp.write_text("\n".join(md))
     tmp.replace(page)

@@ -386,23 +386,24 @@ def _write_json(path: Path, doc: Any) -> None:
     os.replace(tmp, path)
 
 
+def makespan(n_runs: int, jobs: int, cores: int) -> float:
+    """The time (in runs' lengths) `jobs` workers take for `n_runs` runs of one length on
+    `cores` cores, the OS sharing the cores evenly: the runs go in rounds of `jobs`, a round
+    of k runs taking max(1, k / cores)."""
+    full, rest = divmod(n_runs, jobs)
+    return full * max(1.0, jobs / cores) + (max(1.0, rest / cores) if rest else 0.0)
+
+
 def default_jobs(n_runs: int, cores: int | None = None) -> int:
-    """Worker processes for `n_runs` runs of about one length on `cores` cores: the fewest
-    (at least `cores`, at most 4 · cores) with the shortest makespan when the OS shares the
-    cores between them. Five runs on two cores: two workers take three rounds (5/3 = 1.67×
-    the serial speed at best), three take 2.5 rounds' time (3 runs at 2/3 of a core, then 2
-    at one each: 2×)."""
+    """Worker processes for `n_runs` runs on `cores` cores: the fewest (at least `cores`, at
+    most 4 · cores) with the shortest `makespan`. Five runs on two cores: two workers take
+    three rounds (5/3 = 1.67× the serial speed at best), three take 2.5 runs' time (three
+    runs at 2/3 of a core each, then two at one each: 2×)."""
     cores = max(1, cores or os.cpu_count() or 1)
     if n_runs <= cores:
         return max(1, n_runs)
-
-    def makespan(j: int) -> float:
-        full, rest = divmod(n_runs, j)
-        return full * (j / cores if j > cores else 1.0) + (
-            (rest / cores if rest > cores else 1.0) if rest else 0.0)
-
-    best = min(range(cores, min(n_runs, 4 * cores) + 1), key=lambda j: (makespan(j), j))
-    return best
+    return min(range(cores, min(n_runs, 4 * cores) + 1),
+               key=lambda j: (makespan(n_runs, j, cores), j))
 
 
 def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | None = None,
@@ -444,13 +445,20 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
             for i, row in _dispatch(tasks, jobs, scheduler, prog):
                 _write_json(row_path(out, row["name"]), row)
                 rows[row["name"]] = row
-                prog.done(row["name"], row.get("rmse_mm"), index=i,
-                          note="" if row["status"] == "ok" else f"FAILED: {row['error']}")
+                prog.done(row["name"], row.get("rmse_mm"), index=i, note=_note(row))
         finally:
             prog.close()
     ordered = [rows[r.name] for r in sw.runs]
     write_summary(out, ordered)
     return SweepResult(out, ordered, ran=len(todo), skipped=skipped)
+
+
+def _note(row: Mapping[str, Any]) -> str:
+    """What a progress line adds to a run's RMSE: its speed, or its error."""
+    if row.get("status") != "ok":
+        return f"FAILED: {row.get('error')}"
+    speed = row.get("speed")
+    return f"{speed:.2f}x real time" if isinstance(speed, int | float) else ""
 
 
 def _dispatch(tasks: Sequence[RunTask], jobs: int | None, scheduler: Any, prog: Progress

@@ -102,7 +102,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
 def cmd_report(a: argparse.Namespace) -> int:
     from ..apps.report import write_report
 
-    page = write_report(a.study_dir, out=a.out, force=a.force)
+    figures = [f for f in a.figures.split(",") if f] if a.figures else None
+    page = write_report(a.study_dir, out=a.out, force=a.force, figures=figures)
     print(page)
     return 0
 
@@ -310,6 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=None, metavar="FILE.md",
                      help="the page (default: STUDY_DIR/report.md; figures beside it)")
     rep.add_argument("--force", action="store_true", help="replace an existing page")
+    rep.add_argument("--figures", default=None, metavar="NAMES",
+                     help="only these per-run figures, e.g. path,error (default: all, and "
+                          "the runs overlaid)")
     rep.set_defaults(func=cmd_report)
 
     c = sub.add_parser("check", help="model and plant cross-check")
