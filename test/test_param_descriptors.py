@@ -360,6 +360,14 @@ def test_dump_then_load_restores_the_values(live, tmp_path):
     result = client.load("inner_loop", path)
     assert result.successful, result.reason
     assert client.dump("inner_loop") == dump
+    # The shipped file (the node's, but for use_sim_time, which bringup sets in lockstep)
+    # loads too, read-only values and all, changing at most use_sim_time.
+    again = client.load("inner_loop", default_config_path())
+    after = client.dump("inner_loop")
+    changed = sorted(k for k in dump if after[k] != dump[k])
+    assert again.successful and changed in ([], ["use_sim_time"]), (again.reason, changed)
+    assert again.reason == (f"set {changed[0]}" if changed else "nothing to change")
+    assert client.set("inner_loop", "use_sim_time", dump["use_sim_time"]).successful
 
 
 def test_load_refuses_a_bad_value_with_the_nodes_reason_and_changes_nothing(live, tmp_path):

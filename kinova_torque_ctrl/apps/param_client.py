@@ -174,6 +174,10 @@ class ParamClient:
         changes = []
         for n in names:
             value = _as_declared(_ros_value(given[n]), described[n])
+            if (described[n].type == ParameterType.PARAMETER_DOUBLE_ARRAY
+                    and not described[n].dynamic_typing and isinstance(value, float)
+                    and isinstance(current.get(n), list)):
+                value = [value] * len(current[n])  # one value for all, as the node declared it
             if n in current and _same(current[n], value):
                 continue
             if described[n].read_only:
@@ -184,8 +188,11 @@ class ParamClient:
         if not changes:
             return SetParametersResult(successful=True, reason="nothing to change")
         c = self.client(node, timeout)
-        return self._wait(c.set_parameters_atomically(changes), node,
-                          "set_parameters_atomically", timeout).result
+        result = self._wait(c.set_parameters_atomically(changes), node,
+                            "set_parameters_atomically", timeout).result
+        if result.successful and not result.reason:
+            result.reason = "set " + ", ".join(p.name for p in changes)
+        return result
 
 
 def params_for(node: str, path: Path | str) -> dict[str, Any]:
