@@ -290,9 +290,10 @@ else:
 
 
 # -- the userspace netem (runs inside the link namespace) ------------------------------------
-def relay(dev_a: str, dev_b: str, delay_s: float, stop_after: float | None = None) -> None:
+def relay(dev_a: str, dev_b: str, delay_s: float) -> None:
     """Copy every frame that arrives on `dev_a` out of `dev_b` and back, `delay_s` after it
-    arrived, in arrival order (a FIFO per direction, as netem's constant delay keeps)."""
+    arrived, in arrival order (a FIFO per direction, as netem's constant delay keeps); until
+    SIGTERM, or the process that started it is gone (then nobody would end it)."""
     socks = []
     for dev in (dev_a, dev_b):
         s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(ETH_P_ALL))
@@ -306,10 +307,10 @@ def relay(dev_a: str, dev_b: str, delay_s: float, stop_after: float | None = Non
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
     due: list[tuple[float, int, int, bytes]] = []  # (time, seq, out index, frame)
     seq = 0
-    end = None if stop_after is None else time.monotonic() + stop_after
+    parent = os.getppid()
     print("relay ready", flush=True)
     fds = {s.fileno(): i for i, s in enumerate(socks)}
-    while end is None or time.monotonic() < end:
+    while os.getppid() == parent:
         now = time.monotonic()
         timeout = max(0.0, due[0][0] - now) if due else 0.5
         ready, _, _ = select.select(socks, [], [], timeout)
