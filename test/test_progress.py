@@ -362,3 +362,4 @@ def test_demo_progress_counts_the_graph_runs_and_leaves_stdout_alone(
     assert sims, text  # at least one heartbeat: the run takes seconds, the probe 1 s
     assert all(b == pytest.approx(duration, abs=0.051) and 0 <= a <= b for a, b in sims)
     assert [a for a, _ in sims] == sorted(a for a, _ in sims)
+    assert sims[0][0] < duration  # seen partway, not the bag's wall-clock stamps
