@@ -175,3 +175,13 @@ def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_rows(grid_file, p
         for a in "xyz":
             assert drow["rmse_mm"][a] == pytest.approx(row["rmse_mm"][a], abs=1e-12, rel=0)
         assert bag_info(dres.out_dir / drow["bag"]).complete
+
+
+def test_a_scheduler_that_is_not_there_is_refused_and_changes_nothing(grid_file, tmp_path,
+                                                                      monkeypatch):
+    pytest.importorskip("dask.distributed")
+    monkeypatch.setattr(sw, "CONNECT_TIMEOUT_S", 2)
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match="cannot connect"):
+        sw.run_sweep(grid_file, out, scheduler="tcp://127.0.0.1:9")  # the discard port
+    assert not out.exists()

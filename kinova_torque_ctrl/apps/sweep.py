@@ -418,11 +418,15 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
 
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
     check(sw)
-    out = check_bag_dir(out_dir)  # a folder, created, writable (BagError else)
-    check_bag_dir(out / ROWS_DIR)
-    check_bag_dir(out / BAGS_DIR)
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
+    out = Path(out_dir)
+    if out.exists():  # a folder, writable (BagError else); made below, once all is checked
+        check_bag_dir(out, create=False)
     rows: dict[str, dict[str, Any]] = {}
     todo: list[SweepRun] = []
+    # Refusals first, then the cluster (a scheduler that is not there changes nothing), then
+    # the first folder or file.
     for r in sw.runs:
         old = read_row(row_path(out, r.name))
         if old is not None and old.get("id") != r.id and not force:
@@ -434,6 +438,14 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
             rows[r.name] = old
         else:
             todo.append(r)
+    client = _dask_client(scheduler) if scheduler is not None and todo else None
+    try:
+        for d in (out, out / ROWS_DIR, out / BAGS_DIR):
+            check_bag_dir(d)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     _write_json(out / MANIFEST, sw.manifest())
     skipped = len(sw.runs) - len(todo)
     if on_skip is not None:
@@ -442,12 +454,14 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
         prog = progress(len(todo)) if progress is not None else off()
         tasks = [RunTask(r, sw.config, str(out)) for r in todo]
         try:
-            for i, row in _dispatch(tasks, jobs, scheduler, prog):
+            for i, row in _dispatch(tasks, jobs, client, prog):
                 _write_json(row_path(out, row["name"]), row)
                 rows[row["name"]] = row
                 prog.done(row["name"], row.get("rmse_mm"), index=i, note=_note(row))
         finally:
             prog.close()
+            if client is not None:
+                client.close()
     ordered = [rows[r.name] for r in sw.runs]
     write_summary(out, ordered)
     return SweepResult(out, ordered, ran=len(todo), skipped=skipped)
@@ -461,15 +475,13 @@ def _note(row: Mapping[str, Any]) -> str:
     return f"{speed:.2f}x real time" if isinstance(speed, int | float) else ""
 
 
-def _dispatch(tasks: Sequence[RunTask], jobs: int | None, scheduler: Any, prog: Progress
+def _dispatch(tasks: Sequence[RunTask], jobs: int | None, client: Any, prog: Progress
               ) -> Iterable[tuple[int, dict[str, Any]]]:
-    """(index, row) of each task as it ends."""
-    if scheduler is not None:
-        yield from _dispatch_dask(tasks, scheduler, prog)
+    """(index, row) of each task as it ends: on the Dask `client`, else in a pool."""
+    if client is not None:
+        yield from _dispatch_dask(tasks, client, prog)
         return
     jobs = jobs if jobs is not None else default_jobs(len(tasks))
-    if jobs < 1:
-        raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
     if jobs == 1:
         for i, t in enumerate(tasks):
             prog.begin(t.run.name, index=i)
@@ -506,27 +518,30 @@ def _result_or_failure(f: Any, task: RunTask) -> dict[str, Any]:
 CONNECT_TIMEOUT_S = 20  # a scheduler that does not answer by then is not there
 
 
-def _dispatch_dask(tasks: Sequence[RunTask], scheduler: Any, prog: Progress
-                   ) -> Iterable[tuple[int, dict[str, Any]]]:
+def _dask_client(scheduler: Any) -> Any:
+    """A `dask.distributed.Client` of the scheduler (an address or a `Cluster`);
+    ConfigError when Dask is not installed or the scheduler does not answer."""
     try:
         from dask.distributed import Client
-        from dask.distributed import as_completed as dask_completed
     except ImportError:
         raise ConfigError("--scheduler: dask.distributed is not installed "
                           "(pip install -r requirements.txt)") from None
     try:
-        client = Client(scheduler, set_as_default=False, timeout=CONNECT_TIMEOUT_S)
+        return Client(scheduler, set_as_default=False, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--scheduler {scheduler}: cannot connect: {_one_line(exc)}") from None
-    try:
-        # pure=False: two runs are never merged, and a run again is run again
-        futures = {client.submit(execute, t, pure=False): i for i, t in enumerate(tasks)}
-        with prog.ticking():
-            for f in dask_completed(list(futures), loop=client.loop):
-                i = futures[f]
-                yield i, _result_or_failure(f, tasks[i])
-    finally:
-        client.close()
+
+
+def _dispatch_dask(tasks: Sequence[RunTask], client: Any, prog: Progress
+                   ) -> Iterable[tuple[int, dict[str, Any]]]:
+    from dask.distributed import as_completed as dask_completed
+
+    # pure=False: two runs are never merged, and a run again is run again
+    futures = {client.submit(execute, t, pure=False): i for i, t in enumerate(tasks)}
+    with prog.ticking():
+        for f in dask_completed(list(futures), loop=client.loop):
+            i = futures[f]
+            yield i, _result_or_failure(f, tasks[i])
 
 
 # -- the summary --------------------------------------------------------------------------------
