@@ -56,6 +56,7 @@ from kinova_torque_ctrl.apps.experiment import HeadlessRun
 from kinova_torque_ctrl.bag import read_messages
 from kinova_torque_ctrl.core.paths import config_file
 from kinova_torque_ctrl.interfaces import messages as m
+from kinova_torque_ctrl.system.dds import PROFILE_VARS, choose_transport
 
 DOMAIN = module_domain(22)
 DURATION = 2.0
@@ -127,6 +128,18 @@ def test_profile_names_only_the_two_peer_addresses():
     assert "192.0.2." not in re.sub(r"<!--.*?-->", "", edited, flags=re.S)  # (comments say it)
     assert len(edited.splitlines()) == len(text.splitlines())
 
+
+
+def test_two_host_profile_wins_over_an_inherited_loopback_one(tmp_path):
+    """KTC_DDS_PROFILE=<the two-host file> in a process whose parent chose the loopback
+    profile (a `ktc` started from a node, a script or a test): the file named is loaded."""
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    choose_transport(env)  # the parent's choice: loopback
+    child = {**env, "KTC_DDS_PROFILE": str(two_host_profile(tmp_path))}
+    assert "fastdds_two_hosts.xml" in choose_transport(child)
+    assert all(child[k] == str((tmp_path / "fastdds_two_hosts.xml").resolve())
+               for k in PROFILE_VARS)
+    assert child["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
 
 
 # -- one plan, two parts ---------------------------------------------------------------------------

@@ -45,9 +45,8 @@ def choose_transport(env: MutableMapping[str, str]) -> str:
         return "rmw_fastrtps defaults (KTC_DDS_PROFILE=rmw)"
     if mine and not inherited:
         return f"the Fast DDS profile {mine} (from the environment)"
-    if inherited:
-        path = ours
-        choice = "udp-loopback"
+    if inherited and choice == "udp-loopback":
+        path = ours  # (a profile path named in KTC_DDS_PROFILE wins over the inherited one)
     elif choice == "udp-loopback":
         if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
             return ("rmw_fastrtps defaults (ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: "
