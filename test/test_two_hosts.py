@@ -9,19 +9,23 @@ The short version (the default suite): one lockstep run of the short protocol, E
 paper's 1.25 kg payload, d = 1 ms:
 - the RMSE equals the headless run's (the bound of test_graph_lockstep: 2 %), since lockstep
   is deterministic whatever the link's delay;
-- the state→command latency of the bag (`ktc analyse --json`: publish time of
-  /effort_command − that of the joint state it answers) is at least d (the state crossed the
-  delayed link: no shared memory, no loopback around it) and at most d plus the one-host
-  budget; a lockstep cycle (state to next state at the bridge) is at least the round trip
-  2 d: the command crossed back through the delay too;
+- every exchange crossed the delayed link, each stamp's first send (no shared memory, no
+  loopback around it): each command left at least d after its state, each next state at
+  least d after the command, each lockstep cycle (state to next state at the bridge) took at
+  least the round trip 2 d; and the state→command latency `ktc analyse --json` reports
+  (publish time of /effort_command − that of the joint state it answers) has a median of at
+  least d;
 - each node runs in its host's namespace, and no socket there is bound to another address
   or to the multicast discovery port (static peers only).
 
 `KTC_TWO_HOSTS_SWEEP=1` (`make two-hosts`): d = 0, 0.5, 1, 2 ms, each in lockstep and in real
 time, plus both on one host; prints the table of the README ("Bridge and controllers on two
 hosts") and asserts that the lockstep RMSE stays the headless one at every d and that the
-latency grows by d (slope 1 against the one-way delay; the lockstep cycle by 2 d, the round
-trip). Skipped with the reason where this machine refuses network namespaces.
+floors (1st percentiles, which the load barely touches) grow with d: the latency's by d
+(slope 1 against the one-way delay, lockstep and real time), the lockstep cycle's by 2 d
+(the round trip). The medians and p99 are reported, not bounded: on a shared 2-core
+machine they are the load's. Skipped with the reason where this machine refuses network
+namespaces.
 """
 
 from __future__ import annotations
