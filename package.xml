@@ -45,16 +45,18 @@
   <exec_depend>python3-mujoco-pip</exec_depend>
 
   <!-- No rosdep key (none in rosdistro's python.yaml or base.yaml): pip installs these, as
-       the README says (`pip install osqp==1.1.3 mcap==1.6.0`, the versions of
-       requirements.txt). One line a module, read by test/test_package_xml.py:
+       the README says (`pip install osqp==1.1.3 mcap==1.6.0`, and dask for `ktc sweep`, the
+       versions of requirements.txt). One line a module, read by test/test_package_xml.py:
        pip-only: osqp (osqp)
        pip-only: mcap (mcap)
        pip-only: zstandard (zstandard, installed with mcap)
        pip-only: lz4 (lz4, installed with mcap)
        pip-only: kortex_api (kortex_api: Kinova's wheel, not on PyPI; the real arm only,
          README "Kinova's Python API")
-       Optional (imported only where a feature needs it, which then says what to install):
-       optional: dask (dask: `ktc sweep` on a dask scheduler only, pip install "dask[distributed]")
+       pip-only: dask (dask, with distributed: `ktc sweep` on a Dask scheduler only)
+       A module imported only under `except ImportError` (a feature that says what to
+       install when it is missing) may have a line like these with "optional" in place of
+       "pip-only".
   -->
 
   <test_depend>python3-pytest</test_depend>
