@@ -83,7 +83,10 @@ _NO_QDD.flags.writeable = False
 
 def _finite(*arrays: np.ndarray) -> bool:
     """All entries finite (a sum is NaN/inf if any entry is, or if they are absurdly large)."""
-    return all(math.isfinite(a.sum()) for a in arrays)
+    for a in arrays:  # a loop, not all(generator): this runs ~6 times a tick
+        if not math.isfinite(a.sum()):
+            return False
+    return True
 
 
 class InnerLoop:
@@ -210,7 +213,7 @@ class InnerLoop:
         x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
         if tau_prev.shape != (NV,) or not _finite(tau_prev) \
-                or np.any(np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max):
+                or (np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max).any():
             # No (believable) report of the applied torque (a state without `effort`, or one
             # no drive can apply): the residual takes our own last command rather than zero,
             # which it would read as −g.
@@ -226,7 +229,7 @@ class InnerLoop:
         self.ticks += 1
         self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
         u_r = self.residual.u_r
-        if not _finite(u_r) or np.any(np.abs(u_r) > RESIDUAL_LIMIT * self.tau_max):
+        if not _finite(u_r) or (np.abs(u_r) > RESIDUAL_LIMIT * self.tau_max).any():
             # No external torque the arm could take: the estimate has diverged (an input it
             # should not have had). Start it again from the momentum of now.
             self.residual.reset()
@@ -286,8 +289,9 @@ class InnerLoop:
         tau = u_c + p.u_fb
         if not _finite(tau):
             return self._safe(x.g, x.qd, "computed torque not finite", x.M)
-        saturated = bool(np.any(np.abs(tau) > self.tau_max))
-        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        saturated = bool((np.abs(tau) > self.tau_max).any())
+        # np.clip's own numbers (tau is finite here), without its Python wrapper's cost.
+        tau = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
         self.u_fb = p.u_fb
         self.tau = tau
         return InnerLoopOutput(

@@ -43,5 +43,6 @@ class Constraint:
 
 class Limit(Protocol):
     rows: int  # a fixed row count keeps the constraint matrix's pattern fixed
+    # Optional `fixed_G = True`: G is the same every tick (TaskQP then writes it once).
 
     def constraint(self, ctx: QPContext) -> Constraint: ...

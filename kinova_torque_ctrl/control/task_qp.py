@@ -60,27 +60,43 @@ class TaskQP:
         self._pr, self._pc = np.triu_indices(NV)
         order = np.lexsort((self._pr, self._pc))
         self._pr, self._pc = self._pr[order], self._pc[order]
-        self._A = np.zeros((self.m, NV))
+        self._p_flat = self._pr * NV + self._pc  # P's entries in H.ravel()
+        # Column-major: A_x for OSQP is then a view, not a copy a tick.
+        self._A = np.zeros((self.m, NV), order="F")
         self._l = np.zeros(self.m)
         self._u = np.zeros(self.m)
         self._solver: osqp.OSQP | None = None
+        # A limit whose G never changes (`fixed_G`) is written into A once; a task with a
+        # constant Hessian (`fixed_H`) gives it once, its c alone per tick.
+        self._rows: list[tuple[Limit, int, bool]] = []
+        row = 0
+        for lim in self.limits:
+            self._rows.append((lim, row, getattr(lim, "fixed_G", False)))
+            row += lim.rows
+        self._A_started = False
 
     # -- assembly --------------------------------------------------------------------------
     def _assemble(self, ctx: QPContext) -> tuple[np.ndarray, np.ndarray]:
+        """H (7, 7) and c (7,) summed over the tasks in their order (the same sums, bit for
+        bit, as adding each task's objective to zeros), A, l, u filled in place."""
         H = np.zeros((NV, NV))
         c = np.zeros(NV)
         for task in self.tasks:
-            obj = task.objective(ctx)
-            H += obj.H
-            c += obj.c
-        row = 0
-        for lim in self.limits:
-            con = lim.constraint(ctx)
+            if task.fixed_H:
+                H += task.constant_H
+                c += task.gradient(ctx)
+            else:
+                obj = task.objective(ctx)
+                H += obj.H
+                c += obj.c
+        for lim, row, fixed in self._rows:
             n = lim.rows
-            self._A[row:row + n] = con.G
+            con = lim.constraint(ctx)
+            if not fixed or not self._A_started:
+                self._A[row:row + n] = con.G
             self._l[row:row + n] = con.lower
             self._u[row:row + n] = con.upper
-            row += n
+        self._A_started = True
         return H, c
 
     def _setup(self, H: np.ndarray, c: np.ndarray) -> None:
@@ -108,7 +124,7 @@ class TaskQP:
         # Our bounds are finite, so its clamp to ±OSQP_INFTY is not needed either.
         core = self._solver._solver
         core.update_data_vec(q=c, l=self._l, u=self._u)
-        core.update_data_mat(P_x=H[self._pr, self._pc], P_i=None,
+        core.update_data_mat(P_x=H.ravel().take(self._p_flat), P_i=None,
                              A_x=self._A.ravel(order="F"), A_i=None)
         core.solve()
         info = core.info

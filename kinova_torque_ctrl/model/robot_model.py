@@ -156,7 +156,10 @@ class RobotModel:
         self._rev = np.flatnonzero(~self._continuous)
         self._cos_at, self._sin_at = idx[self._cont], idx[self._cont] + 1
         self._rev_at = idx[self._rev]
-        self._lower = np.tril_indices(NV, -1)
+        # The strict lower triangle's flat indices in M (7, 7) and their mirrors above.
+        lo_r, lo_c = np.tril_indices(NV, -1)
+        self._lower_flat = lo_r * NV + lo_c
+        self._upper_flat = lo_c * NV + lo_r
         self.limits = _joint_limits(self.model)
 
     # -- configuration ---------------------------------------------------------------------
@@ -175,33 +178,33 @@ class RobotModel:
 
     # -- terms -------------------------------------------------------------------------------
     def dynamics(self, q: np.ndarray, qd: np.ndarray) -> Dynamics:
-        """M, C, g (eq. 1), tool pose, J and J̇q̇ at (q, q̇): one pass over the tree each."""
+        """M, C, g (eq. 1), tool pose, J and J̇q̇ at (q, q̇): one pass over the tree each.
+
+        The joint Jacobians come from the placements forwardKinematics already computed
+        (the same numbers as their own pass would give: `test/test_tick_exact.py`)."""
         m, d = self.model, self.data
         qp = self.to_pinocchio(q)
         pin.forwardKinematics(m, d, qp, qd, self._zero)
-        pin.crba(m, d, qp)
-        M = self._symmetric(d.M)
-        C = pin.computeCoriolisMatrix(m, d, qp, qd).copy()
-        g = pin.computeGeneralizedGravity(m, d, qp).copy()
-        pin.computeJointJacobians(m, d, qp)
+        pin.computeJointJacobians(m, d)  # from d.oMi of this q: no second kinematics pass
         pin.updateFramePlacement(m, d, self.tool_id)
         J = pin.getFrameJacobian(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
         acc = pin.getFrameClassicalAcceleration(m, d, self.tool_id, pin.LOCAL_WORLD_ALIGNED)
         oMf = d.oMf[self.tool_id]
-        return Dynamics(
-            M=M,
-            C=C,
-            g=g,
-            J=J.copy(),
-            dJdq=np.concatenate([acc.linear, acc.angular]),
-            position=oMf.translation.copy(),
-            rotation=oMf.rotation.copy(),
-        )
+        position, rotation = oMf.translation.copy(), oMf.rotation.copy()
+        dJdq = acc.vector  # [linear; angular], a copy
+        pin.crba(m, d, qp)
+        M = self._symmetric(d.M)
+        C = pin.computeCoriolisMatrix(m, d, qp, qd).copy()
+        g = pin.computeGeneralizedGravity(m, d, qp).copy()
+        return Dynamics(M=M, C=C, g=g, J=J.copy(), dJdq=dJdq, position=position,
+                        rotation=rotation)
 
     def _symmetric(self, upper: np.ndarray) -> np.ndarray:
-        """CRBA fills the upper triangle only (the lower one holds stale values): mirror it."""
+        """CRBA fills the upper triangle only (the lower one holds stale values): mirror it
+        (flat indices: a tenth of the cost of a 2-D fancy index here)."""
         M = upper.copy()
-        M[self._lower] = M.T[self._lower]
+        flat = M.reshape(-1)
+        flat[self._lower_flat] = flat[self._upper_flat]
         return M
 
     def tool_position(self, q: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from ..qp_types import Constraint, QPContext
 
 class AccelerationLimit:
     rows = NV
+    fixed_G = True  # G = I: TaskQP writes it into A once
 
     def __init__(self, a_max: np.ndarray) -> None:
         self.a_max = np.asarray(a_max, dtype=float)

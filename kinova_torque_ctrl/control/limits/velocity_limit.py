@@ -14,6 +14,7 @@ from ..qp_types import Constraint, QPContext
 
 class VelocityLimit:
     rows = NV
+    fixed_G = True  # G = I: TaskQP writes it into A once
 
     def __init__(self, v_max: np.ndarray, horizon: float, a_max: np.ndarray) -> None:
         self.v_max = np.asarray(v_max, dtype=float)
@@ -22,6 +23,7 @@ class VelocityLimit:
         self._G = np.eye(NV)
 
     def constraint(self, ctx: QPContext) -> Constraint:
-        lo = np.clip((-self.v_max - ctx.qd) / self.h, -self.a_max, self.a_max)
-        hi = np.clip((self.v_max - ctx.qd) / self.h, -self.a_max, self.a_max)
+        # np.clip's numbers (NaN stays NaN), without its Python wrapper's cost (twice a tick).
+        lo = np.minimum(np.maximum((-self.v_max - ctx.qd) / self.h, -self.a_max), self.a_max)
+        hi = np.minimum(np.maximum((self.v_max - ctx.qd) / self.h, -self.a_max), self.a_max)
         return Constraint(G=self._G, lower=lo, upper=hi)

@@ -23,6 +23,21 @@ class PostureTask(Task):
         self.kp = check_gain("PostureTask", "kp", kp)
         self.kd = check_gain("PostureTask", "kd", kd)
         self._identity = np.eye(NV)
+        w, J = self.weight, self._identity
+        self._H = 2 * w * J.T @ J  # the objective's H, computed once: J = I never changes
+        self._H.flags.writeable = False
+        self._2w = 2 * w
+
+    fixed_H = True
+
+    @property
+    def constant_H(self) -> np.ndarray:
+        return self._H
+
+    def gradient(self, ctx: QPContext) -> np.ndarray:
+        """c = 2 w Iᵀ e = 2 w e: the same numbers as the product with I (each entry is
+        2 w e_i plus exact zeros), without the matrix product."""
+        return self._2w * self.error(ctx)
 
     def desired_acceleration(self, ctx: QPContext) -> np.ndarray:
         return self.kp * wrap_angle(self.home_q - ctx.q) - self.kd * ctx.qd

@@ -28,6 +28,10 @@ class Task(abc.ABC):
     constant: ½ q̈ᵀ H q̈ + cᵀ q̈ with H = 2 w JᵀJ, c = 2 w Jᵀ e (the ½ of the QP form takes
     the 2). `TaskQP` sums the objectives of its tasks and solves once."""
 
+    #: True for a task whose Jacobian never changes: `TaskQP` then takes its Hessian once
+    #: (`constant_H`) and its `gradient` alone each tick.
+    fixed_H = False
+
     def __init__(self, weight: float) -> None:
         self.weight = check_gain(type(self).__name__, "weight", weight)
 
@@ -44,3 +48,12 @@ class Task(abc.ABC):
         e = self.error(ctx)
         w = self.weight
         return Objective(H=2 * w * J.T @ J, c=2 * w * J.T @ e)
+
+    @property
+    def constant_H(self) -> np.ndarray:
+        """H (7, 7) of a `fixed_H` task, as `objective` computes it."""
+        raise NotImplementedError(f"{type(self).__name__} has no constant Hessian")
+
+    def gradient(self, ctx: QPContext) -> np.ndarray:
+        """c (7,) alone (for a `fixed_H` task), equal to `objective(ctx).c`."""
+        return self.objective(ctx).c
