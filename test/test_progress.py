@@ -240,6 +240,31 @@ def test_experiment_stdout_is_the_same_with_progress_on_a_log_a_terminal_or_off(
     assert len(done_lines(err_tty.replace("\r", "\n"))) == 1
 
 
+def test_study_table_is_the_same_with_a_progress_bar_or_quiet(
+        tmp_path, short_config, monkeypatch, capsys, frozen_stamp):
+    """`ktc study` (one run of the matrix, in this process): its table on stdout, byte for
+    byte, whether stderr is a terminal with the bar or --quiet."""
+    for k, v in ros_env(DOMAIN, tmp_path).items():
+        monkeypatch.setenv(k, v)
+    real = study_mod.load_study
+    monkeypatch.setattr(study_mod, "load_study",
+                        lambda path=None: [r for r in real(path) if r.name == "load_ET"])
+    argv = ["study", "--config", str(short_config), "--jobs", "1", "--out", "bags"]
+    tty = Terminal()
+    out_tty, err_tty = run_cli(monkeypatch, capsys, tmp_path / "tty", argv, tty)
+    out_quiet, err_quiet = run_cli(monkeypatch, capsys, tmp_path / "quiet", [*argv, "--quiet"],
+                                   io.StringIO())
+    assert out_tty == out_quiet and b"External Torque Estimation" in out_tty
+    assert err_quiet == ""
+    shown = [line for line in screen(err_tty) if line]
+    [done] = done_lines("\n".join(shown))
+    assert shown == [done.group(0)]  # the bar erased, the run's line left
+    assert (done["i"], done["n"], done["name"], done["eta"]) == ("1", "1", "load_ET", "0.0")
+    row = next(line for line in out_tty.decode().splitlines()
+               if "External Torque Estimation" in line)
+    assert row.split()[3] == done["x"]  # the table's x RMSE, as the progress line gave it
+
+
 def test_a_parallel_study_counts_its_runs_as_they_end_and_changes_no_result(
         tmp_path, short_config, monkeypatch):
     for k, v in ros_env(DOMAIN, tmp_path).items():
