@@ -1,7 +1,7 @@
 """The paper's five runs (config/studies/paper.yaml) serially and in parallel, in one run of
 this script: wall time of each and the speed-up over serial (aim: >= 1.8x on two cores).
 
-    .venv/bin/python benchmarks/bench_sweep.py [--jobs 2 3] [--sweep FILE]
+    .venv/bin/python benchmarks/bench_sweep.py [--jobs 2 auto] [--rounds N] [--sweep FILE]
 
 Serial: `--jobs 1`, every run in this process one after the other (what `ktc study --jobs
 1` does). Parallel: a forkserver process pool of N workers (`ktc sweep --jobs N`); `auto` is
@@ -40,40 +40,50 @@ def main() -> int:
     p.add_argument("--sweep", default=str(ROOT / "config" / "studies" / "paper.yaml"))
     p.add_argument("--jobs", nargs="+", default=["2", "auto"],
                    help="worker counts to time against serial (default: 2 auto)")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="rounds of every way in turn (serial, then each --jobs): each "
+                        "round's ratios are of runs close in time, on a machine whose load "
+                        "drifts")
     a = p.parse_args()
     sweep = load_sweep(a.sweep)
     n = len(sweep.runs)
     cores = os.cpu_count() or 1
     print(f"sweep {a.sweep}: {n} runs; {cores} cores; load average {load()}")
-    results: dict[str, tuple[float, list]] = {}
+    labels = ["1", *a.jobs]
+    ratios: dict[str, list[float]] = {label: [] for label in a.jobs}
+    first: list | None = None
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
-        for label in ["1", *a.jobs]:
-            jobs = default_jobs(n, cores) if label == "auto" else int(label)
-            t0 = time.perf_counter()
-            res = run_sweep(sweep, Path(tmp) / f"jobs_{label}", jobs=jobs)
-            wall = time.perf_counter() - t0
-            if res.failed:
-                print(f"  jobs {label}: {len(res.failed)} runs failed: "
-                      f"{res.failed[0].get('error')}")
-                return 1
-            results[label] = (wall, res.rows)
-            speeds = [r["speed"] for r in res.rows]
-            print(f"  jobs {label:>4s} ({jobs} worker{'s' if jobs > 1 else ''}): "
-                  f"{wall:6.1f} s wall; per run {min(speeds):.2f}-{max(speeds):.2f}x real "
-                  f"time; load average {load()}", flush=True)
-    serial, rows1 = results["1"]
-    for label, (wall, rows) in results.items():
-        same = all(r["rmse_mm"] == q["rmse_mm"] for r, q in zip(rows, rows1, strict=True))
-        if not same:
-            print(f"  jobs {label}: RMSE differs from serial")
-            return 1
-        if label != "1":
-            jobs = default_jobs(n, cores) if label == "auto" else int(label)
-            bound = n / makespan(n, jobs, cores)
-            print(f"speed-up jobs {label} ({jobs} workers): {serial / wall:.2f}x serial "
-                  f"(aim >= 1.8x; {n} runs of one length on {jobs} workers and {cores} cores: "
-                  f"{bound:.2f}x at most)")
-    print("RMSE identical in every way (to the bit)")
+        for k in range(a.rounds):
+            walls: dict[str, float] = {}
+            for label in labels:
+                jobs = default_jobs(n, cores) if label == "auto" else int(label)
+                t0 = time.perf_counter()
+                res = run_sweep(sweep, Path(tmp) / f"round{k}_jobs_{label}", jobs=jobs)
+                walls[label] = wall = time.perf_counter() - t0
+                if res.failed:
+                    print(f"  jobs {label}: {len(res.failed)} runs failed: "
+                          f"{res.failed[0].get('error')}")
+                    return 1
+                rmse = [r["rmse_mm"] for r in res.rows]
+                first = first or rmse
+                if rmse != first:
+                    print(f"  jobs {label}: RMSE differs from the first way's")
+                    return 1
+                speeds = [r["speed"] for r in res.rows]
+                print(f"  round {k + 1} jobs {label:>4s} ({jobs} worker"
+                      f"{'s' if jobs > 1 else ''}): {wall:6.1f} s wall; per run "
+                      f"{min(speeds):.2f}-{max(speeds):.2f}x real time; load average "
+                      f"{load()}", flush=True)
+            for label in a.jobs:
+                ratios[label].append(walls["1"] / walls[label])
+    for label in a.jobs:
+        jobs = default_jobs(n, cores) if label == "auto" else int(label)
+        bound = n / makespan(n, jobs, cores)
+        print(f"speed-up jobs {label} ({jobs} workers): "
+              + ", ".join(f"{x:.2f}x" for x in ratios[label])
+              + f" serial, round by round (aim >= 1.8x; {n} runs of one length on {jobs} "
+              f"workers and {cores} cores: {bound:.2f}x at most)")
+    print("RMSE identical in every way and round (to the bit)")
     return 0
 
 

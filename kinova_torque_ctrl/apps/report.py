@@ -72,7 +72,7 @@ def _mm(v: Any) -> str:
 
 
 def _link(page_dir: Path, target: Path) -> str:
-    return quote(str(target.relative_to(page_dir)))
+    return quote(str(target.relative_to(page_dir)), safe="/=+,")
 
 
 def table_markdown(manifest: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> str:
