@@ -159,6 +159,23 @@ def test_a_terminal_gets_one_line_redrawn_in_place():
     assert text.count("\r") <= 2 * (15 / 0.2 + 3 * 3)
 
 
+@pytest.mark.parametrize("columns", [40, 72, 120])
+def test_the_bar_never_wraps_and_keeps_the_eta_while_it_fits(monkeypatch, columns):
+    monkeypatch.setenv("COLUMNS", str(columns))
+    clock, out = Clock(), Terminal()
+    p = Progress("ktc experiment", 1, stream=out, clock=clock)
+    p.begin("headless_PF")
+    for k in range(1, 40):
+        clock.t += 0.5
+        p.beat(k * 0.1, 4.0)
+    drawn = [seg for seg in re.split(r"[\r\n]", out.getvalue()) if seg.strip()]
+    assert drawn and all(len(seg) <= columns - 1 for seg in drawn)
+    if columns >= 72:  # room for the times: "ktc experiment [...] 0/1 elapsed .., ETA .."
+        assert all("ETA" in seg for seg in drawn[1:])
+    if columns >= 120:
+        assert "headless_PF sim 3.9/4.0 s" in drawn[-1]
+
+
 def test_quiet_says_nothing():
     clock, out = Clock(), io.StringIO()
     p = Progress("ktc study", 2, stream=out, clock=clock, enabled=False)

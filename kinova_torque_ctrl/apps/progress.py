@@ -20,6 +20,8 @@ protocol time) where a heartbeat tells it. None (not printed) before any work is
 
 from __future__ import annotations
 
+import io
+import os
 import shutil
 import sys
 import threading
@@ -203,6 +205,9 @@ class Progress:
         self.stream.write(f"{self.label}: {text}\n")
         self.stream.flush()
 
+    def _columns(self) -> int:
+        return _columns_of(self.stream)
+
     def _erase(self) -> None:
         if self._drawn:
             self.stream.write("\r" + " " * self._drawn + "\r")
@@ -219,22 +224,33 @@ class Progress:
         total = sum(self.weights)
         done = self.work_done + (self.fraction * self.weights[min(self.index, self.total - 1)]
                                  if self.index is not None else 0.0)
-        width = 20
+        width = 12
         filled = round(width * min(1.0, done / total))
-        bar = "#" * filled + "-" * (width - filled)
-        text = f"{self.label} [{bar}] {self.finished}/{self.total}"
-        if self.index is not None:
-            text += f" {self.name}"
-            if self.sim is not None:
-                text += f" sim {self.sim[0]:.1f}/{self.sim[1]:.1f} s"
-        text += f"  {self._times(now)}"
-        # Never wider than the terminal: a wrapped line cannot be redrawn with \r.
-        columns = shutil.get_terminal_size((80, 24)).columns
-        text = text[:max(10, columns - 1)]
+        head = f"{self.label} [{'#' * filled}{'-' * (width - filled)}] {self.finished}/{self.total}"
+        name = f" {self.name}" if self.index is not None else ""
+        sim = (f" sim {self.sim[0]:.1f}/{self.sim[1]:.1f} s"
+               if self.index is not None and self.sim is not None else "")
+        times = f" {self._times(now)}"
+        # Never wider than the terminal (a wrapped line cannot be redrawn with \r): the sim
+        # time, then the run's name give way first, the times last.
+        columns = self._columns() - 1
+        for text in (head + name + sim + times, head + sim + times, head + times, head):
+            if len(text) <= columns:
+                break
+        text = text[:max(10, columns)]
         pad = max(0, self._drawn - len(text))
         self.stream.write("\r" + text + " " * pad)
         self.stream.flush()
         self._drawn = len(text)
+
+
+def _columns_of(stream: TextIO) -> int:
+    """The width of the terminal `stream` writes to (its own, not stdout's, which may be a
+    pipe); 80 when it cannot be told."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return shutil.get_terminal_size((80, 24)).columns
 
 
 def off() -> Progress:
