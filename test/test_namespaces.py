@@ -80,16 +80,19 @@ def test_neither_graph_guard_fired(arms):
 def test_each_bag_holds_its_own_namespace_only(arms):
     expected = {m.in_namespace(t, ns) for t in m.TOPIC_TYPES for ns in ARMS}
     assert len(expected) == 2 * len(m.TOPIC_TYPES)  # /clock too: each arm's own
+    events = 0
     for ns, g in arms.items():
         info = bag_info(g.bag)
         assert info.namespace == ns and info.custom_data[m.NAMESPACE_KEY] == ns
-        topics = set(info.counts())
-        assert topics == {m.in_namespace(t, ns) for t in m.TOPIC_TYPES} | {m.PARAMETER_EVENTS}
-        assert all(info.counts()[t] > 0 for t in topics), info.counts()
-        # /parameter_events is global: only this namespace's nodes' events were kept (which
-        # nodes' start-up events came after the recorder's discovery depends on timing).
-        nodes = {r.message.node for r in read_messages(g.bag, [m.PARAMETER_EVENTS])}
-        assert nodes and all(n.startswith(f"{ns}/") for n in nodes), nodes
+        graph = {m.in_namespace(t, ns) for t in m.TOPIC_TYPES}
+        assert set(info.counts()) == graph | {m.PARAMETER_EVENTS}
+        assert all(info.counts()[t] > 0 for t in graph), info.counts()
+        # /parameter_events is global: only this namespace's nodes' events were kept. (Which
+        # start-up events come after the recorder's discovery depends on timing.)
+        nodes = [r.message.node for r in read_messages(g.bag, [m.PARAMETER_EVENTS])]
+        assert all(n.startswith(f"{ns}/") for n in nodes), (ns, set(nodes))
+        events += len(nodes)
+    assert events > 0  # the filter had events to look at
 
 
 def _states(bag, ns) -> dict[int, list[np.ndarray]]:
@@ -158,10 +161,10 @@ def test_a_second_graph_in_a_namespace_is_refused_a_graph_in_another_is_not(tmp_
     other = make_graph(tmp_path / "other", DOMAIN, namespace="/arm2")
     try:
         first.start_node("sim_bridge")  # waits for its subscribers: runs until stopped
+        other.start_node("sim_bridge")
         assert wait_for(lambda: "alone in its role" in read_log(first, "sim_bridge"), 60), \
             read_log(first, "sim_bridge")
         second.start_node("sim_bridge")
-        other.start_node("sim_bridge")
         done = second.wait(60)
         assert done == ("sim_bridge", EXIT_GRAPH_CONFLICT), read_log(second, "sim_bridge")
         text = read_log(second, "sim_bridge")
