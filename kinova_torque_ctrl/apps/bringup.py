@@ -505,6 +505,9 @@ class Graph:
                 self.log(f"ROS domain {d} ({source}), shared with {what} (--force-domain)")
             else:
                 self.log(f"ROS domain {d} ({source})")
+        if self.options.namespace:
+            self.log(f"namespace {self.options.namespace}: the graph's topics under it "
+                     f"({m.in_namespace(m.JOINT_STATES, self.options.namespace)}, ...)")
         self.env["ROS_DOMAIN_ID"] = str(d)
         self.domain, self._lock = d, lock
         return d
