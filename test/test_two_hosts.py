@@ -234,8 +234,8 @@ class Run:
                 "latency_median_ms": self.latency_ms.get("median"),
                 "latency_p99_ms": self.latency_ms.get("p99"),
                 "latency_floor_ms": self.link.floor("latency"),
-                "cycle_median_ms": float(np.median(self.link.cycle)),
-                "cycle_p99_ms": float(np.quantile(self.link.cycle, 0.99)),
+                "cycle_median_ms": _quantile(self.link.cycle, 0.5),
+                "cycle_p99_ms": _quantile(self.link.cycle, 0.99),
                 "cycle_floor_ms": self.link.floor("cycle"),
                 "missed_ticks": (self.analysis.timing or {}).get("missed_ticks"),
                 "held_steps": (self.analysis.timing or {}).get("held_steps")}
@@ -279,7 +279,12 @@ class Exchange:
 
     def floor(self, what: str) -> float:
         """The 1st percentile: the delay's share, the least touched by the machine's load."""
-        return float(np.quantile(getattr(self, what), 0.01))
+        return _quantile(getattr(self, what), 0.01)
+
+
+def _quantile(x: np.ndarray, p: float) -> float:
+    """NaN for none (a real-time bridge so late that no two consecutive states were sent)."""
+    return float(np.quantile(x, p)) if x.size else float("nan")
 
 
 def exchange(bag: Path) -> Exchange:
