@@ -32,7 +32,7 @@ from kinova_torque_ctrl.apps.bringup import (
 )
 from kinova_torque_ctrl.apps.experiment import HeadlessRun
 from kinova_torque_ctrl.apps.replay_schedule import plan_replay
-from kinova_torque_ctrl.bag import bag_info, read_messages
+from kinova_torque_ctrl.bag import BagWriter, bag_info, read_messages
 from kinova_torque_ctrl.core.config import load_setup
 from kinova_torque_ctrl.interfaces import messages as m
 
@@ -139,6 +139,22 @@ def test_each_analysis_matches_the_headless_run_of_its_own_compensator(arms, tmp
     # The bound tells the compensators apart: each arm matched its own, not the other's.
     pf, et = head["/arm1"].rmse_mm, head["/arm2"].rmse_mm
     assert max(abs(pf[a] - et[a]) / et[a] for a in "xyz") > 0.2
+
+
+def test_a_namespaced_bag_that_does_not_say_is_read_through_its_topics(arms, tmp_path):
+    """A bag of another recorder (`ros2 bag record` in /arm1: no ktc.namespace) is read
+    through the one namespace its graph topics are under: the same analysis."""
+    src = arms["/arm1"].bag
+    bare = tmp_path / "bare.mcap"
+    with BagWriter(bare) as w:
+        for t in bag_info(src).topics:
+            w.add_topic(t.name, t.type_name)
+        for r in read_messages(src, decode=False):
+            w.write_serialized(r.topic, r.cdr, r.log_time_ns, r.publish_time_ns)
+    assert m.NAMESPACE_KEY not in bag_info(bare).custom_data
+    a, b = analyse_bag(src), analyse_bag(bare)
+    assert b.namespace == "/arm1" and b.samples == a.samples and b.rmse_mm == a.rmse_mm
+    assert b.compensator == "PF"  # from the diagnostics: no ktc.compensator either
 
 
 def test_replay_publishes_a_namespaced_bag_relative_to_its_own_namespace(arms):
