@@ -47,10 +47,12 @@ old). A row of the same name but another id (the sweep file was changed) is refu
 traceback) and the others go on.
 
 Processes: a `ProcessPoolExecutor` on the *forkserver* context: MuJoCo, Pinocchio and
-OpenBLAS hold threads and native state that `fork` of a loaded parent copies half-way;
-a worker forked from the clean fork server (or Dask's spawned workers) starts with none of
-it. Dask: `dask.distributed.Client(address)`; the workers write the bags into DIR, which
-must be a folder they all see (a shared file system), the client writes the rows.
+OpenBLAS hold threads and native state that `fork` of a loaded parent (models built, runs
+made) copies half-way; a worker forked from the fork server, which has only imported the
+run's modules (`FORKSERVER_PRELOAD`: no model, no run), starts with none of it and without
+the 1.4 s of imports `spawn` would cost it (Dask's workers are spawned, its own way).
+Dask: `dask.distributed.Client(address)`; the workers write the bags into DIR, which must
+be a folder they all see (a shared file system), the client writes the rows.
 """
 
 from __future__ import annotations
@@ -101,6 +103,8 @@ BAGS_DIR = "bags"
 MANIFEST = "sweep.json"
 SUMMARY_CSV = "summary.csv"
 SUMMARY_JSON = "summary.json"
+#: Imported once by the fork server, before it forks the workers.
+FORKSERVER_PRELOAD = ("kinova_torque_ctrl.apps.experiment",)
 MAX_NAME = 150  # bytes: the bag adds _YYYYmmdd_HHMMSS[_n].mcap within check_bag_name's 200
 
 
@@ -488,6 +492,9 @@ def _dispatch(tasks: Sequence[RunTask], jobs: int | None, client: Any, prog: Pro
             yield i, execute(t)
         return
     ctx = multiprocessing.get_context("forkserver")
+    # The fork server imports the run's modules once (numpy, Pinocchio, MuJoCo, OSQP: 1.4 s
+    # a process), no model loaded and no run made; each worker forks from it ready.
+    ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))
     with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool, \
             prog.ticking():
         futures: dict[Future[dict[str, Any]], int] = {
