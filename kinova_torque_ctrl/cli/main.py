@@ -80,13 +80,16 @@ def cmd_study(a: argparse.Namespace) -> int:
 def cmd_sweep(a: argparse.Namespace) -> int:
     from ..apps.progress import Progress
     from ..apps.sweep import format_summary, run_sweep
+    from ..core.paths import bags_dir
+
+    out = Path(a.out) if a.out is not None else bags_dir() / Path(a.file).stem
 
     def skipped(n: int, total: int) -> None:
         if n and not a.quiet:
-            print(f"ktc sweep: {n} of {total} runs already done in {a.out}, skipped "
+            print(f"ktc sweep: {n} of {total} runs already done in {out}, skipped "
                   "(--force runs them again)", file=sys.stderr)
 
-    res = run_sweep(a.file, a.out, jobs=a.jobs, scheduler=a.scheduler, force=a.force,
+    res = run_sweep(a.file, out, jobs=a.jobs, scheduler=a.scheduler, force=a.force,
                     progress=lambda n: Progress("ktc sweep", n, enabled=not a.quiet),
                     on_skip=skipped)
     print(format_summary(res.rows))
@@ -291,8 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="a grid or list of headless runs from a YAML file, "
                                       "in parallel, resumable")
     sw.add_argument("file", help="the sweep file (e.g. config/studies/paper.yaml)")
-    sw.add_argument("--out", default="sweep", metavar="DIR",
-                    help="folder for the runs' rows, bags and summary (default: sweep)")
+    sw.add_argument("--out", default=None, metavar="DIR",
+                    help="folder for the runs' rows, bags and summary (default: "
+                         "bags/<the file's name>, e.g. bags/paper)")
     sw.add_argument("--jobs", type=int, default=None, metavar="N",
                     help="worker processes (default: from the cores and the runs; 1: serial)")
     sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
