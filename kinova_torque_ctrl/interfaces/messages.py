@@ -37,33 +37,6 @@ TASK_PHASE = "/task/phase"
 ROBOT_DIAGNOSTICS = "/diagnostics"
 ROBOT_DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
-# -- interop and visualisation (issue 12, items 2 and 3): relative names, as the nodes create
-# them (rcl resolves them in the node's namespace; at the root, "/" + the name). Not among
-# TOPIC_TYPES: the recorder leaves them out (each is derived from what it records: the
-# wrench from u_r and q, the markers from the reference and /task/state, the description
-# from the package's URDF), and the headless run has no graph to publish them on.
-#: geometry_msgs/WrenchStamped, by inner_loop: the external wrench at the tool estimated
-#: from u_r (`model.tool_wrench`: force N, moment N m about the tool point, base-frame axes,
-#: as franka_ros2's external_wrench_in_base_frame), stamped with the joint state answered,
-#: frame FRAME; every `wrench_decimation`-th tick.
-EXTERNAL_WRENCH = "inner_loop/external_wrench"
-#: std_msgs/String, by the bridge: the URDF the package ships, latched (LATCHED_QOS), what
-#: robot_state_publisher, RViz's RobotModel and Foxglove's 3D panel read.
-ROBOT_DESCRIPTION = "robot_description"
-#: visualization_msgs/MarkerArray, by task_qp, latched: the reference circle and the tool's
-#: recent path (LINE_STRIPs in FRAME), every MARKER_PERIOD of stamp time.
-TASK_MARKERS = "task/markers"
-VISUALISATION_TOPIC_TYPES: dict[str, str] = {
-    EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
-    ROBOT_DESCRIPTION: "std_msgs/msg/String",
-    TASK_MARKERS: "visualization_msgs/msg/MarkerArray",
-}
-MARKER_PERIOD = 0.25  # s of stamp time between MarkerArrays: 4 Hz, enough for the eye
-PATH_SAMPLE_PERIOD = 0.02  # s of stamp time between two points of the tool's path
-PATH_POINTS = 200  # the path's last points kept: 4 s, more than one circle at 2 rad/s
-CIRCLE_POINTS = 120  # the reference circle's polygon: within 0.1 mm of it at r = 0.25 m
-
-
 # -- names: the constants above are each topic's fully qualified name in the root namespace
 # (what a bag of a graph without a namespace holds, what the analysis looks up); a node
 # creates its endpoints with `relative(name)`, resolved by rcl in the node's namespace, so
@@ -149,6 +122,33 @@ def _valid_namespace(ns: str) -> bool:
         return check_namespace(ns) == ns
     except ValueError:
         return False
+
+
+# -- interop and visualisation (issue 12, items 2 and 3): relative names, as the nodes create
+# them (rcl resolves them in the node's namespace; at the root, "/" + the name). Not among
+# TOPIC_TYPES: the recorder leaves them out (each is derived from what it records: the
+# wrench from u_r and q, the markers from the reference and /task/state, the description
+# from the package's URDF), and the headless run has no graph to publish them on.
+#: geometry_msgs/WrenchStamped, by inner_loop: the external wrench at the tool estimated
+#: from u_r (`model.tool_wrench`: force N, moment N m about the tool point, base-frame axes,
+#: as franka_ros2's external_wrench_in_base_frame), stamped with the joint state answered,
+#: frame FRAME; every `wrench_decimation`-th tick.
+EXTERNAL_WRENCH = "inner_loop/external_wrench"
+#: std_msgs/String, by the bridge: the URDF the package ships, latched (LATCHED_QOS), what
+#: robot_state_publisher, RViz's RobotModel and Foxglove's 3D panel read.
+ROBOT_DESCRIPTION = "robot_description"
+#: visualization_msgs/MarkerArray, by task_qp, latched: the reference circle and the tool's
+#: recent path (LINE_STRIPs in FRAME), every MARKER_PERIOD of stamp time.
+TASK_MARKERS = "task/markers"
+VISUALISATION_TOPIC_TYPES: dict[str, str] = {
+    EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
+    TASK_MARKERS: "visualization_msgs/msg/MarkerArray",
+}
+MARKER_PERIOD = 0.25  # s of stamp time between MarkerArrays: 4 Hz, enough for the eye
+PATH_SAMPLE_PERIOD = 0.02  # s of stamp time between two points of the tool's path
+PATH_POINTS = 200  # the path's last points kept: 4 s, more than one circle at 2 rad/s
+CIRCLE_POINTS = 120  # the reference circle's polygon: within 0.1 mm of it at r = 0.25 m
 
 
 TOPIC_TYPES: dict[str, str] = {
