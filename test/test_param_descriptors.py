@@ -415,7 +415,8 @@ def test_a_dump_is_a_params_file_a_node_starts_with(live, tmp_path, monkeypatch,
 
 def test_the_command_line_says_what_is_wrong_without_a_traceback(live, tmp_path, monkeypatch,
                                                                  capsys):
-    for args, words in ((["load", "inner_loop", str(tmp_path / "none.yaml")], "no such file"),
+    missing = str(tmp_path / "none.yaml")
+    for args, words in ((["load", "inner_loop", missing], "params file not found"),
                         (["describe", "no_such_node", "x", "--timeout", "1"],
                          "no parameter services")):
         assert ktc(monkeypatch, "param", *args) == 2

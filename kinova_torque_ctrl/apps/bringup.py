@@ -62,8 +62,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..bag import check_bag_dir, check_bag_name
 from ..core.config import (
     ConfigError,
@@ -73,6 +71,7 @@ from ..core.config import (
     load_setup,
 )
 from ..core.errors import KtcError
+from ..core.params_yaml import dumps_yaml, read_mapping
 from ..core.paths import bags_dir
 from ..core.process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
 from ..interfaces import messages as m
@@ -346,8 +345,8 @@ class GraphPlan:
         return out
 
     def overrides_yaml(self) -> str:
-        return yaml.safe_dump({self.section(n): {"ros__parameters": p}
-                               for n, p in self.overrides.items()}, sort_keys=False)
+        return dumps_yaml({self.section(n): {"ros__parameters": p}
+                           for n, p in self.overrides.items()})
 
     def params_files(self, directory: Path) -> dict[Path, Path]:
         """{config file: the file the nodes get}: the files themselves at the root; in a
@@ -358,11 +357,11 @@ class GraphPlan:
             if not self.namespace:
                 out[f] = f
                 continue
-            doc = yaml.safe_load(Path(f).read_text()) or {}
+            doc = read_mapping(Path(f), "config file", "a params file", ConfigError)
             doc = {k if str(k).startswith("/") else self.section(str(k)): v
                    for k, v in doc.items()}
             out[f] = Path(directory) / f"{Path(f).stem}{self.namespace.replace('/', '.')}.yaml"
-            out[f].write_text(yaml.safe_dump(doc, sort_keys=False))
+            out[f].write_text(dumps_yaml(doc))
         return out
 
 
@@ -568,9 +567,8 @@ class Graph:
         if params:
             self._restarts += 1
             extra = self.workdir / f"overrides_{name}_{self._restarts}.yaml"
-            extra.write_text(yaml.safe_dump(
-                {self.plan.section(name): {"ros__parameters": dict(params)}},
-                sort_keys=False))
+            extra.write_text(dumps_yaml(
+                {self.plan.section(name): {"ros__parameters": dict(params)}}))
             cmd += ["--params-file", str(extra)]
         out = None
         if self.options.log_dir is not None:

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-import yaml
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.context import Context
 from rclpy.parameter import Parameter, parameter_value_to_python
@@ -29,7 +28,7 @@ from rclpy.parameter_client import AsyncParameterClient
 
 from ..core.config import deep_merge, flatten, unflatten
 from ..core.errors import KtcError
-from ..core.params_yaml import load_yaml, rcl_scalar
+from ..core.params_yaml import dumps_yaml, read_mapping
 from ..system.dds import choose_transport
 
 #: rclpy declares these on every node itself; read-only or the clock's, and no parameter of
@@ -200,16 +199,8 @@ def params_for(node: str, path: Path | str) -> dict[str, Any]:
     `--params-file`: the `/**` section, then the node's own (`inner_loop`, `/inner_loop` or
     its namespaced name), scalars typed as rcl types them (core.params_yaml)."""
     path = Path(path)
-    try:
-        doc = load_yaml(path)
-    except FileNotFoundError:
-        raise ParamError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise ParamError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise ParamError(f"{path}: not valid YAML: {exc}") from None
-    if not isinstance(doc, Mapping):
-        raise ParamError(f"{path}: not a params file (expected `<node>: ros__parameters:`)")
+    doc = read_mapping(path, "params file", "a params file (`<node>: ros__parameters:`)",
+                       ParamError)
     fqn = node_name(node)
     keys = [k for k in doc if k == "/**" or node_name(str(k)) == fqn]
     if not keys:
@@ -225,43 +216,11 @@ def params_for(node: str, path: Path | str) -> dict[str, Any]:
     return flatten(merged)
 
 
-class _RclDumper(yaml.SafeDumper):
-    """Writes scalars so that rcl reads them back as they were (core.params_yaml): a string
-    rcl would take for a number or a bool (`1e9`, `0x10`, `on`) is quoted; a double is
-    written as Python's repr (strtod reads it), inf and NaN in YAML's spelling."""
-
-
-def _str(dumper: yaml.SafeDumper, s: str) -> yaml.ScalarNode:
-    style = None if rcl_scalar(s) == s and isinstance(rcl_scalar(s), str) else "'"
-    return dumper.represent_scalar("tag:yaml.org,2002:str", s, style=style)
-
-
-def _float(dumper: yaml.SafeDumper, x: float) -> yaml.ScalarNode:
-    if not math.isfinite(x):
-        text = ".nan" if math.isnan(x) else (".inf" if x > 0 else "-.inf")
-    else:
-        text = repr(x)  # the shortest text that reads back as x
-        mantissa, e, exponent = text.partition("e")
-        if e and "." not in mantissa:  # 1e+300 -> 1.0e+300: plain YAML (no !!float tag)
-            text = f"{mantissa}.0e{exponent}"
-    return dumper.represent_scalar("tag:yaml.org,2002:float", text)
-
-
-def _list(dumper: yaml.SafeDumper, xs: list) -> yaml.SequenceNode:
-    return dumper.represent_sequence("tag:yaml.org,2002:seq", xs, flow_style=True)
-
-
-_RclDumper.add_representer(str, _str)
-_RclDumper.add_representer(float, _float)
-_RclDumper.add_representer(list, _list)
-
-
 def dump_yaml(node: str, values: Mapping[str, Any]) -> str:
     """A params file for `node` with `values` ({dotted name: value}): the layout `ros2 param
     dump` writes and `--params-file` and `load` read."""
     doc = {node_name(node): {"ros__parameters": unflatten(dict(sorted(values.items())))}}
-    return yaml.dump(doc, Dumper=_RclDumper, sort_keys=False, default_flow_style=False,
-                     allow_unicode=True)
+    return dumps_yaml(doc)
 
 
 def _python(v) -> Any:

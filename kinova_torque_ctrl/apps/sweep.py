@@ -74,9 +74,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..core.config import ConfigError, deep_merge, flatten, unflatten
+from ..core.params_yaml import read_mapping
 from .progress import Progress, off
 
 SWEEP_KEYS = ("description", "config", "base", "grid", "runs", "runs_from")
@@ -201,14 +200,9 @@ def load_sweep(path: Path | str) -> Sweep:
     from .study import load_study
 
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: sweep file not found") from None
-    except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the sweep: {exc}") from None
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f"{path}: expected a mapping with base, grid, runs or runs_from")
+    # Typed as rcl types a params file: a value means the same here as in the node's file.
+    doc = read_mapping(path, "sweep file", "a mapping with base, grid, runs or runs_from",
+                       ConfigError)
     unknown = sorted(set(doc) - set(SWEEP_KEYS))
     if unknown:
         raise ConfigError(f"{path}: {unknown[0]}: unknown key (known: {', '.join(SWEEP_KEYS)})")

@@ -150,13 +150,13 @@ def cmd_bag_info(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(info.as_json(), indent=2))
     elif a.parameters:
-        import yaml
+        from ..core.params_yaml import dumps_yaml
 
         params = info.parameters
         if params is None:
             raise BagError(f"{info.path}: no ktc.parameters in its custom_data (the bag does "
                            "not describe its run's parameters)")
-        sys.stdout.write(yaml.safe_dump(params, sort_keys=False, default_flow_style=False))
+        sys.stdout.write(dumps_yaml(params))
     else:
         print(info)
     return 0

@@ -18,10 +18,9 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
-import yaml
 
 from .errors import KtcError
-from .params_yaml import load_yaml
+from .params_yaml import read_mapping
 from .paths import config_file
 
 T = TypeVar("T")
@@ -52,16 +51,8 @@ def load_params_file(path: Path | str | None = None) -> dict[str, dict[str, Any]
     that is no node of ours (`inner_lop:`) is refused: its gains would be silently lost. A
     namespaced one (`arm1/inner_loop`) counts as its node."""
     path = Path(path) if path is not None else default_config_path()
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        raw = load_yaml(path)
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters")
+    raw = read_mapping(path, "config file", "a mapping of node names to ros__parameters",
+                       ConfigError)
     wildcard = _section(raw.get("/**", {}), path, "/**")
     out: dict[str, dict[str, Any]] = {}
     for name, body in raw.items():

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -96,5 +97,65 @@ def load_yaml(path: Path) -> Any:
     return yaml.load(path.read_text(), Loader=RclLoader)
 
 
+def read_mapping(path: Path, what: str, expected: str,
+                 error: Callable[[str], Exception] = ValueError) -> dict[Any, Any]:
+    """A YAML file's top-level mapping, typed as rcl types it (`load_yaml`): the one reader of
+    the package's params, study and sweep files. A file that is missing, unreadable, not
+    text, not YAML or not a mapping raises `error(message)`, the message naming the file,
+    what it should be (`what`: "config file", `expected`: "a mapping of node names to
+    ros__parameters") and the problem."""
+    try:
+        doc = load_yaml(path)
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: the {what} is not UTF-8 text") from None
+    except yaml.YAMLError as exc:
+        raise error(f"{path}: the {what} is not valid YAML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise error(f"{path}: expected {expected}")
+    return doc
+
+
 def loads_yaml(text: str) -> Any:
     return yaml.load(text, Loader=RclLoader)
+
+
+class _RclDumper(yaml.SafeDumper):
+    """Writes scalars so that rcl reads them back as they were (`rcl_scalar`): a string
+    rcl would take for a number or a bool (`1e9`, `0x10`, `on`) is quoted; a double is
+    written as Python's repr (strtod reads it), inf and NaN in YAML's spelling."""
+
+
+def _str(dumper: yaml.SafeDumper, s: str) -> yaml.ScalarNode:
+    style = None if rcl_scalar(s) == s and isinstance(rcl_scalar(s), str) else "'"
+    return dumper.represent_scalar("tag:yaml.org,2002:str", s, style=style)
+
+
+def _float(dumper: yaml.SafeDumper, x: float) -> yaml.ScalarNode:
+    if not math.isfinite(x):
+        text = ".nan" if math.isnan(x) else (".inf" if x > 0 else "-.inf")
+    else:
+        text = repr(x)  # the shortest text that reads back as x
+        mantissa, e, exponent = text.partition("e")
+        if e and "." not in mantissa:  # 1e+300 -> 1.0e+300: plain YAML (no !!float tag)
+            text = f"{mantissa}.0e{exponent}"
+    return dumper.represent_scalar("tag:yaml.org,2002:float", text)
+
+
+def _list(dumper: yaml.SafeDumper, xs: list) -> yaml.SequenceNode:
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", xs, flow_style=True)
+
+
+_RclDumper.add_representer(str, _str)
+_RclDumper.add_representer(float, _float)
+_RclDumper.add_representer(list, _list)
+
+
+def dumps_yaml(doc: Any) -> str:
+    """`doc` as YAML that rcl (and `load_yaml`) reads back value for value: what the package
+    writes for nodes (`ktc param dump`, bringup's namespaced copies and overrides)."""
+    return yaml.dump(doc, Dumper=_RclDumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True)
