@@ -154,6 +154,25 @@ def test_headless_bag_is_the_per_message_paths(tmp_path):
     a = [(x.topic, x.log_time_ns, x.message) for x in read_messages(new)]
     b = [(x.topic, x.log_time_ns, x.message) for x in read_messages(tmp_path / "ref.mcap")]
     assert a == b
+    # /task/state carries the tool's orientation, as the graph's task_qp publishes it: the
+    # quaternion's rotation is Pinocchio's at the same stamp's joint state (not identity).
+    q_at = {x.log_time_ns: x.message.position for x in read_messages(new)
+            if x.topic == m.JOINT_STATES}  # headless: logged at the sim time, the stamp
+    quats = [(x.log_time_ns, x.message.pose.orientation) for x in read_messages(new)
+             if x.topic == m.TASK_STATE]
+    for t, o in quats[::25]:
+        _, R_fk = run.model.tool_pose(np.asarray(q_at[t]))
+        np.testing.assert_allclose(quat_matrix(o.x, o.y, o.z, o.w), R_fk, atol=1e-9)
+    o = quats[-1][1]
+    assert not np.allclose([o.x, o.y, o.z, o.w], wire.IDENTITY)
+
+
+def quat_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """The rotation of a unit quaternion (the textbook formula, not Pinocchio's)."""
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def test_write_batch_refuses_bad_input_and_writes_nothing(tmp_path):

@@ -31,6 +31,7 @@ from ..control import InnerLoop, TaskController
 from ..core.config import ConfigError, SetupConfig, deep_merge, load_setup
 from ..interfaces import messages as m
 from ..model import RobotModel
+from ..model.tool_wrench import quaternion_xyzw
 from ..sim.plant import MujocoPlant
 from ..sim.plant_config import PlantConfig
 from .tick_recorder import TickRecorder
@@ -250,7 +251,8 @@ class HeadlessRun:
         w(m.JOINT_STATES, m.joint_state(t_ns, st.q, st.qd, st.tau_applied), t_ns)
         w(m.COMMANDED_ACCELERATION, m.commanded_acceleration(t_ns, out.qdd_c), t_ns)
         w(m.TASK_REFERENCE, m.pose_stamped(t_ns, out.reference.position), t_ns)
-        w(m.TASK_STATE, m.pose_stamped(t_ns, out.position), t_ns)
+        w(m.TASK_STATE, m.pose_stamped(t_ns, out.position, quaternion_xyzw(out.dyn.rotation)),
+          t_ns)
         w(m.EFFORT_COMMAND, m.joint_state(t_ns, effort=il.tau), t_ns)
         w(m.EXTERNAL_TORQUES, m.joint_state(t_ns, effort=il.u_r), t_ns)
         w(m.DIAGNOSTICS, m.diagnostics(il, t_ns, out.qp.ok), t_ns)

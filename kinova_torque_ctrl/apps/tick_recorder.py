@@ -25,6 +25,7 @@ from ..bag import BagWriter
 from ..core.gen3 import NV
 from ..interfaces import messages as m
 from ..interfaces import wire
+from ..model.tool_wrench import quaternion_xyzw
 
 #: Ticks kept before a block is written: small enough to lose little in a crash, large
 #: enough that the block's per-call costs vanish beside its ticks.
@@ -55,6 +56,7 @@ class TickRecorder:
         self._qdd_c = np.zeros((k, NV))  # rad/s²
         self._reference = np.zeros((k, 3))  # m
         self._position = np.zeros((k, 3))  # m
+        self._orientation = np.zeros((k, 4))  # the tool's unit quaternion (x, y, z, w)
         self._tau = np.zeros((k, NV))  # N m, the command
         self._u_r = np.zeros((k, NV))  # N m, the residual
         self._diag = np.zeros((k, m.DIAGNOSTICS_SIZE))  # DIAGNOSTICS_LAYOUT
@@ -67,9 +69,9 @@ class TickRecorder:
 
     def add(self, t_ns: int, st: Any, out: Any, il: Any) -> None:
         """One tick: the plant's state `st` (q, qd, tau_applied), the task's output `out`
-        (qdd_c, reference.position, position, qp.ok), the inner loop's `il` (tau, u_r and
-        the diagnostics), all stamped `t_ns`. The tick counts once all its rows are set (an
-        interrupt in between leaves no half tick)."""
+        (qdd_c, reference.position, position, dyn.rotation, qp.ok), the inner loop's `il`
+        (tau, u_r and the diagnostics), all stamped `t_ns`. The tick counts once all its
+        rows are set (an interrupt in between leaves no half tick)."""
         i = self._n
         self._t[i] = t_ns
         self._q[i] = st.q
@@ -78,6 +80,7 @@ class TickRecorder:
         self._qdd_c[i] = out.qdd_c
         self._reference[i] = out.reference.position
         self._position[i] = out.position
+        self._orientation[i] = quaternion_xyzw(out.dyn.rotation)  # as task_qp publishes it
         self._tau[i] = il.tau
         self._u_r[i] = il.u_r
         self._diag[i] = m.diagnostics_data(il, t_ns, out.qp.ok)
@@ -96,7 +99,7 @@ class TickRecorder:
                                               self._tau_applied[:k])),
             self._acceleration.encode_rows(t, (self._qdd_c[:k],)),
             self._pose.encode_rows(t, (self._reference[:k], self._identity[:k])),
-            self._pose.encode_rows(t, (self._position[:k], self._identity[:k])),
+            self._pose.encode_rows(t, (self._position[:k], self._orientation[:k])),
             self._effort.encode_rows(t, (self._tau[:k],)),
             self._effort.encode_rows(t, (self._u_r[:k],)),
             self._diagnostics.encode_rows(None, (self._diag[:k],)),
