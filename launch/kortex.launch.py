@@ -25,6 +25,7 @@ naming the nodes already there) before it touches the arm.
 
 import os
 import tempfile
+from pathlib import Path
 
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
@@ -40,6 +41,12 @@ def _flag(context, name):
     if value not in ("true", "false"):
         raise ValueError(f"{name}:={value}: true or false")
     return value == "true"
+
+
+def _config(context):
+    """The `config` argument: a params file in place of the package's (empty: the package's)."""
+    path = context.launch_configurations["config"].strip()
+    return Path(path).expanduser() if path else None
 
 
 def _namespace(context):
@@ -60,7 +67,8 @@ def _nodes(context):
         duration=float(arg["duration"]), stepping="realtime", record=_flag(context, "record"),
         bag_name=f"{'emulated' if emulated else 'gen3'}_{compensator}", kortex=True,
         emulated=emulated, params={"kortex_bridge": {"ip": arg["ip"].strip()}},
-        namespace=_namespace(context)))
+        namespace=_namespace(context),
+        config=_config(context)))
     overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_kortex_launch_"), "overrides.yaml")
     with open(overrides, "w") as f:
         f.write(plan.overrides_yaml())
@@ -91,6 +99,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="record the graph to bags/"),
         DeclareLaunchArgument("emulated", default_value="false",
                               description="true: the MuJoCo-emulated arm, no robot"),
+        DeclareLaunchArgument("config", default_value="",
+                              description="params file in place of the package's "
+                                          "config/gen3_sim.yaml"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="the graph's ROS namespace (two arms: arm1, arm2)"),
         DeclareLaunchArgument("duration", default_value="0.0",

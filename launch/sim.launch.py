@@ -23,6 +23,7 @@ run (exit 4, naming the nodes already there) before it publishes anything.
 
 import os
 import tempfile
+from pathlib import Path
 
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch_ros.actions import Node
@@ -40,6 +41,12 @@ def _flag(context, name):
     return value == "true"
 
 
+def _config(context):
+    """The `config` argument: a params file in place of the package's (empty: the package's)."""
+    path = context.launch_configurations["config"].strip()
+    return Path(path).expanduser() if path else None
+
+
 def _namespace(context):
     """The `namespace` argument under any namespace pushed around this launch file
     (PushRosNamespace), absolute as launch_ros makes it; `plan_graph` checks it."""
@@ -53,7 +60,8 @@ def _nodes(context):
     plan = plan_graph(GraphOptions(
         compensator=arg["compensator"].strip(), payload=float(arg["payload"]),
         duration=float(arg["duration"]), stepping=arg["stepping"].strip(),
-        record=_flag(context, "record"), namespace=_namespace(context)))
+        record=_flag(context, "record"), namespace=_namespace(context),
+        config=_config(context)))
     overrides = os.path.join(tempfile.mkdtemp(prefix="ktc_sim_launch_"), "overrides.yaml")
     with open(overrides, "w") as f:
         f.write(plan.overrides_yaml())
@@ -93,6 +101,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="s of sim time, 0: forever"),
         DeclareLaunchArgument("record", default_value="false",
                               description="record the graph to bags/"),
+        DeclareLaunchArgument("config", default_value="",
+                              description="params file in place of the package's "
+                                          "config/gen3_sim.yaml"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="the graph's ROS namespace (two arms: arm1, arm2)"),
         OpaqueFunction(function=_nodes),

@@ -77,6 +77,26 @@ def test_sim_launch_arguments_take_effect_in_each_node(tmp_path, compensator, pa
     assert recorder["name"] == f"graph_{compensator}"
 
 
+def test_the_config_argument_replaces_the_packages_file_in_every_node(tmp_path):
+    """`config:=FILE` (sim.launch.py's `_config`, compiled from its source): that file's
+    gains reach the nodes, the package's do not, and the choices still win over it."""
+    doc = yaml.safe_load(default_config_path().read_text())
+    doc["inner_loop"]["ros__parameters"]["pf"]["k_mass"] = 33.0
+    doc["inner_loop"]["ros__parameters"]["compensator"] = "ID"
+    custom = tmp_path / "my_gains.yaml"
+    custom.write_text(yaml.safe_dump(doc))
+    context = types.SimpleNamespace(launch_configurations={"config": f" {custom} "})
+    config = _launch_function("_config")(context)
+    assert config == custom
+    assert _launch_function("_config")(
+        types.SimpleNamespace(launch_configurations={"config": ""})) is None
+    plan = plan_graph(GraphOptions(compensator="ET", config=config))
+    inner = effective("inner_loop", launch_files(plan, tmp_path, "inner_loop"))
+    assert inner["pf.k_mass"] == 33.0 and inner["compensator"] == "ET"
+    assert all(custom in files and default_config_path() not in files
+               for files in plan.files.values())
+
+
 def test_a_dict_under_the_wildcard_loses_against_the_configs_node_section(tmp_path):
     """Why the overrides are per node: launch_ros writes `parameters=[{...}]` under `/**`,
     and the config's `inner_loop:` section wins over it, last file or not."""
@@ -179,14 +199,19 @@ def test_a_namespace_rcl_would_refuse_is_refused_before_any_node(bad):
         plan_graph(GraphOptions(namespace=bad))
 
 
-def _launch_namespace():
-    """sim.launch.py's `_namespace`, compiled from its source (`launch` is not installable
-    here): the namespace argument under a pushed one, as launch_ros resolves it."""
+def _launch_function(name: str):
+    """A function of sim.launch.py, compiled from its source (`launch` is not installable
+    here) with the module's imports it may use."""
     tree = ast.parse((LAUNCH / "sim.launch.py").read_text())
-    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "_namespace")
-    scope: dict = {}
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name)
+    scope: dict = {"Path": Path}
     exec(compile(ast.Module(body=[fn], type_ignores=[]), "sim.launch.py", "exec"), scope)
-    return scope["_namespace"]
+    return scope[name]
+
+
+def _launch_namespace():
+    """The namespace argument under a pushed one, as launch_ros resolves it."""
+    return _launch_function("_namespace")
 
 
 @pytest.mark.parametrize("arg, pushed, expected", [

@@ -302,9 +302,10 @@ class GraphOptions:
 #: The arguments of the launch files (launch/*.launch.py) and the GraphOptions field each
 #: sets: the launch files and `ktc bringup` take them through the one `plan_graph`.
 LAUNCH_ARGUMENTS = {
-    "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record", "namespace"),
+    "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record", "config",
+                      "namespace"),
     "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip",
-                         "namespace"),
+                         "config", "namespace"),
 }
 #: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
 #: bridge (address, limits) and the control nodes (real-time stepping, FIFO priorities).
