@@ -53,6 +53,7 @@ from ..core.config import (
     param_specs,
     unflatten,
 )
+from ..core.errors import KtcError
 from ..interfaces import messages as m
 from ..sim.plant_config import plant_param_specs
 from ..system.dds import choose_transport
@@ -373,11 +374,32 @@ def end_signal_handling() -> None:
     stopper's SIGTERM after its SIGINT) would have that thread trigger guard conditions the
     executor is destroying: a use-after-free in native code. rclpy's handlers are removed
     (which joins that thread) and further SIGINT/SIGTERM ignored; SIGKILL still ends a
-    teardown that hangs.
+    teardown that hangs. rclpy restores the handlers it found when it installed its own:
+    `StopSignals` made those a note, so no signal finds the default action (death by
+    SIGTERM) at any moment of the teardown.
     """
     uninstall_signal_handlers()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM noted, not acted on: set before `rclpy.init`, this is the handler
+    rclpy chains to and restores (`end_signal_handling`). A stop then only shuts the context
+    down (the spin loop ends within its 0.1 s wait), never raises KeyboardInterrupt in the
+    middle of a callback, and one that comes while `rclpy.init` creates the context (before
+    rclpy's own handler is in place) is not lost: `requested` says so."""
+
+    requested = False
+
+    @classmethod
+    def note(cls, signum: int, frame: Any) -> None:
+        cls.requested = True
+
+    @classmethod
+    def install(cls) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, cls.note)
 
 
 def spin(make_node, argv: list[str] | None = None) -> int:
@@ -399,7 +421,11 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    StopSignals.install()
     rclpy.init(args=argv)
+    if StopSignals.requested:  # stopped before rclpy's handler was there to see it
+        rclpy.try_shutdown()
+        return 0
     nodes: list[Node] = []
     code = 0
     deferred = DeferredGC()
@@ -442,6 +468,11 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     except ValueError as exc:  # ConfigError, PlantConfigError, ModelError: a refused config
         print(f"error: {exc}", file=sys.stderr)
         code = 2
+    except Exception as exc:
+        # A stop during start-up: the context went down under a constructor (rclpy's own
+        # errors). The package's errors say something (the node's main reports them).
+        if rclpy.ok() or isinstance(exc, KtcError):
+            raise
     finally:
         end_signal_handling()
         deferred.stop()
