@@ -180,7 +180,9 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
     s = node.summary()
     in_stall = [end - start for start, end in s["late"] if end > a and start < b]
     assert max(in_stall, default=0.0) < 0.05, (in_stall, s["period"])
-    assert s["cycles"] >= 0.7 * 1000 * s["run_time"], s  # 0.78 seen on a slow machine
+    # The whole run's rate is speed (0.78 and, in a full CI run, 0.57 seen): the property is
+    # the stall's window above; this only says the loop did not stop (that would be < 0.1).
+    assert s["cycles"] >= 0.4 * 1000 * s["run_time"], s
     assert s["dropped_states"] == 0  # the pipe held the 200 ms of records
     # no command could come during the stall: the watchdog held, then commands came back
     assert s["watchdog_trips"] >= 1

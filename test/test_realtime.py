@@ -70,7 +70,8 @@ CHILD = textwrap.dedent("""
     from kinova_torque_ctrl.system.realtime import apply_scheduling
     if len(sys.argv) > 2:
         os.setgid(65534); os.setuid(65534)  # nobody: no CAP_SYS_NICE, RLIMIT_RTPRIO 0
-    t = threading.Thread(target=time.sleep, args=(1.0,), daemon=True)
+    hold = threading.Event()  # a thread that lives until the threads are listed (a loaded
+    t = threading.Thread(target=hold.wait, daemon=True)  # machine outlasted a 1 s sleep)
     t.start()
     warnings = []
     applied = apply_scheduling(RealtimeConfig(rt_priority=7, cpu_affinity=sys.argv[1]),
@@ -83,6 +84,7 @@ CHILD = textwrap.dedent("""
     print(json.dumps({"applied": applied, "warnings": warnings, "late": late,
                       "threads": [(os.sched_getscheduler(x), sorted(os.sched_getaffinity(x)))
                                   for x in tids]}))
+    hold.set()
 """)
 
 
