@@ -51,10 +51,11 @@ bench-graph: $(STAMP)
 
 # The long fault runs (CI runs the short versions inside `make test`): 20 kills of the inner
 # loop in one real-time graph, then every node killed, stopped and restarted in a real-time
-# and a lockstep graph, and a second graph in the same domain (the fault matrix with -s).
+# and a lockstep graph, and a second graph in the same domain (the fault matrix with -s), and
+# the paper's experiment through the Kortex path for PF as well as ET.
 faults: $(STAMP)
 	KTC_CRASH_KILLS=20 $(PY) -m pytest -q -s test/test_graph_crash.py
-	KTC_FAULTS=full $(PY) -m pytest -q -s -rxX test/test_faults.py
+	KTC_FAULTS=full $(PY) -m pytest -q -s -rxX test/test_faults.py test/test_kortex_experiment.py
 	KTC_FUZZ_EXAMPLES=1000 $(PY) -m pytest -q test/test_bag_fuzz.py
 	KTC_HOSTILE_EXAMPLES=300 $(PY) -m pytest -q test/test_hostile_params.py \
 		test/test_hostile_config.py

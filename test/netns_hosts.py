@@ -71,12 +71,25 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def kill_inside(ns: str) -> list[int]:
+    """SIGKILL every process still in namespace `ns` (`ip netns pids`): a bringup killed
+    by the test leaves its nodes (sessions of their own) running there, and deleting the
+    namespace would not end them (seen: an inner loop an hour after its test)."""
+    pids = [int(x) for x in _ip("netns", "pids", ns, check=False).stdout.split()]
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return pids
+
+
 def remove_stale() -> list[str]:
-    """Delete the namespaces of ours whose creating process is gone (a SIGKILLed test)."""
+    """Delete the namespaces of ours whose creating process is gone (a SIGKILLed test),
+    with what still runs in them."""
     gone = []
     for p in NETNS_DIR.glob(f"{PREFIX}*") if NETNS_DIR.is_dir() else []:
         m = re.match(rf"{PREFIX}(\d+)", p.name)
         if m and not _pid_alive(int(m.group(1))):
+            kill_inside(p.name)
             _ip("netns", "del", p.name, check=False)
             gone.append(p.name)
     return gone
@@ -245,6 +258,7 @@ class NetnsHosts:
             _ip("link", "del", dev, check=False)
         self._root_links.clear()
         for ns in reversed(self._made):
+            kill_inside(ns)
             _ip("netns", "del", ns, check=False)
         self._made.clear()
 

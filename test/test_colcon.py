@@ -52,6 +52,11 @@ def test_share_files_and_ament_index_marker(install):
     share = install / "share" / "kinova_torque_ctrl"
     assert (share / "package.xml").is_file()
     assert (share / "config" / "gen3_sim.yaml").is_file()
+    # Every config file the repo has is installed (the viewers' configs, the sweeps).
+    repo = Path(__file__).resolve().parents[1]
+    for f in (repo / "config").rglob("*"):
+        if f.is_file():
+            assert (share / f.relative_to(repo)).is_file(), f.relative_to(repo)
     assert (share / "urdf" / "gen3.urdf").is_file()
     assert (share / "launch" / "sim.launch.py").is_file()
     marker = install / "share" / "ament_index" / "resource_index" / "packages"

@@ -22,6 +22,7 @@ ramp 0.5 s, the same for both runs), to keep the test's runtime near 3 minutes h
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,7 +39,9 @@ DOMAIN = module_domain(8)  # block 8: Kortex (7: the kortex node tests)
 PERIODS = 1
 TOLERANCE = 0.05  # relative, per axis
 PATIENCE = 60.0  # s (wall): dead_graph_timeout
-RUNS = ("load_PF", "load_ET")
+# Each case is two graph runs (~45 s each on CI's machine): `make test` runs ET, the loop
+# whose residual sees the Kortex path's measured torque; `make faults` (KTC_FAULTS=full) both.
+RUNS = ("load_PF", "load_ET") if os.environ.get("KTC_FAULTS") == "full" else ("load_ET",)
 _results: dict[tuple[str, str], tuple[dict[str, float], float]] = {}
 
 

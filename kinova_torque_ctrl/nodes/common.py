@@ -414,8 +414,10 @@ def spin(make_node, argv: list[str] | None = None) -> int:
     """
     ours, argv = parse_args(argv)
     # A crash in native code (rmw, Pinocchio, MuJoCo) leaves every thread's Python stack in
-    # the node's log instead of a bare exit code -11.
+    # the node's log instead of a bare exit code -11; `kill -USR1 PID` prints them from a
+    # node that hangs.
     faulthandler.enable()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         transport = choose_transport(os.environ)  # before the first participant exists
     except ValueError as exc:
