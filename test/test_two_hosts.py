@@ -351,7 +351,9 @@ def run_across(hosts: NetnsHosts, tmp: Path, stepping: str) -> Run:
         assert robot_code == 0, f"robot side exit {robot_code}: {_logs(tmp)}"
     finally:
         for p in procs.values():
-            stop_process(p)
+            # Bringup's own stop (SIGINT, then SIGTERM, then SIGKILL, 5 s each a node) first:
+            # killing it sooner leaves its nodes running (netns_hosts.kill_inside ends them).
+            stop_process(p, timeout=45.0)
     assert procs["control"].returncode in (0, -signal.SIGINT), _logs(tmp)
     bags = sorted((tmp / "bags").glob("*.mcap"))
     assert len(bags) == 1, f"{bags}: {_logs(tmp)}"
