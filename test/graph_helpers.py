@@ -219,8 +219,8 @@ def children(pid: int) -> dict[str, int]:
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 20.0) -> int:
-    """SIGINT the process group, then SIGKILL; its exit code."""
-    for sig in (signal.SIGINT, signal.SIGKILL):
+    """SIGINT the process group, then SIGTERM, then SIGKILL; its exit code."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         if proc.poll() is not None:
             break
         try:

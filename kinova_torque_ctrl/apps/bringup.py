@@ -655,7 +655,9 @@ class Graph:
         except DomainRefusedError as exc:
             self.log(f"ktc: error: {exc}")
             return exc.code
-        previous = signal.signal(signal.SIGTERM, on_term)
+        # SIGINT explicitly too: a process started in the background of a script inherits
+        # SIGINT ignored (POSIX), and Python then never raises KeyboardInterrupt for it.
+        previous = {sig: signal.signal(sig, on_term) for sig in (signal.SIGINT, signal.SIGTERM)}
         code = 0
         try:
             self.start()
@@ -681,7 +683,8 @@ class Graph:
             self.log("Ctrl-C: stopping the graph")
         finally:
             codes = self.stop()
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
         for n, c in bad.items():
             self.log(f"{n}: {describe_exit(c)}")
