@@ -34,11 +34,12 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 # The whole suite on the default spin path, then two graph tests once more on rclpy's stock
-# SingleThreadedExecutor (the comparison path must keep working: a lockstep run against the
-# headless one, run-time parameters); `make test-stock` runs every graph test on it.
+# SingleThreadedExecutor (the comparison path must keep working: a lockstep ET run against
+# the headless one, run-time parameters); `make test-stock` runs every graph test on it.
 test: lint typecheck
 	$(PY) -m pytest -q --durations=15
-	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_lockstep.py test/test_graph_params.py
+	KTC_EXECUTOR=single KTC_LOCKSTEP_COMPENSATORS=ET $(PY) -m pytest -q \
+		test/test_graph_lockstep.py test/test_graph_params.py
 
 test-stock: $(STAMP)
 	KTC_EXECUTOR=single $(PY) -m pytest -q test/test_graph_*.py

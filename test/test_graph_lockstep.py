@@ -26,13 +26,16 @@ from kinova_torque_ctrl.model import RobotModel
 
 DOMAIN = module_domain(0)
 DURATION = 2.0
+#: The compensators run: all three; `make test`'s rerun on rclpy's stock executor takes ET
+#: alone (what it checks is the spin path, which the compensator does not change).
+COMPENSATORS = os.environ.get("KTC_LOCKSTEP_COMPENSATORS", "ID PF ET").split()
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """One recorded graph run per compensator: {name: (graph, bag)}."""
     out = {}
-    for comp in ("ID", "PF", "ET"):
+    for comp in COMPENSATORS:
         tmp = tmp_path_factory.mktemp(f"graph_{comp}")
         graph = make_graph(tmp, DOMAIN, compensator=comp, duration=DURATION, record=True,
                            bag_name=f"graph_{comp}")
@@ -44,6 +47,8 @@ def runs(tmp_path_factory):
 
 @pytest.mark.parametrize("comp", ["ID", "PF", "ET"])
 def test_graph_rmse_matches_headless(runs, comp):
+    if comp not in runs:
+        pytest.skip(f"{comp} not run (KTC_LOCKSTEP_COMPENSATORS)")
     graph = runs[comp]
     setup = load_setup(graph.config, fast_overrides(comp))
     head = HeadlessRun(setup).run(duration=DURATION)
@@ -74,6 +79,8 @@ def test_bag_analysis_agrees_between_graph_and_headless_bags(runs, comp, tmp_pat
     times on the wall clock) and the headless bag (log times = sim time) give one answer."""
     from kinova_torque_ctrl.apps.analysis import analyse_bag
 
+    if comp not in runs:
+        pytest.skip(f"{comp} not run (KTC_LOCKSTEP_COMPENSATORS)")
     graph = runs[comp]
     setup = load_setup(graph.config, fast_overrides(comp))
     head_bag = tmp_path / "headless.mcap"
@@ -89,6 +96,8 @@ def test_bag_analysis_agrees_between_graph_and_headless_bags(runs, comp, tmp_pat
 
 @pytest.mark.parametrize("comp", ["ID", "PF", "ET"])
 def test_effort_command_finite_and_within_limits(runs, comp):
+    if comp not in runs:
+        pytest.skip(f"{comp} not run (KTC_LOCKSTEP_COMPENSATORS)")
     graph = runs[comp]
     tau = stamped(graph.bag, m.EFFORT_COMMAND, lambda msg: msg.effort)
     # Every tick has its command in lockstep; the bag holds what the recorder kept up with:
