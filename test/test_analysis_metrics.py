@@ -295,6 +295,28 @@ def test_segments_from_the_diagnostics_with_their_own_rmse(tmp_path, capsys):
         in a.text()
 
 
+def test_a_lost_diagnostics_message_keeps_the_compensator_it_had(tmp_path):
+    """Best effort loses messages: a stamp without diagnostics ran what the last diagnostics
+    said (not the metadata's, absent here: another recorder's bag), until a switch event."""
+    bag = Bag(tmp_path / "lost.mcap")
+    for i in range(600):
+        s = i * MS
+        if i == 0:
+            bag.phase(0, "track")
+        if i == 400:
+            bag.parameter_event(s, "/inner_loop", [("compensator", "ET")])
+        ref = ref_path(s / 1e9)
+        bag.pose("/task/reference", s, ref)
+        bag.pose("/task/state", s, ref)
+        if i % 7 != 3 and i < 300:  # one in seven lost, then none at all after 0.3 s
+            bag.diag(s, "PF")
+    a = analyse_bag(bag.finish())
+    assert a.compensator == "PF->ET" and a.samples == 600
+    pf, et = a.segments
+    assert (pf.compensator, pf.start_ns, pf.end_ns) == ("PF", 0, 399 * MS)
+    assert (et.compensator, et.start_ns) == ("ET", 400 * MS)
+
+
 # -- 3. segments from /parameter_events ---------------------------------------------------------
 def test_segments_from_parameter_events_without_diagnostics(tmp_path):
     """No diagnostics; the metadata says PF; at 0.6 s /inner_loop's `compensator` becomes

@@ -444,6 +444,7 @@ class _Pass:
         except (TypeError, ValueError):
             self.payload_offset = np.zeros(3)
         self.initial_compensator = meta.get(KTC_COMPENSATOR) or "?"
+        self.last_diag: tuple[int, str] | None = None  # (stamp, compensator): the latest seen
         self._model: Any = None
         self.raw: dict[str, tuple[list[int], list[int], list[int], list[bytes]]] = {
             t: ([], [], [], []) for t in _STREAMS}
@@ -659,15 +660,26 @@ class _Pass:
         return starts[0], (min(after) if after else None)
 
     def _compensators(self, U: np.ndarray, diag: np.ndarray, has: np.ndarray) -> list[str]:
-        """The compensator at each stamp: its diagnostics', else the last /parameter_events
-        switch at or before it, else the one the bag says the run started with."""
+        """The compensator at each stamp (U ascending): its diagnostics'; for a stamp without
+        (a best-effort message lost), the later of the last diagnostics and the last
+        /parameter_events switch at or before it; else the one the bag says the run started
+        with."""
         ev = sorted((t, c) for t, _, c in self.events)
         ev_t = np.array([t for t, _ in ev], dtype=np.int64)
         k = np.searchsorted(ev_t, U, side="right") - 1
         names = {v: n for n, v in m.COMPENSATOR_CODES.items()}
-        return [names[float(diag[j, 0])] if h else (ev[i][1] if i >= 0
-                                                    else self.initial_compensator)
-                for j, (h, i) in enumerate(zip(has.tolist(), k.tolist(), strict=True))]
+        out = []
+        last = self.last_diag
+        for j, (t, h, i) in enumerate(zip(U.tolist(), has.tolist(), k.tolist(), strict=True)):
+            if h:
+                last = (t, names[float(diag[j, 0])])
+                out.append(last[1])
+            elif last is not None and (i < 0 or last[0] >= ev[i][0]):
+                out.append(last[1])
+            else:
+                out.append(ev[i][1] if i >= 0 else self.initial_compensator)
+        self.last_diag = last
+        return out
 
     def _decide(self, r: dict[str, _Rows]) -> None:
         U = np.unique(np.concatenate([x.stamp for x in r.values()]))
