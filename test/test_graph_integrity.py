@@ -137,7 +137,10 @@ def test_bringup_refuses_a_domain_with_a_graph_forced_or_not(first_and_intruders
         assert len(lines) == 1, text
         assert f"ROS domain {DOMAIN} (ROS_DOMAIN_ID) already runs a graph" in lines[0]
         assert f"a node named /sim_bridge (pid {graph.procs['sim_bridge'].pid})" in lines[0]
-        assert f"/inner_loop (pid {graph.procs['inner_loop'].pid})" in lines[0]
+        # Which of the other nodes discovery has found by then is timing (CI: /inner_loop
+        # not yet): the graph is named by its bridge and at least one more, with their pids.
+        assert any(f"/{n} (pid {graph.procs[n].pid})" in lines[0]
+                   for n in ("task_qp", "inner_loop", "recorder") if n in graph.procs), lines[0]
         assert "Traceback" not in text
     assert out["c logs"] == [], "bringup started nodes in a domain with a graph"
     assert out["first running"]
