@@ -93,6 +93,25 @@ def running_nodes(tmp: Path, domain: int, *names: str, **options) -> Iterator[Gr
 
 
 @contextmanager
+def live_inner_loop(tmp: Path, domain: int):
+    """An inner_loop node alone in `domain` and a `ParamClient` it has answered (its
+    compensator, PF): (client, graph); both closed on leaving the block."""
+    from contextlib import closing
+
+    from kinova_torque_ctrl.apps.param_client import ParamClient, ParamError
+
+    with running_nodes(tmp, domain, "inner_loop") as graph, \
+            closing(ParamClient(domain_id=domain)) as client:
+        def up():
+            try:
+                return client.get("inner_loop", "compensator", timeout=1.0) == "PF"
+            except ParamError:
+                return False
+        assert wait_for(up, 60), read_log(graph, "inner_loop")
+        yield client, graph
+
+
+@contextmanager
 def ros_context(domain: int):
     """An rclpy context of the test process's own on `domain`; shut down on leaving the
     block, however it ends."""

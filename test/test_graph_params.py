@@ -3,26 +3,15 @@ one is applied (a running inner_loop node, through the standard parameter servic
 
 from __future__ import annotations
 
-from contextlib import closing
-
 import pytest
-from graph_helpers import module_domain, read_log, running_nodes, wait_for
-
-from kinova_torque_ctrl.apps.param_client import ParamClient, ParamError
+from graph_helpers import live_inner_loop, module_domain
 
 DOMAIN = module_domain(3)
 
 
 @pytest.fixture(scope="module")
 def inner_loop(tmp_path_factory):
-    with running_nodes(tmp_path_factory.mktemp("params"), DOMAIN, "inner_loop") as graph, \
-            closing(ParamClient(domain_id=DOMAIN)) as client:
-        def up():
-            try:
-                return client.get("inner_loop", "compensator", timeout=1.0) == "PF"
-            except ParamError:
-                return False
-        assert wait_for(up, 60), read_log(graph, "inner_loop")
+    with live_inner_loop(tmp_path_factory.mktemp("params"), DOMAIN) as (client, _):
         yield client
 
 

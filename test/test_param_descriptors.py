@@ -12,18 +12,15 @@ in all; the rest are in-process rclpy nodes (one context each, no graph).
 from __future__ import annotations
 
 import math
-from contextlib import closing
 
 import pytest
 import rclpy
 import yaml
-from graph_helpers import module_domain, read_log, running_nodes, wait_for
+from graph_helpers import live_inner_loop, module_domain, read_log
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 
 from kinova_torque_ctrl.apps.param_client import (
-    ParamClient,
-    ParamError,
     dump_yaml,
     params_for,
 )
@@ -304,14 +301,7 @@ def test_a_bad_params_file_is_refused_in_the_classes_words(tmp_path, text, words
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("descriptors")
-    with running_nodes(tmp, DOMAIN, "inner_loop") as graph, \
-            closing(ParamClient(domain_id=DOMAIN)) as client:
-        def up():
-            try:
-                return client.get("inner_loop", "compensator", timeout=1.0) == "PF"
-            except ParamError:
-                return False
-        assert wait_for(up, 60), read_log(graph, "inner_loop")
+    with live_inner_loop(tmp, DOMAIN) as (client, graph):
         yield client, graph, tmp
 
 
