@@ -136,11 +136,13 @@ def test_bringup_refuses_a_domain_with_a_graph_forced_or_not(first_and_intruders
         lines = [x for x in text.splitlines() if x.startswith("ktc: error:")]
         assert len(lines) == 1, text
         assert f"ROS domain {DOMAIN} (ROS_DOMAIN_ID) already runs a graph" in lines[0]
-        assert f"a node named /sim_bridge (pid {graph.procs['sim_bridge'].pid})" in lines[0]
-        # Which of the other nodes discovery has found by then is timing (CI: /inner_loop
-        # not yet): the graph is named by its bridge and at least one more, with their pids.
-        assert any(f"/{n} (pid {graph.procs[n].pid})" in lines[0]
-                   for n in ("task_qp", "inner_loop", "recorder") if n in graph.procs), lines[0]
+        # Which of the graph's nodes discovery has found by then is timing (CI once saw
+        # all but /inner_loop, once all but /sim_bridge): the property is that every node
+        # named is one of the graph's, with its own pid, and at least two are named.
+        named = dict(re.findall(r"/(\w+) \(pid (\d+)\)", lines[0]))
+        assert len(named) >= 2, lines[0]
+        for node, pid in named.items():
+            assert node in graph.procs and int(pid) == graph.procs[node].pid, lines[0]
         assert "Traceback" not in text
     assert out["c logs"] == [], "bringup started nodes in a domain with a graph"
     assert out["first running"]
