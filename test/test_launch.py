@@ -3,17 +3,17 @@ rcl's own parameter parser.
 
 `launch` is not installable here, so the launch files are checked in two halves: their
 source (parsed, not run) declares exactly the arguments `bringup.LAUNCH_ARGUMENTS` lists and
-takes its nodes, files and overrides from `plan_graph`; and the params files `plan_graph`
-gives each node, in the order the launch passes them, are fed to a node through rcl's own
-`--ros-args --params-file` parsing (rclpy's `Node` with the parameters its overrides hold),
-whose effective values must be the launch arguments'. The way it used to be done (a dict,
+starts the nodes `bringup.launch_plan(...).launch_nodes(...)` gives, with those arguments
+unchanged; and those same arguments, for the launch arguments (strings, the launch file's
+own defaults for the rest), are fed to a node through rcl's own `--ros-args` parsing
+(rclpy's `Node` with the parameters its overrides hold), whose effective values must be the
+launch arguments'. The way it used to be done (a dict,
 which launch_ros writes under `/**`) is shown to lose against the config's node sections.
 """
 
 from __future__ import annotations
 
 import ast
-import types
 from pathlib import Path
 
 import pytest
@@ -26,6 +26,8 @@ from kinova_torque_ctrl.apps.bringup import (
     LAUNCH_ARGUMENTS,
     NODES,
     GraphOptions,
+    launch_namespace,
+    launch_plan,
     plan_graph,
 )
 from kinova_torque_ctrl.core.config import ConfigError, default_config_path
@@ -53,45 +55,77 @@ def effective(name: str, files: list[Path], ros_args: list[str] | None = None) -
         rclpy.shutdown(context=ctx)
 
 
-def launch_files(plan, tmp_path: Path, name: str) -> list[Path]:
-    """The files a launch file passes node `name`: plan.files, then the overrides."""
-    over = tmp_path / "overrides.yaml"
-    over.write_text(plan.overrides_yaml())
-    return [*plan.files[name], over]
+def declared(launch_file: str) -> dict[str, str]:
+    """{argument: default} of a launch file's DeclareLaunchArgument calls (its source)."""
+    tree = ast.parse((LAUNCH / launch_file).read_text())
+    return {c.args[0].value: next(k.value.value for k in c.keywords if k.arg == "default_value")
+            for c in ast.walk(tree) if isinstance(c, ast.Call)
+            and getattr(c.func, "id", None) == "DeclareLaunchArgument"}
+
+
+def launched(launch_file: str, tmp_path: Path, **arguments: str):
+    """(plan, {node: (params files, ros args)}) of `ros2 launch kinova_torque_ctrl
+    <launch_file> name:=value ...`: the launch file's defaults for the rest, and each node's
+    files and --ros-args as launch_ros makes them from `launch_nodes`' Node arguments."""
+    plan = launch_plan(launch_file, {**declared(launch_file), **arguments})
+    out = {}
+    for name, kw in plan.launch_nodes(tmp_path):
+        assert (kw["package"], kw["executable"], kw["name"]) == ("kinova_torque_ctrl", name, name)
+        args = ["-r", f"__ns:={kw['namespace']}"] if kw["namespace"] else []
+        for a, b in kw["remappings"]:
+            args += ["-r", f"{a}:={b}"]
+        out[name] = ([Path(f) for f in kw["parameters"]], args)
+    return plan, out
+
+
+def launched_values(launch_file: str, tmp_path: Path, **arguments: str) -> dict[str, dict]:
+    """{node: its effective parameters} of that launch (rcl's parser)."""
+    _, nodes = launched(launch_file, tmp_path, **arguments)
+    return {n: effective(n, files, args) for n, (files, args) in nodes.items()}
 
 
 @pytest.mark.parametrize("compensator, payload, stepping", [
-    ("ET", 1.25, "realtime"), ("ID", 0.5, "lockstep")])
+    ("ET", "1.25", "realtime"), ("ID", "0.5", "lockstep")])
 def test_sim_launch_arguments_take_effect_in_each_node(tmp_path, compensator, payload,
                                                       stepping):
-    plan = plan_graph(GraphOptions(compensator=compensator, payload=payload, duration=3.0,
-                                   stepping=stepping, record=True))
+    plan, _ = launched("sim.launch.py", tmp_path, compensator=compensator, payload=payload,
+                       duration="3.0", stepping=stepping, record="true")
     assert plan.nodes == NODES
-    inner = effective("inner_loop", launch_files(plan, tmp_path, "inner_loop"))
+    values = launched_values("sim.launch.py", tmp_path, compensator=compensator,
+                             payload=payload, duration="3.0", stepping=stepping, record="true")
+    inner = values["inner_loop"]
     assert inner["compensator"] == compensator and inner["stepping"] == stepping
     assert inner["use_sim_time"] is True
-    bridge = effective("sim_bridge", launch_files(plan, tmp_path, "sim_bridge"))
-    assert bridge["plant.payload.mass"] == payload and bridge["duration"] == 3.0
+    bridge = values["sim_bridge"]
+    assert bridge["plant.payload.mass"] == float(payload) and bridge["duration"] == 3.0
     assert bridge["stepping"] == stepping
-    recorder = effective("recorder", launch_files(plan, tmp_path, "recorder"))
-    assert recorder["name"] == f"graph_{compensator}"
+    assert values["recorder"]["name"] == f"graph_{compensator}"
+
+
+def test_the_launch_defaults_are_the_configs(tmp_path):
+    """With no argument, each node has what the package's config file gives it: the
+    launch's own defaults (PF, no payload) are the config's, not a second home for them."""
+    config = yaml.safe_load(default_config_path().read_text())
+    values = launched_values("sim.launch.py", tmp_path)
+    assert "recorder" not in values  # record:=false
+    inner = values["inner_loop"]
+    assert inner["compensator"] == config["inner_loop"]["ros__parameters"]["compensator"]
+    assert values["sim_bridge"]["plant.payload.mass"] == 0.0
 
 
 def test_the_config_argument_replaces_the_packages_file_in_every_node(tmp_path):
-    """`config:=FILE` (sim.launch.py's `_config`, compiled from its source): that file's
+    """`config:=FILE` (spaces around it as a shell may leave them): that file's
     gains reach the nodes, the package's do not, and the choices still win over it."""
     doc = yaml.safe_load(default_config_path().read_text())
     doc["inner_loop"]["ros__parameters"]["pf"]["k_mass"] = 33.0
     doc["inner_loop"]["ros__parameters"]["compensator"] = "ID"
     custom = tmp_path / "my_gains.yaml"
     custom.write_text(yaml.safe_dump(doc))
-    context = types.SimpleNamespace(launch_configurations={"config": f" {custom} "})
-    config = _launch_function("_config")(context)
-    assert config == custom
-    assert _launch_function("_config")(
-        types.SimpleNamespace(launch_configurations={"config": ""})) is None
-    plan = plan_graph(GraphOptions(compensator="ET", config=config))
-    inner = effective("inner_loop", launch_files(plan, tmp_path, "inner_loop"))
+    plan, _ = launched("sim.launch.py", tmp_path, compensator="ET", config=f" {custom} ")
+    assert plan.config == custom
+    assert launched("sim.launch.py", tmp_path)[0].config == default_config_path()
+    inner = launched_values("sim.launch.py", tmp_path, compensator="ET",
+                            config=f" {custom} ")["inner_loop"]
     assert inner["pf.k_mass"] == 33.0 and inner["compensator"] == "ET"
     assert all(custom in files and default_config_path() not in files
                for files in plan.files.values())
@@ -108,22 +142,43 @@ def test_a_dict_under_the_wildcard_loses_against_the_configs_node_section(tmp_pa
 
 
 def test_kortex_launch_gives_the_arms_file_to_the_bridge_and_the_control_nodes(tmp_path):
-    plan = plan_graph(GraphOptions(compensator="ET", payload=1.25, stepping="realtime",
-                                   kortex=True, record=True, bag_name="gen3_ET",
-                                   params={"kortex_bridge": {"ip": "10.0.0.7"}}))
+    plan, nodes = launched("kortex.launch.py", tmp_path, compensator="ET", payload="1.25",
+                           record="true", ip="10.0.0.7")
     assert plan.nodes == KORTEX_NODES
     assert [f.name for f in plan.files["recorder"]] == ["gen3_sim.yaml"]
     for n in ("kortex_bridge", "task_qp", "inner_loop"):
         assert [f.name for f in plan.files[n]] == ["gen3_sim.yaml", "gen3_kortex.yaml"]
-    bridge = effective("kortex_bridge", launch_files(plan, tmp_path, "kortex_bridge"))
+        assert [f.name for f in nodes[n][0]] == ["gen3_sim.yaml", "gen3_kortex.yaml",
+                                                 "overrides.yaml"]
+    values = launched_values("kortex.launch.py", tmp_path, compensator="ET", payload="1.25",
+                             record="true", ip="10.0.0.7")
+    bridge = values["kortex_bridge"]
     assert bridge["ip"] == "10.0.0.7" and bridge["stepping"] == "realtime"
     assert bridge["use_sim_time"] is False and bridge["emulated"] is False
-    inner = effective("inner_loop", launch_files(plan, tmp_path, "inner_loop"))
+    inner = values["inner_loop"]
     assert inner["compensator"] == "ET" and inner["use_sim_time"] is False
-    emulated = plan_graph(GraphOptions(payload=1.25, stepping="realtime", kortex=True,
-                                       emulated=True))
+    assert values["recorder"]["name"] == "gen3_ET"
+    emulated, _ = launched("kortex.launch.py", tmp_path, payload="1.25", emulated="true")
     assert all(len(f) == 1 for f in emulated.files.values())  # no arm: no arm's file
     assert emulated.overrides["kortex_bridge"]["plant"]["payload"]["mass"] == 1.25
+
+
+@pytest.mark.parametrize("launch_file, argument, value, problem", [
+    ("sim.launch.py", "compensator", "XY", "compensator"),
+    ("sim.launch.py", "payload", "-1", "payload"),
+    ("sim.launch.py", "payload", "heavy", "payload:=heavy: a number, in kg"),
+    ("sim.launch.py", "duration", "nan?", "duration:=nan\\?: a number, in s"),
+    ("sim.launch.py", "record", "yes", "record:=yes: true or false"),
+    ("sim.launch.py", "stepping", "fast", "stepping"),
+    ("sim.launch.py", "namespace", "1arm", "namespace"),
+    ("kortex.launch.py", "emulated", "1", "emulated:=1: true or false"),
+    ("kortex.launch.py", "compensator", "et", "compensator"),
+])
+def test_a_bad_launch_argument_is_refused_with_its_name_before_any_node(
+        tmp_path, launch_file, argument, value, problem):
+    with pytest.raises(ConfigError, match=problem):
+        launched(launch_file, tmp_path, **{argument: value})
+    assert not list(tmp_path.iterdir())  # nothing written either
 
 
 @pytest.mark.parametrize("options, problem", [
@@ -139,23 +194,22 @@ def test_a_launch_choice_the_nodes_would_refuse_is_refused_before_any_node(optio
 
 @pytest.mark.parametrize("launch_file", sorted(LAUNCH_ARGUMENTS))
 def test_each_launch_file_declares_its_arguments_and_takes_the_plan(launch_file):
+    """The source: the arguments LAUNCH_ARGUMENTS lists, all handed to `launch_plan` with
+    the file's own name, and one `Node` a node, its arguments `launch_nodes`' unchanged."""
     tree = ast.parse((LAUNCH / launch_file).read_text())
-    declared = [c.args[0].value for c in ast.walk(tree) if isinstance(c, ast.Call)
-                and getattr(c.func, "id", None) == "DeclareLaunchArgument"]
-    assert sorted(declared) == sorted(LAUNCH_ARGUMENTS[launch_file])
-    calls = {getattr(c.func, "id", None) for c in ast.walk(tree) if isinstance(c, ast.Call)}
-    assert {"plan_graph", "GraphOptions", "Node"} <= calls
-    # Every node it starts is one of the plan's (its name and executable from plan.nodes).
+    assert sorted(declared(launch_file)) == sorted(LAUNCH_ARGUMENTS[launch_file])
+    plans = [c for c in ast.walk(tree) if isinstance(c, ast.Call)
+             and getattr(c.func, "id", None) == "launch_plan"]
+    assert [ast.unparse(c) for c in plans] == [
+        f"launch_plan({launch_file!r}, context.launch_configurations)"]
     nodes = [c for c in ast.walk(tree) if isinstance(c, ast.Call)
              and getattr(c.func, "id", None) == "Node"]
     assert len(nodes) == 1
-    kw = {k.arg: k.value for k in nodes[0].keywords}
-    assert isinstance(kw["name"], ast.Name) and isinstance(kw["executable"], ast.Name)
-    assert "plan.nodes" in ast.unparse(tree) and "plan.files" in ast.unparse(kw["parameters"])
-    # In the plan's namespace, with its remaps and its namespaced copies of the files.
-    assert ast.unparse(kw["namespace"]) == "plan.namespace or None"
-    assert ast.unparse(kw["remappings"]) == "list(plan.remaps)"
-    assert "plan.params_files" in ast.unparse(tree)
+    node = nodes[0]
+    # Node(**kw, ...): only output and on_exit added, nothing of the plan's overridden.
+    assert [ast.unparse(k.value) for k in node.keywords if k.arg is None] == ["kw"]
+    assert {k.arg for k in node.keywords if k.arg} == {"output", "on_exit"}
+    assert "plan.launch_nodes(" in ast.unparse(tree)
 
 
 # -- namespaces -------------------------------------------------------------------------------
@@ -199,27 +253,15 @@ def test_a_namespace_rcl_would_refuse_is_refused_before_any_node(bad):
         plan_graph(GraphOptions(namespace=bad))
 
 
-def _launch_function(name: str):
-    """A function of sim.launch.py, compiled from its source (`launch` is not installable
-    here) with the module's imports it may use."""
-    tree = ast.parse((LAUNCH / "sim.launch.py").read_text())
-    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name)
-    scope: dict = {"Path": Path}
-    exec(compile(ast.Module(body=[fn], type_ignores=[]), "sim.launch.py", "exec"), scope)
-    return scope[name]
-
-
-def _launch_namespace():
-    """The namespace argument under a pushed one, as launch_ros resolves it."""
-    return _launch_function("_namespace")
-
-
 @pytest.mark.parametrize("arg, pushed, expected", [
     ("", None, ""), ("arm1", None, "/arm1"), ("/arm1", "/lab", "/arm1"),
-    ("arm1", "/lab", "/lab/arm1"), ("", "/lab", "/lab")])
-def test_the_launch_namespace_goes_under_a_pushed_one(arg, pushed, expected):
-    context = types.SimpleNamespace(launch_configurations={
-        "namespace": arg, **({"ros_namespace": pushed} if pushed else {})})
-    ns = _launch_namespace()(context)
-    assert plan_graph(GraphOptions(namespace=ns)).namespace == expected
-    assert "def _namespace(context):" in (LAUNCH / "kortex.launch.py").read_text()
+    ("arm1", "/lab", "/lab/arm1"), ("", "/lab", "/lab"), (" arm1 ", "/lab/", "/lab/arm1")])
+def test_the_launch_namespace_goes_under_a_pushed_one(tmp_path, arg, pushed, expected):
+    assert plan_graph(GraphOptions(namespace=launch_namespace(arg, pushed))).namespace \
+        == expected
+    # Through the launch file's path too: `ros_namespace` is what PushRosNamespace sets.
+    plan = launch_plan("sim.launch.py", {**declared("sim.launch.py"), "namespace": arg,
+                                         **({"ros_namespace": pushed} if pushed else {})})
+    assert plan.namespace == expected
+    for _, kw in plan.launch_nodes(tmp_path):
+        assert kw["namespace"] == (expected or None)

@@ -72,7 +72,7 @@ from ..core.config import (
 )
 from ..core.errors import KtcError
 from ..core.params_yaml import dumps_yaml, read_mapping
-from ..core.paths import bags_dir
+from ..core.paths import PACKAGE, bags_dir
 from ..core.process_status import EXIT_DOMAIN_BUSY, EXIT_GRAPH_CONFLICT, describe_exit
 from ..interfaces import messages as m
 from ..interfaces.messages import check_namespace
@@ -307,6 +307,45 @@ LAUNCH_ARGUMENTS = {
     "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip",
                          "config", "namespace"),
 }
+
+def launch_namespace(argument: str, pushed: str | None = None) -> str:
+    """A launch file's `namespace` argument under the namespace pushed around it
+    (PushRosNamespace: the `ros_namespace` launch configuration), absolute as launch_ros
+    makes it; `plan_graph` checks it."""
+    argument = argument.strip()
+    return argument if argument.startswith("/") else f"{(pushed or '').rstrip('/')}/{argument}"
+
+
+def launch_plan(launch_file: str, arguments: Mapping[str, str]) -> GraphPlan:
+    """The plan of a launch file's arguments (`context.launch_configurations`, strings, the
+    ones LAUNCH_ARGUMENTS lists for it), as `ktc bringup` makes it from its command line: a
+    value the nodes would refuse raises ConfigError before any node starts."""
+    arg = {k: str(arguments[k]).strip() for k in LAUNCH_ARGUMENTS[launch_file]}
+
+    def flag(name: str) -> bool:
+        if arg[name].lower() not in ("true", "false"):
+            raise ConfigError(f"{name}:={arg[name]}: true or false")
+        return arg[name].lower() == "true"
+
+    def number(name: str, unit: str) -> float:
+        try:
+            return float(arg[name])
+        except ValueError:
+            raise ConfigError(f"{name}:={arg[name]}: a number, in {unit}") from None
+
+    common: dict[str, Any] = dict(
+        compensator=arg["compensator"], payload=number("payload", "kg"),
+        duration=number("duration", "s"), record=flag("record"),
+        namespace=launch_namespace(arg["namespace"], arguments.get("ros_namespace")),
+        config=Path(arg["config"]).expanduser() if arg["config"] else None)
+    if "ip" in arg:  # the arm's launch file: real time, the bridge to the arm
+        emulated = flag("emulated")
+        return plan_graph(GraphOptions(
+            **common, stepping="realtime", kortex=True, emulated=emulated,
+            bag_name=f"{'emulated' if emulated else 'gen3'}_{arg['compensator']}",
+            params={"kortex_bridge": {"ip": arg["ip"]}}))
+    return plan_graph(GraphOptions(**common, stepping=arg["stepping"]))
+
 #: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
 #: bridge (address, limits) and the control nodes (real-time stepping, FIFO priorities).
 KORTEX_FILE_NODES = ("kortex_bridge", "task_qp", "inner_loop")
@@ -364,6 +403,18 @@ class GraphPlan:
             out[f] = Path(directory) / f"{Path(f).stem}{self.namespace.replace('/', '.')}.yaml"
             out[f].write_text(dumps_yaml(doc))
         return out
+
+    def launch_nodes(self, directory: Path) -> list[tuple[str, dict[str, Any]]]:
+        """[(node, launch_ros `Node` arguments)] for the launch files: each node in the
+        plan's namespace with its remaps, its params files (namespaced copies written to
+        `directory`) and then the overrides, written there too and passed last."""
+        overrides = Path(directory) / "overrides.yaml"
+        overrides.write_text(self.overrides_yaml())
+        files = self.params_files(Path(directory))
+        return [(n, dict(package=PACKAGE, executable=n, name=n,
+                         namespace=self.namespace or None, remappings=list(self.remaps),
+                         parameters=[*(str(files[f]) for f in self.files[n]), str(overrides)]))
+                for n in self.nodes]
 
 
 def plan_graph(options: GraphOptions) -> GraphPlan:
