@@ -41,14 +41,24 @@ def kkt_solution(dyn, q, qd, cfg: TaskConfig, target):
     return np.linalg.solve(J.T @ J + w * np.eye(NV), J.T @ (xdd - dyn.dJdq[:3]) + w * qdd_p)
 
 
+def cost(dyn, q, qd, cfg: TaskConfig, target, qdd) -> float:
+    """The tasks' least squares by hand: ‖J q̈ + J̇q̇ − x̃̈‖² + w ‖q̈ − q̈p‖²."""
+    J = dyn.J[:3]
+    xdd = target[2] + cfg.dd * (target[1] - J @ qd) + cfg.dp * (target[0] - dyn.position)
+    err = cfg.home_q - q
+    qdd_p = cfg.posture_kp * (np.pi - np.mod(np.pi - err, 2 * np.pi)) - cfg.posture_kd * qd
+    r = J @ qdd + dyn.dJdq[:3] - xdd
+    return float(r @ r + cfg.posture_weight * (qdd - qdd_p) @ (qdd - qdd_p))
+
+
 def test_qp_equals_the_least_squares_solution_when_no_limit_is_active(model):
-    # Its own generator, with the seed it always had: the first (cold) solve stops after 60
-    # OSQP iterations, and for 89 of seeds 0-199 it is then further than 1e-3 from the
-    # optimum (every later, warm-started solve is within it). The `rng` fixture's seed for
-    # this test is one of those: kept at 11 until the cold solve is looked at.
+    """With no limit binding, the QP's answer is the KKT solution of the tasks alone (an
+    independent form: (JᵀJ + w I) q̈ = ...), to rounding: `TaskQP` takes the unconstrained
+    minimiser then, not OSQP's answer within its tolerances."""
     rng = np.random.default_rng(11)
     cfg = TaskConfig()
     qp = TaskQP(cfg, model.limits)
+    free = 0
     for _ in range(30):
         q = HOME + rng.uniform(-0.2, 0.2, NV)
         qd = rng.uniform(-0.1, 0.1, NV)
@@ -59,7 +69,47 @@ def test_qp_equals_the_least_squares_solution_when_no_limit_is_active(model):
         expected = kkt_solution(dyn, q, qd, cfg, target)
         assert res.ok
         if np.all(np.abs(expected) < 0.9 * cfg.acceleration_limit):
-            assert np.allclose(res.qdd, expected, atol=1e-3 * max(1, np.abs(expected).max()))
+            free += 1
+            assert not res.bound
+            assert np.allclose(res.qdd, expected, rtol=1e-8, atol=1e-9)
+    assert free >= 20
+
+
+def test_the_shortcut_is_the_osqp_solution_and_never_taken_when_a_limit_binds(model):
+    """On random states and targets, near and far: the answer meets every limit (to OSQP's
+    tolerance when it solved), and OSQP solved it exactly when the unconstrained minimiser
+    breaks one; otherwise it is that minimiser, whose cost OSQP's answer does not beat."""
+    cfg = TaskConfig()
+    qp, forced = TaskQP(cfg, model.limits), TaskQP(cfg, model.limits)
+    forced._strictly_convex = False  # OSQP every tick: the reference
+    rng = np.random.default_rng(3)
+    tau_max = cfg.torque_margin * model.limits.effort
+    seen = {True: 0, False: 0}
+    for k in range(60):
+        q = HOME + rng.uniform(-0.5, 0.5, NV)
+        qd = rng.uniform(-1.0, 1.0, NV) * (k % 3 == 0)
+        dyn = model.dynamics(q, qd)
+        reach = [0.01, 0.1, 0.6][k % 3]
+        target = (dyn.position + rng.uniform(-reach, reach, 3), rng.uniform(-1, 1, 3),
+                  np.zeros(3))
+        res, ref = qp.solve(q, qd, dyn, target), forced.solve(q, qd, dyn, target)
+        assert res.ok and ref.ok and ref.bound
+        seen[res.bound] += 1
+        free = kkt_solution(dyn, q, qd, cfg, target)
+        tau_free = dyn.M @ free + dyn.C @ qd + dyn.g
+        v = model.limits.velocity
+        meets = (np.all(np.abs(free) <= cfg.acceleration_limit)
+                 and np.all(np.abs(tau_free) <= tau_max)
+                 and np.all(np.abs(qd + cfg.velocity_horizon * free) <= v))
+        assert res.bound == (not meets), k
+        if not res.bound:  # the exact optimum: OSQP's answer is no better
+            assert np.allclose(res.qdd, free, rtol=1e-8, atol=1e-9), k
+            assert cost(dyn, q, qd, cfg, target, res.qdd) <= \
+                cost(dyn, q, qd, cfg, target, ref.qdd) + 1e-9, k
+        tau = dyn.M @ res.qdd + dyn.C @ qd + dyn.g
+        assert np.all(np.abs(tau) <= tau_max * (1 + 1e-3))
+        assert np.all(np.abs(res.qdd) <= cfg.acceleration_limit * (1 + 1e-3))
+    assert seen[True] >= 10 and seen[False] >= 10, seen
 
 
 def test_qp_respects_torque_and_acceleration_limits(model):
@@ -93,13 +143,18 @@ def test_qp_keeps_velocity_within_limits_over_its_horizon(model):
 def test_qp_is_warm_started_and_updated_in_place(model):
     qp = TaskQP(TaskConfig(), model.limits)
     dyn = model.dynamics(HOME, np.zeros(7))
-    target = (dyn.position + 0.01, np.zeros(3), np.zeros(3))
+    target = (dyn.position + 0.5, np.zeros(3), np.zeros(3))  # far: the limits bind
     first = qp.solve(HOME, np.zeros(7), dyn, target)
     solver = qp._solver
     again = qp.solve(HOME, np.zeros(7), dyn, target)
+    assert first.bound and again.bound and qp.bound_ticks == 2
     assert qp._solver is solver  # same OSQP object: updated, not rebuilt
     assert again.iterations <= first.iterations
-    assert np.allclose(again.qdd, first.qdd, atol=1e-3)
+    # The same optimum, to OSQP's tolerances (joint 7 only feels the posture task's 1e-4:
+    # its q̈ may differ, the cost may not).
+    cfg = TaskConfig()
+    f1, f2 = (cost(dyn, HOME, np.zeros(7), cfg, target, r.qdd) for r in (first, again))
+    assert f2 == pytest.approx(f1, rel=1e-4)
 
 
 def test_infeasible_qp_yields_nan_and_the_inner_loop_falls_back(model):

@@ -2,10 +2,15 @@
 
 min_q̈  Σ_tasks ½ q̈ᵀ H q̈ + cᵀ q̈   s.t.  lower <= G q̈ <= upper for every limit,
 
-solved by OSQP. The sparsity pattern (full upper triangle of P, dense A) is set up once and
-only the values are updated each tick, warm-started from the last solution: OSQP refuses an
-in-place update whose pattern differs from the set-up one, and the tool Jacobian's zero last
-column would otherwise change the pattern.
+H is positive definite (the posture task's weight is > 0: H >= 2 w I), so the unconstrained
+minimiser q̈* = −H⁻¹ c is the QP's unique solution whenever it meets every limit: the KKT
+conditions hold with all multipliers zero. That is taken first, each tick (a 7×7 solve,
+exact where OSQP's answer is within its tolerances; in the paper's protocol no limit binds
+on any tick), and OSQP solves only the ticks where a limit does bind. The sparsity pattern
+(full upper triangle of P, dense A) is set up once and only the values are updated each
+tick, warm-started from the last solution: OSQP refuses an in-place update whose pattern
+differs from the set-up one, and the tool Jacobian's zero last column would otherwise change
+the pattern.
 """
 
 from __future__ import annotations
@@ -27,13 +32,15 @@ from .tasks import OrientationTask, PositionTask, PostureTask, Task
 
 @dataclass
 class QPResult:
-    """q̈c (7,) rad/s²; ok False when OSQP did not solve (q̈c is then zeros, not to be used)."""
+    """q̈c (7,) rad/s²; ok False when OSQP did not solve (q̈c is then zeros, not to be used);
+    bound: a limit binds (OSQP solved it), False when the unconstrained minimiser was it."""
 
     qdd: np.ndarray
     ok: bool
     status: str
     iterations: int
     solve_time_us: float
+    bound: bool = True
 
 
 class TaskQP:
@@ -74,6 +81,10 @@ class TaskQP:
             self._rows.append((lim, row, getattr(lim, "fixed_G", False)))
             row += lim.rows
         self._A_started = False
+        # H >= 2 w I with the posture task's w > 0 (TaskConfig refuses 0): the unconstrained
+        # shortcut of `solve` needs H positive definite.
+        self._strictly_convex = self.posture.weight > 0
+        self.bound_ticks = 0  # ticks OSQP solved (a limit bound): the rest took the shortcut
 
     # -- assembly --------------------------------------------------------------------------
     def _assemble(self, ctx: QPContext) -> tuple[np.ndarray, np.ndarray]:
@@ -116,6 +127,18 @@ class TaskQP:
         self.position.set_target(*target)
         ctx = QPContext(q=q, qd=qd, dyn=dyn)
         H, c = self._assemble(ctx)
+        if self._strictly_convex:
+            try:
+                x = np.linalg.solve(H, -c)
+            except np.linalg.LinAlgError:  # not finite, or not positive definite after all
+                x = None
+            if x is not None:
+                Ax = self._A @ x
+                # (NaN fails the comparison: OSQP then reports the failure as before.)
+                if ((self._l <= Ax) & (Ax <= self._u)).all():
+                    return QPResult(qdd=x, ok=True, status="solved (no limit binds)",
+                                    iterations=0, solve_time_us=0.0, bound=False)
+        self.bound_ticks += 1
         if self._solver is None:
             self._setup(H, c)
         assert self._solver is not None
