@@ -140,6 +140,20 @@ def test_qp_keeps_velocity_within_limits_over_its_horizon(model):
     assert np.all(qd + cfg.velocity_horizon * res.qdd <= model.limits.velocity * (1 + 1e-3))
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_a_non_finite_problem_fails_at_once_and_the_next_one_solves(model):
+    """A non-finite target never yields a q̈c (ok False: the inner loop holds safe), and is
+    not handed to OSQP to run to max_iter; the QP solves the next sane tick."""
+    qp = TaskQP(TaskConfig(), model.limits)
+    dyn = model.dynamics(HOME, np.zeros(7))
+    for bad in (np.nan, np.inf, -np.inf):
+        res = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + bad, np.zeros(3), np.zeros(3)))
+        assert not res.ok and res.iterations == 0 and res.status == "problem not finite"
+    far = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.5, np.zeros(3), np.zeros(3)))
+    near = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.001, np.zeros(3), np.zeros(3)))
+    assert far.ok and far.bound and near.ok and not near.bound
+
+
 def test_qp_is_warm_started_and_updated_in_place(model):
     qp = TaskQP(TaskConfig(), model.limits)
     dyn = model.dynamics(HOME, np.zeros(7))

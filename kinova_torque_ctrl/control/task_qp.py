@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.linalg.lapack import dposv
 
 from ..core.config import TaskConfig
 from ..core.gen3 import NV
@@ -128,17 +129,21 @@ class TaskQP:
         ctx = QPContext(q=q, qd=qd, dyn=dyn)
         H, c = self._assemble(ctx)
         if self._strictly_convex:
-            try:
-                x = np.linalg.solve(H, -c)
-            except np.linalg.LinAlgError:  # not finite, or not positive definite after all
-                x = None
-            if x is not None:
+            # LAPACK's Cholesky solve, called directly: np.linalg.solve's checks and
+            # conversions cost three times the solve itself on a 7×7.
+            _, x, info = dposv(H, -c)
+            if info == 0:  # (> 0: not positive definite after all, e.g. not finite)
                 Ax = self._A @ x
                 # (NaN fails the comparison: OSQP then reports the failure as before.)
                 if ((self._l <= Ax) & (Ax <= self._u)).all():
                     return QPResult(qdd=x, ok=True, status="solved (no limit binds)",
                                     iterations=0, solve_time_us=0.0, bound=False)
         self.bound_ticks += 1
+        if not (math.isfinite(float(c.sum() + H.sum() + self._l.sum() + self._u.sum()))
+                and math.isfinite(float(self._A.sum()))):
+            # Not a problem OSQP can solve (it would run to max_iter): the failure at once.
+            return QPResult(qdd=np.zeros(NV), ok=False, status="problem not finite",
+                            iterations=0, solve_time_us=0.0)
         if self._solver is None:
             self._setup(H, c)
         assert self._solver is not None
