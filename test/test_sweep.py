@@ -185,3 +185,91 @@ def test_a_scheduler_that_is_not_there_is_refused_and_changes_nothing(grid_file,
     with pytest.raises(ConfigError, match="cannot connect"):
         sw.run_sweep(grid_file, out, scheduler="tcp://127.0.0.1:9")  # the discard port
     assert not out.exists()
+
+
+# -- one sweep a folder, and no worker outlives its sweep ------------------------------------
+def test_a_second_sweep_on_a_folder_in_use_is_refused_naming_the_first(grid_file, tmp_path,
+                                                                       capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    first = sw.FolderLock(out)
+    first.acquire()  # what a running sweep holds
+    try:
+        assert main(["sweep", str(grid_file), "--out", str(out), "--quiet"]) == 2
+    finally:
+        first.release()
+    err = capsys.readouterr().err
+    assert f"another ktc sweep (pid {os.getpid()}) is writing into this folder" in err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in out.iterdir()) == [sw.LOCK]  # nothing run, nothing written
+
+
+def test_a_killed_sweep_leaves_its_folder_free():
+    """flock: the kernel lets the lock go with its process, SIGKILL included."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        holder = subprocess.Popen([sys.executable, "-c", (
+            "import sys, time; from kinova_torque_ctrl.apps.sweep import FolderLock; "
+            f"FolderLock({d!r}).acquire(); print('held', flush=True); time.sleep(600)")],
+            stdout=subprocess.PIPE, text=True)
+        try:
+            assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+            with pytest.raises(ConfigError, match=f"pid {holder.pid}"):
+                sw.FolderLock(Path(d)).acquire()
+        finally:
+            holder.kill()
+            holder.wait()
+        free = sw.FolderLock(Path(d))
+        free.acquire()
+        free.release()
+
+
+def _tagged(tag: str) -> set[int]:
+    """The pids of the processes whose environment holds KTC_TEST_TAG=tag."""
+    found = set()
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if f"KTC_TEST_TAG={tag}".encode() in (p / "environ").read_bytes().split(b"\0"):
+                    found.add(int(p.name))
+            except OSError:
+                pass
+    return found
+
+
+def test_a_sigkilled_sweeps_workers_end_with_it(grid_file, tmp_path):
+    """The pool's workers, blocked on a queue whose other end is gone, would wait for ever
+    (and a restarted sweep run beside them): each watches the sweep's process and ends."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    import uuid
+
+    tag = uuid.uuid4().hex
+    env = {**os.environ, "KTC_TEST_TAG": tag}
+    proc = subprocess.Popen([sys.executable, "-m", "kinova_torque_ctrl.cli", "sweep",
+                             str(grid_file), "--out", str(tmp_path / "out"), "--jobs", "2",
+                             "--quiet"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        # The sweep, its fork server and resource tracker, and the two workers.
+        while len(_tagged(tag) - {proc.pid}) < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        helpers = _tagged(tag) - {proc.pid}
+        assert len(helpers) >= 4, helpers
+        time.sleep(1.0)  # the workers are in their first runs
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    deadline = time.monotonic() + 30
+    while _tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = _tagged(tag)
+    for pid in left:  # (do not leave them to the rest of the suite either)
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"still running after their sweep was killed: {sorted(left)}"

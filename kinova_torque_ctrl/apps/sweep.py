@@ -46,18 +46,26 @@ old). A row of the same name but another id (the sweep file was changed) is refu
 `force`. A run that raises is recorded with its error (`status: failed`, one line, no
 traceback) and the others go on.
 
+One sweep a folder: a sweep holds DIR/.sweep.lock (`flock`, so a killed one holds it no
+more) while it writes there; a second started on the same DIR is refused with the first's
+pid, before it runs anything.
+
 Processes: a `ProcessPoolExecutor` on the *forkserver* context: MuJoCo, Pinocchio and
 OpenBLAS hold threads and native state that `fork` of a loaded parent (models built, runs
 made) copies half-way; a worker forked from the fork server, which has only imported the
 run's modules (`FORKSERVER_PRELOAD`: no model, no run), starts with none of it and without
-the 1.4 s of imports `spawn` would cost it (Dask's workers are spawned, its own way).
+the 1.4 s of imports `spawn` would cost it (Dask's workers are spawned, its own way). Each
+worker ends when the sweep's process does (`_end_with`): a SIGKILLed sweep would otherwise
+leave them waiting on their queue for ever, and a restarted one running beside them.
 Dask: `dask.distributed.Client(address)`; the workers write the bags into DIR, which must
 be a folder they all see (a shared file system), the client writes the rows.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import hashlib
 import io
 import itertools
@@ -66,6 +74,9 @@ import math
 import multiprocessing
 import os
 import re
+import select
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
@@ -100,6 +111,7 @@ META_KEYS = ("table", "row", "paper_rmse_mm")
 ROWS_DIR = "runs"
 BAGS_DIR = "bags"
 MANIFEST = "sweep.json"
+LOCK = ".sweep.lock"  # held (flock) by the sweep writing into the folder, for its life
 SUMMARY_CSV = "summary.csv"
 SUMMARY_JSON = "summary.json"
 #: Imported once by the fork server, before it forks the workers.
@@ -404,6 +416,59 @@ def default_jobs(n_runs: int, cores: int | None = None) -> int:
                key=lambda j: (makespan(n_runs, j, cores), j))
 
 
+class FolderLock:
+    """DIR/.sweep.lock, held with `flock` for the life of the sweep writing into DIR (the
+    kernel lets it go with the process, SIGKILL included); it holds that process's pid."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = Path(folder) / LOCK
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        """Hold it, or ConfigError naming the sweep that does."""
+        if self._fd is not None:
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise ConfigError(f"{self.path.parent}: another ktc sweep (pid {holder}) is "
+                              "writing into this folder: wait for it, or give another "
+                              "--out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # (the file stays: unlinking it would race a new holder)
+            self._fd = None
+
+
+def _end_with(pid: int) -> None:
+    """A pool worker's initializer: SIGTERM this worker once process `pid` (the sweep's) has
+    ended; its run's row has nowhere to go then (a pidfd, or polling where there is none)."""
+    def watch() -> None:
+        try:
+            fd = os.pidfd_open(pid)
+        except (AttributeError, OSError):
+            while True:
+                time.sleep(1.0)
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    break
+                except PermissionError:
+                    pass
+        else:
+            select.select([fd], [], [])
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="ktc-sweep-end-with", daemon=True).start()
+
+
 def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | None = None,
               scheduler: Any = None, force: bool = False,
               progress: Callable[[int], Progress] | None = None,
@@ -419,8 +484,20 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
     out = Path(out_dir)
-    if out.exists():  # a folder, writable (BagError else); made below, once all is checked
-        check_bag_dir(out, create=False)
+    lock = FolderLock(out)
+    with contextlib.ExitStack() as held:
+        held.callback(lock.release)
+        if out.exists():  # a folder, writable (BagError else); made below, once all is checked
+            check_bag_dir(out, create=False)
+            lock.acquire()  # before its rows are read: another sweep may be writing them
+        return _run_locked(sw, out, lock, jobs, scheduler, force, progress, on_skip)
+
+
+def _run_locked(sw: Sweep, out: Path, lock: FolderLock, jobs: int | None, scheduler: Any,
+                force: bool, progress: Callable[[int], Progress] | None,
+                on_skip: Callable[[int, int], None] | None) -> SweepResult:
+    from ..bag import check_bag_dir
+
     rows: dict[str, dict[str, Any]] = {}
     todo: list[SweepRun] = []
     # Refusals first, then the cluster (a scheduler that is not there changes nothing), then
@@ -438,7 +515,9 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
             todo.append(r)
     client = _dask_client(scheduler) if scheduler is not None and todo else None
     try:
-        for d in (out, out / ROWS_DIR, out / BAGS_DIR):
+        check_bag_dir(out)
+        lock.acquire()  # (a new folder: two sweeps that made it at once, one goes on)
+        for d in (out / ROWS_DIR, out / BAGS_DIR):
             check_bag_dir(d)
     except BaseException:
         if client is not None:
@@ -489,7 +568,8 @@ def _dispatch(tasks: Sequence[RunTask], jobs: int | None, client: Any, prog: Pro
     # The fork server imports the run's modules once (numpy, Pinocchio, MuJoCo, OSQP: 1.4 s
     # a process), no model loaded and no run made; each worker forks from it ready.
     ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool, \
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx,
+                             initializer=_end_with, initargs=(os.getpid(),)) as pool, \
             prog.ticking():
         futures: dict[Future[dict[str, Any]], int] = {
             pool.submit(execute, t): i for i, t in enumerate(tasks)}
