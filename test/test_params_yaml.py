@@ -116,3 +116,18 @@ def test_a_misspelt_parameter_stops_the_node_naming_the_one_meant(tmp_path, node
     assert r.returncode == 2, r.stderr
     assert f"{arg.split(':=')[0]}: not a parameter of this node" in r.stderr
     assert near in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("text, where", [
+    ("x: [\n", "line 2, column 1"), ("a: 1\n b: 2\n", "line 2, column 3"),
+    ('a: "x\n', "line 2, column 1")])
+def test_a_file_that_is_not_yaml_is_named_with_the_spot_in_one_line(tmp_path, text, where):
+    from kinova_torque_ctrl.core.params_yaml import read_mapping
+
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ValueError) as err:
+        read_mapping(f, "sweep file", "a mapping")
+    message = str(err.value)
+    assert message.startswith(f"{f}: the sweep file is not valid YAML: {where}: ")
+    assert "\n" not in message

@@ -273,3 +273,20 @@ def test_a_sigkilled_sweeps_workers_end_with_it(grid_file, tmp_path):
     for pid in left:  # (do not leave them to the rest of the suite either)
         os.kill(pid, signal.SIGKILL)
     assert not left, f"still running after their sweep was killed: {sorted(left)}"
+
+
+@pytest.mark.parametrize("address", ["nonsense", "tcp://host", "xyz://host:1"])
+def test_a_malformed_scheduler_address_is_refused_at_once(grid_file, tmp_path, address,
+                                                          capfd):
+    """Not handed to dask's Client: one built on it fails, then waits 40 s in its __del__
+    and prints a traceback."""
+    import time
+
+    pytest.importorskip("dask.distributed")
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    assert main(["sweep", str(grid_file), "--out", str(out), "--scheduler", address]) == 2
+    assert time.monotonic() - t0 < 10
+    err = capfd.readouterr().err
+    assert f"--scheduler {address}: not a scheduler address" in err
+    assert "Traceback" not in err and not out.exists()

@@ -607,6 +607,22 @@ def _dask_client(scheduler: Any) -> Any:
     except ImportError:
         raise ConfigError("--scheduler: dask.distributed is not installed "
                           "(pip install -r requirements.txt)") from None
+    if isinstance(scheduler, str):
+        # A malformed address is refused here: a Client built on it fails, and then its
+        # __del__ waits 40 s to close and prints a traceback.
+        from distributed.comm import parse_address
+        from distributed.comm.addressing import parse_host_port
+        from distributed.comm.registry import backends
+
+        try:
+            scheme, location = parse_address(scheduler)
+            if scheme not in backends:
+                raise ValueError(f"unknown protocol {scheme!r} (known: {sorted(backends)})")
+            if scheme in ("tcp", "tls", "ws", "wss"):
+                parse_host_port(location)
+        except ValueError as exc:
+            raise ConfigError(f"--scheduler {scheduler}: not a scheduler address "
+                              f"(tcp://host:port): {exc}") from None
     try:
         return Client(scheduler, set_as_default=False, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:

@@ -97,6 +97,18 @@ def load_yaml(path: Path) -> Any:
     return yaml.load(path.read_text(), Loader=RclLoader)
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error in one line: where (line and column, 1-based) and what, without PyYAML's
+    excerpt of the text (several lines, a caret under the spot)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if problem is None:
+        return " ".join(str(exc).split())
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    context = getattr(exc, "context", None)
+    return f"{where}{problem}" + (f" ({context})" if context else "")
+
+
 def read_mapping(path: Path, what: str, expected: str,
                  error: Callable[[str], Exception] = ValueError) -> dict[Any, Any]:
     """A YAML file's top-level mapping, typed as rcl types it (`load_yaml`): the one reader of
@@ -113,7 +125,7 @@ def read_mapping(path: Path, what: str, expected: str,
     except UnicodeDecodeError:
         raise error(f"{path}: the {what} is not UTF-8 text") from None
     except yaml.YAMLError as exc:
-        raise error(f"{path}: the {what} is not valid YAML: {exc}") from None
+        raise error(f"{path}: the {what} is not valid YAML: {yaml_problem(exc)}") from None
     if not isinstance(doc, dict):
         raise error(f"{path}: expected {expected}")
     return doc
