@@ -121,3 +121,27 @@ def test_a_missing_or_non_sweep_folder_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("ktc: error: ") and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_file_for_a_folder_is_refused_as_not_a_folder(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("")
+    with pytest.raises(ConfigError, match="afile: not a folder"):
+        report.write_report(f)
+
+
+def test_a_damaged_row_is_said_so_not_shown_as_not_run(study, tmp_path):
+    """A row cut or damaged (a disk filled as it was written) is named in the table with
+    how to have it again, not passed off as a run never made; the other rows stay."""
+    import shutil
+
+    d = tmp_path / "copy"
+    shutil.copytree(study.out_dir, d)
+    name = study.rows[0]["name"]
+    sweep.row_path(d, name).write_text('{"name": "' + name)
+    _, rows = report.load_study_dir(d)
+    bad = next(r for r in rows if r["name"] == name)
+    assert bad["status"] == "row unreadable"
+    assert f"runs/{name}.json: not a whole row" in bad["error"]
+    assert f"--out {d} runs it again" in bad["error"]
+    assert all(r["status"] == "ok" for r in rows if r["name"] != name)

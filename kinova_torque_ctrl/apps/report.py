@@ -44,7 +44,8 @@ def load_study_dir(study_dir: Path | str) -> tuple[dict[str, Any], list[dict[str
     {"status": "not run"}). ConfigError when the folder is missing or not a sweep's."""
     d = Path(study_dir)
     if not d.is_dir():
-        raise ConfigError(f"{d}: no such folder (a `ktc sweep --out` folder is expected)")
+        what = "not a folder" if d.exists() else "no such folder"
+        raise ConfigError(f"{d}: {what} (a `ktc sweep --out` folder is expected)")
     manifest_path = d / MANIFEST
     if not manifest_path.is_file():
         raise ConfigError(f"{d}: not a sweep folder (no {MANIFEST}; `ktc sweep FILE --out "
@@ -57,7 +58,12 @@ def load_study_dir(study_dir: Path | str) -> tuple[dict[str, Any], list[dict[str
         raise ConfigError(f"{manifest_path}: not a sweep manifest: {exc!r}") from None
     rows = []
     for r, name in zip(runs, names, strict=True):
-        row = read_row(row_path(d, name))
+        path = row_path(d, name)
+        row = read_row(path)
+        if row is None and path.exists():  # cut or damaged: the sweep resumed runs it again
+            row = {**r, "status": "row unreadable",
+                   "error": f"{path.relative_to(d)}: not a whole row (ktc sweep "
+                            f"{manifest.get('sweep', 'FILE')} --out {d} runs it again)"}
         rows.append(row if row is not None else {**r, "status": "not run", "error": None})
     return manifest, rows
 
@@ -261,8 +267,8 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
         md += [f"### {name}", ""]
         got = analyses.get(name)
         if got is None:
-            md += [f"No figures: the run is {r.get('status')}"
-                   + (f" ({r['error']})." if r.get("error") else "."), ""]
+            md += [f"No figures ({r.get('status')})"
+                   + (f": {r['error']}." if r.get("error") else "."), ""]
             continue
         if isinstance(got, str):
             md += [got, ""]
