@@ -1,0 +1,115 @@
+"""A constant joint torque while the arm moves (issue 14, "non-velocity-dependent
+disturbances"; the paper's §IV-B, which its hardware could not run).
+
+Theory, on the rigid plant and its exact model (friction off, rotor inertia known), with the
+constant u_d of test_theory (×2) and the circle at 3 rad/s:
+
+- PF (eq. 33: M ṡ + L s = −u_d, L = C + K) does not cancel u_d in motion: s settles at the
+  quasi-static solution s = −L⁻¹ u_d, a lasting velocity error, and the energy balance of
+  eq. 34, V̇ = −sᵀ K s − sᵀ u_d, holds all along (the disturbance's power −sᵀ u_d is what K
+  dissipates once V stands still);
+- ET's residual follows u_d (eq. 7) in motion too, so u_fb = −u_r cancels it: ET's tracking
+  error is that of the undisturbed run, while PF's grows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from graph_helpers import FAST_REFERENCE
+from test_theory import ARMATURE, DT, U_D
+
+from kinova_torque_ctrl.control import InnerLoop, TaskController
+from kinova_torque_ctrl.core.config import load_setup
+from kinova_torque_ctrl.model import RobotModel
+from kinova_torque_ctrl.sim.plant import MujocoPlant
+from kinova_torque_ctrl.sim.plant_config import PlantConfig
+
+DISTURBANCE = 2 * U_D  # N m
+REFERENCE = {**FAST_REFERENCE, "approach_time": 0.4, "ramp_time": 0.2, "omega": 3.0}
+
+
+def moving_run(compensator: str, u_d: np.ndarray | None) -> dict[str, np.ndarray]:
+    """The circle on the rigid plant (+ u_d), per tick: tracking flag, tool error (m), s
+    (rad/s), V (J), sᵀKs (W), u_r (N m) and the quasi-static s = −L⁻¹ u_d (rad/s)."""
+    setup = load_setup(overrides={"inner_loop": {"compensator": compensator},
+                                  "task_qp": {"reference": REFERENCE}})
+    extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
+    if u_d is not None:
+        extras["disturbance"] = {"joint_torque": list(u_d)}
+    plant = MujocoPlant(PlantConfig.ideal(**extras))
+    model = RobotModel(armature=ARMATURE)
+    task = TaskController(setup.task, setup.reference, model, check=False)
+    loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
+    plant.reset()
+    st = plant.state()
+    task.start(st.t, st.q)
+    ud = np.zeros(7) if u_d is None else u_d
+    rows: dict[str, list] = {k: [] for k in ("track", "error", "s", "V", "sKs", "u_r", "s_qs")}
+    for _ in range(int(task.duration / DT)):
+        st = plant.state()
+        out = task.step(st.t, st.q, st.qd)
+        il = loop.step(st.q, st.qd, out.qdd_c, st.tau_applied, DT, dyn=out.dyn)
+        assert not il.fallback, il.reason
+        d = out.dyn
+        rows["track"].append(out.reference.phase == "track")
+        rows["error"].append(out.position - out.reference.position)
+        rows["s"].append(il.s)
+        rows["V"].append(il.V)
+        rows["sKs"].append(il.s_K_s)
+        rows["u_r"].append(il.u_r)
+        rows["s_qs"].append(-np.linalg.solve(d.C + loop.pf.gain(d.M), ud))
+        plant.step(il.tau)
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def rmse_norm_mm(r: dict[str, np.ndarray]) -> float:
+    e = r["error"][r["track"]]
+    return float(np.linalg.norm(np.sqrt((e ** 2).mean(axis=0))) * 1e3)
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[tuple[str, bool], dict[str, np.ndarray]]:
+    return {(c, on): moving_run(c, DISTURBANCE if on else None)
+            for c in ("PF", "ET") for on in (False, True)}
+
+
+def test_pf_balances_a_constant_torque_with_a_lasting_velocity_error_eq_33(runs):
+    r = runs["PF", True]
+    tr = r["track"]
+    s, s_qs = r["s"][tr], r["s_qs"][tr]
+    assert np.sqrt((s_qs ** 2).mean()) > 0.05  # rad/s: the error the theory predicts is real
+    assert np.sqrt(((s - s_qs) ** 2).mean()) < 0.05 * np.sqrt((s_qs ** 2).mean())
+    free = runs["PF", False]["s"][runs["PF", False]["track"]]
+    assert np.abs(free).max() < 0.01 * np.abs(s_qs).max()  # without u_d, s ~ 0
+
+
+def test_pf_energy_balance_in_motion_eq_34(runs):
+    """V̇ = −sᵀKs − sᵀu_d, V̇ by central differences of V (2 ms), along the whole run."""
+    r = runs["PF", True]
+    V, sKs, s = r["V"], r["sKs"], r["s"]
+    v_dot = (V[2:] - V[:-2]) / (2 * DT)
+    power = (-sKs - s @ DISTURBANCE)[1:-1]
+    dissipated = np.abs(sKs).max()
+    assert dissipated > 0.5  # W: both terms are large, the balance is not 0 = 0
+    # The 1 ms loop's discretisation: a few 1e-3 while V rises fast from 0 at the start,
+    # 2e-5 once it is steady (the tracking phase).
+    assert np.abs(v_dot - power).max() < 1e-2 * dissipated
+    tr = r["track"]
+    assert np.abs(v_dot - power)[tr[1:-1]].max() < 1e-4 * dissipated
+    # In the tracking phase V stands still: u_d's power is what K dissipates.
+    assert np.mean(-s[tr] @ DISTURBANCE) == pytest.approx(np.mean(sKs[tr]), rel=1e-3)
+
+
+def test_et_follows_the_torque_in_motion_and_cancels_it_eq_7(runs):
+    r = runs["ET", True]
+    tr = r["track"]
+    assert np.abs(r["u_r"][tr] - DISTURBANCE).max() < 0.01 * np.abs(DISTURBANCE).max()
+
+
+def test_et_tracks_as_if_undisturbed_and_pf_does_not(runs):
+    et = rmse_norm_mm(runs["ET", True]) / rmse_norm_mm(runs["ET", False])
+    pf = rmse_norm_mm(runs["PF", True]) / rmse_norm_mm(runs["PF", False])
+    print(f"RMSE norm with u_d / without: ET {et:.3f}, PF {pf:.3f}")
+    assert et < 1.15
+    assert pf > et + 0.15
