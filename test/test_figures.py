@@ -145,3 +145,19 @@ def test_a_figure_name_not_known_is_refused(tmp_path, runs):
     with pytest.raises(ValueError, match="no figure"):
         write_figures(runs, tmp_path, names=["nope"])
     assert set(FIGURES) == {"path", "error", "torque", "residual", "energy"}
+
+
+def test_a_long_run_name_is_wrapped_in_the_legend_not_changed():
+    """A sweep's run names run to 150 characters; on one legend line they collapse the
+    axes (matplotlib: "constrained_layout not applied"). Wrapped at the `__` joins, the
+    lines give back the name."""
+    from kinova_torque_ctrl.apps.figures import _wrapped
+
+    name = ("PF__plant.disturbance.joint_torque=0.0-4.0-1.0--3.0-0.6-0.8-0.4__"
+            "plant.disturbance.tool_wrench=0-0--10.0-0-0-0__plant.friction.enabled=false")
+    lines = _wrapped(name).split("\n")
+    assert len(lines) == 4 and "".join(lines) == name
+    assert all(len(x) <= 64 for x in lines)
+    assert _wrapped("PF__payload_kg=1.25") == "PF__payload_kg=1.25"
+    assert _wrapped("load_ET_20261218_031453: ET, 1.25 kg") == \
+        "load_ET_20261218_031453: ET, 1.25 kg"

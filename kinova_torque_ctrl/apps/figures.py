@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import errno
 import os
+import textwrap
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -123,10 +124,19 @@ def _time_panels(runs: list[RunSeries], has: Callable[[RunSeries], bool],
                     ax.text(sw.t_s - t0, 0.97 - 0.09 * (row % 4), f" {sw.before}→{sw.after}",
                             color=_colour(i), fontsize=8, va="top",
                             transform=ax.get_xaxis_transform())
-    fig.legend(loc="outside lower center", fontsize=8,
-               ncols=max(1, min(4, len(axes[0].get_legend_handles_labels()[1]))))
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, [_wrapped(x) for x in labels], loc="outside lower center",
+               fontsize=8, ncols=max(1, min(4, len(labels))))
     fig.suptitle(title)
     return fig
+
+
+def _wrapped(label: str, width: int = 64) -> str:
+    """A legend label in lines of `width` (a sweep's run names run to 150 characters: on
+    one line the legend outgrows the figure and its axes collapse); names break at their
+    `__` joins first."""
+    lines = textwrap.wrap(label.replace("__", "__ "), width, break_on_hyphens=False)
+    return "\n".join(x.replace("__ ", "__") for x in lines) or label
 
 
 def _path(runs: list[RunSeries]) -> Figure:
@@ -143,7 +153,8 @@ def _path(runs: list[RunSeries]) -> Figure:
     ax.set_xlabel("y (m)")
     ax.set_ylabel("z (m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, [_wrapped(x) for x in labels], fontsize=8)
     ax.set_title("End-effector path in the y–z plane against the reference circle")
     return fig
 
