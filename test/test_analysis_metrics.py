@@ -69,18 +69,21 @@ class Bag:
                  t_ns if log is None else log)
 
     def joints(self, topic: str, t_ns: int, q=(), effort=(), log: int | None = None,
-               publish: int | None = None) -> None:
+               publish: int | None = None, qd=()) -> None:
         self.put(topic, {"header": {"stamp": stamp(t_ns), "frame_id": ""}, "name": JOINTS,
-                         "position": [float(v) for v in q], "velocity": [],
+                         "position": [float(v) for v in q],
+                         "velocity": [float(v) for v in qd],
                          "effort": [float(v) for v in effort]},
                  t_ns if log is None else log, publish)
 
     def diag(self, t_ns: int, comp: str = "ET", V: float = 0.0, sKs: float = 0.0,
-             fallback: bool = False, u_r=(0.0,) * 7, log: int | None = None) -> None:
+             fallback: bool = False, u_r=(0.0,) * 7, log: int | None = None,
+             s_u_fb: float = 0.0) -> None:
         """DIAGNOSTICS_LAYOUT: sec, nanosec, compensator, V, sKs, s_u_fb, fallback, blend,
         saturated, s[7], u_fb[7], u_r[7], qp_ok, qdd_c_age: 32 values."""
         sec, nsec = divmod(t_ns, 1_000_000_000)
-        data = ([float(sec), float(nsec), CODES[comp], V, sKs, 0.0, float(fallback), 0.0, 0.0]
+        data = ([float(sec), float(nsec), CODES[comp], V, sKs, s_u_fb, float(fallback), 0.0,
+                 0.0]
                 + [0.0] * 7 + [0.0] * 7 + [float(v) for v in u_r] + [1.0, 0.0])
         assert len(data) == 32
         self.put("/inner_loop/diagnostics", {"layout": {"dim": [], "data_offset": 0},
@@ -411,6 +414,64 @@ def test_energy_mean_and_peak_over_the_window(tmp_path):
     assert en["V_max_j"] == pytest.approx(0.249, abs=1e-15)
     assert en["sKs_mean_w"] == pytest.approx((60 * 2.0 + 240 * 0.5) / 300, rel=1e-12)
     assert en["sKs_max_w"] == 2.0
+
+
+def test_the_power_flows_feedback_on_s_and_residual_on_the_motion(tmp_path):
+    """Window [0.1, 0.4) s: sᵀu_fb 1.5 W; −u_rᵀq̇ with u_r = 0.1 (1..7) N m and q̇ = 0.1
+    rad/s on every joint at even ticks (−0.28 W), q̇ = 0 at odd ones; every third tick has no
+    joint state, so its diagnostics count for sᵀu_fb and not for −u_rᵀq̇; outside the window
+    100 W and q̇ = 50 rad/s, which must not count."""
+    bag = Bag(tmp_path / "power.mcap")
+    u_r = 0.1 * np.arange(1, 8)
+    for i in range(500):
+        s = i * MS
+        for p_t, name in ((0, "settle"), (100, "track"), (400, "done")):
+            if i == p_t:
+                bag.phase(s, name)
+        ref = ref_path(s / 1e9)
+        bag.pose("/task/reference", s, ref)
+        bag.pose("/task/state", s, ref)
+        inside = 100 <= i < 400
+        if i % 3:
+            qd = np.full(7, (0.1 if i % 2 == 0 else 0.0) if inside else 50.0)
+            bag.joints("/joint_states", s, q=np.zeros(7), qd=qd)
+        bag.diag(s, "ET", u_r=u_r, s_u_fb=1.5 if inside else 100.0)
+    en = analyse_bag(bag.finish()).energy
+    assert en is not None and en["samples"] == 300
+    assert en["s_u_fb_mean_w"] == pytest.approx(1.5, rel=1e-12)
+    inside = [i for i in range(100, 400) if i % 3]
+    expected = sum(-2.8 * (0.1 if i % 2 == 0 else 0.0) for i in inside) / len(inside)
+    assert en["residual_power_mean_w"] == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_residual_power_of_a_headless_bag_is_the_runs_own(tmp_path):
+    """A second computation: the run's own u_r and q̇, tick by tick (ET, a constant joint
+    torque the model does not know, the short protocol), against what the analysis reads
+    back from the bag over the same tracking window."""
+    from graph_helpers import FAST_REFERENCE
+
+    from kinova_torque_ctrl.apps.experiment import HeadlessRun
+    from kinova_torque_ctrl.core.config import load_setup
+
+    setup = load_setup(overrides={
+        "inner_loop": {"compensator": "ET"},
+        "task_qp": {"reference": {**FAST_REFERENCE, "periods": 1, "omega": 6.0}},
+        "sim_bridge": {"plant": {"disturbance": {"joint_torque": [0, 3, 1, -2, 0, 0, 0]}}}})
+    ticks: list[tuple[bool, float, float]] = []
+
+    def on_tick(k, st, out, il):
+        ticks.append((out.reference.phase == "track", -float(il.u_r @ st.qd),
+                      float(il.s_u_fb)))
+
+    run = HeadlessRun(setup)
+    run.run(tmp_path / "et.mcap", on_tick=on_tick)
+    en = analyse_bag(tmp_path / "et.mcap").energy
+    track = [t for t in ticks if t[0]]
+    assert en is not None and en["samples"] == len(track)
+    p_r = np.mean([t[1] for t in track])
+    assert abs(p_r) > 0.05  # W: the disturbance works on the motion
+    assert en["residual_power_mean_w"] == pytest.approx(p_r, rel=1e-9)
+    assert en["s_u_fb_mean_w"] == pytest.approx(np.mean([t[2] for t in track]), rel=1e-9)
 
 
 # -- 6. forward kinematics ------------------------------------------------------------------------

@@ -34,7 +34,10 @@ Per window:
   metadata gives a payload (the static part of u_d: eq. 7's filter input without the
   payload's own acceleration, friction or other disturbances), against 0 when it says
   there is none;
-- V and sᵀKs (the diagnostics, eqs. 20–21): mean and peak.
+- the power flows (issue 14's power logging): V and sᵀKs (the diagnostics, eqs. 20–21,
+  PF's stored energy and its dissipation) mean and peak, sᵀu_fb (the applied feedback's
+  power on the velocity error) and −u_rᵀq̇ (the estimated external torque's power on the
+  motion, with q̇ from `/joint_states` at the same stamp) mean.
 
 A bag of a graph run in a namespace (`ktc bringup --namespace /arm1`: /arm1/task/state, ...)
 is read through the namespace its custom_data's `ktc.namespace` names (the recorder writes
@@ -227,7 +230,7 @@ class BagAnalysis:
     segments: list[Segment] = field(default_factory=list)
     parameter_switches: list[dict[str, Any]] = field(default_factory=list)
     residual: dict[str, Any] | None = None  # u_r against Jₚᵀ m g (None: no payload or data)
-    energy: dict[str, float] | None = None  # None: no diagnostics in the window
+    energy: dict[str, float | None] | None = None  # None: no diagnostics in the window
     parameters: dict[str, Any] = field(default_factory=dict, repr=False)  # ktc.parameters
     namespace: str = ""  # the recorded graph's ("" at the root; `bag_namespace`)
 
@@ -301,8 +304,11 @@ class BagAnalysis:
                    f"{lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms"))
         if self.energy is not None:
             en = self.energy
+            p_r = en.get("residual_power_mean_w")
             lines.append(f"  energy: V mean {en['V_mean_j']:.4g} J, peak {en['V_max_j']:.4g} J;"
-                         f" sᵀKs mean {en['sKs_mean_w']:.4g} W, peak {en['sKs_max_w']:.4g} W")
+                         f" sᵀKs mean {en['sKs_mean_w']:.4g} W, peak {en['sKs_max_w']:.4g} W;"
+                         f" sᵀu_fb mean {en['s_u_fb_mean_w']:.4g} W"
+                         + ("" if p_r is None else f"; −u_rᵀq̇ mean {p_r:.4g} W"))
         if self.residual is not None:
             r = self.residual
             lines.append("  u_r − Jₚᵀ m g RMS " + " ".join(f"{v:.2f}" for v in r["error_rms_nm"])
@@ -408,7 +414,8 @@ class _Rows:
                         (self.values, other.values))))
 
 
-_WIDTH = {"ref": 3, "state": 3, "js": NV, "tau": NV, "diag": m.DIAGNOSTICS_VALUES}
+#: js: q (7) then q̇ (7), NaN where a joint state had none.
+_WIDTH = {"ref": 3, "state": 3, "js": 2 * NV, "tau": NV, "diag": m.DIAGNOSTICS_VALUES}
 
 
 class _Pass:
@@ -482,6 +489,8 @@ class _Pass:
         self.safe = 0
         self.V = [0.0, 0.0]  # sum, max
         self.sKs = [0.0, 0.0]
+        self.s_u_fb = 0.0  # sum
+        self.p_r = [0.0, 0]  # −u_rᵀq̇: sum, samples (a joint state with q̇ at the stamp)
         self.u_r = VectorStats(NV)
         self.tau_ext = VectorStats(NV)
         self.res_err = VectorStats(NV)
@@ -556,8 +565,10 @@ class _Pass:
             if name in ("ref", "state"):
                 rows.values = batch.fields["position"]
             elif name == "js":
-                q = batch.fields["position"]
-                rows.values = q if q.shape[1] == NV else np.full((len(k), NV), np.nan)
+                q, qd = batch.fields["position"], batch.fields["velocity"]
+                rows.values = np.hstack([
+                    q if q.shape[1] == NV else np.full((len(k), NV), np.nan),
+                    qd if qd.shape[1] == NV else np.full((len(k), NV), np.nan)])
             elif name == "tau":
                 effort = batch.fields["effort"]
                 if effort.shape[1] != NV:  # no effort in these commands: nothing to sum
@@ -702,7 +713,8 @@ class _Pass:
 
         has_ref, ref = place(r["ref"])
         has_pos, pos = place(r["state"])
-        has_js, q = place(r["js"])
+        has_js, js = place(r["js"])
+        q, qd = js[:, :NV], js[:, NV:]
         has_tau, tau = place(r["tau"])
         has_dg, dg = place(r["diag"])
         for x in (r["ref"], r["state"]):
@@ -777,6 +789,10 @@ class _Pass:
             self.diag_n += len(D)
             self.V = [self.V[0] + float(V.sum()), max(self.V[1], float(V.max()))]
             self.sKs = [self.sKs[0] + float(sKs.sum()), max(self.sKs[1], float(sKs.max()))]
+            self.s_u_fb += float(D[:, 3].sum())
+            p_r = -(u_r * qd[dsel]).sum(axis=1)
+            p_r = p_r[np.isfinite(p_r)]
+            self.p_r = [self.p_r[0] + float(p_r.sum()), self.p_r[1] + int(p_r.size)]
             self.safe += int((D[:, 4] != 0).sum())
             self.u_r.add(u_r)
             tau_ext = np.full((len(D), NV), np.nan)  # not known: no payload in the metadata
@@ -961,11 +977,13 @@ def _timing(run: _Pass) -> dict[str, Any] | None:
     }
 
 
-def _energy(run: _Pass) -> dict[str, float] | None:
+def _energy(run: _Pass) -> dict[str, float | None] | None:
     if run.diag_n == 0:
         return None
     return {"samples": run.diag_n, "V_mean_j": run.V[0] / run.diag_n, "V_max_j": run.V[1],
-            "sKs_mean_w": run.sKs[0] / run.diag_n, "sKs_max_w": run.sKs[1]}
+            "sKs_mean_w": run.sKs[0] / run.diag_n, "sKs_max_w": run.sKs[1],
+            "s_u_fb_mean_w": run.s_u_fb / run.diag_n,
+            "residual_power_mean_w": run.p_r[0] / run.p_r[1] if run.p_r[1] else None}
 
 
 def _residual(run: _Pass) -> dict[str, Any] | None:
