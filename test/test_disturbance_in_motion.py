@@ -29,14 +29,16 @@ DISTURBANCE = 2 * U_D  # N m
 REFERENCE = {**FAST_REFERENCE, "approach_time": 0.4, "ramp_time": 0.2, "omega": 3.0}
 
 
-def moving_run(compensator: str, u_d: np.ndarray | None) -> dict[str, np.ndarray]:
-    """The circle on the rigid plant (+ u_d), per tick: tracking flag, tool error (m), s
-    (rad/s), V (J), sᵀKs (W), u_r (N m) and the quasi-static s = −L⁻¹ u_d (rad/s)."""
+def moving_run(compensator: str, u_d: np.ndarray | None, start: float = 0.0
+               ) -> dict[str, np.ndarray]:
+    """The circle on the rigid plant (+ u_d, from `start` s of sim time on), per tick: time
+    (s), tracking flag, tool error (m), s (rad/s), V (J), sᵀKs (W), u_r (N m) and the
+    quasi-static s = −L⁻¹ u_d (rad/s)."""
     setup = load_setup(overrides={"inner_loop": {"compensator": compensator},
                                   "task_qp": {"reference": REFERENCE}})
     extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
     if u_d is not None:
-        extras["disturbance"] = {"joint_torque": list(u_d)}
+        extras["disturbance"] = {"joint_torque": list(u_d), "start_time": start}
     plant = MujocoPlant(PlantConfig.ideal(**extras))
     model = RobotModel(armature=ARMATURE)
     task = TaskController(setup.task, setup.reference, model, check=False)
@@ -45,20 +47,23 @@ def moving_run(compensator: str, u_d: np.ndarray | None) -> dict[str, np.ndarray
     st = plant.state()
     task.start(st.t, st.q)
     ud = np.zeros(7) if u_d is None else u_d
-    rows: dict[str, list] = {k: [] for k in ("track", "error", "s", "V", "sKs", "u_r", "s_qs")}
+    rows: dict[str, list] = {k: [] for k in ("t", "track", "error", "s", "V", "sKs", "u_r",
+                                             "s_qs")}
     for _ in range(int(task.duration / DT)):
         st = plant.state()
         out = task.step(st.t, st.q, st.qd)
         il = loop.step(st.q, st.qd, out.qdd_c, st.tau_applied, DT, dyn=out.dyn)
         assert not il.fallback, il.reason
         d = out.dyn
+        rows["t"].append(st.t)
         rows["track"].append(out.reference.phase == "track")
         rows["error"].append(out.position - out.reference.position)
         rows["s"].append(il.s)
         rows["V"].append(il.V)
         rows["sKs"].append(il.s_K_s)
         rows["u_r"].append(il.u_r)
-        rows["s_qs"].append(-np.linalg.solve(d.C + loop.pf.gain(d.M), ud))
+        on = st.t >= start - 1e-9
+        rows["s_qs"].append(-np.linalg.solve(d.C + loop.pf.gain(d.M), ud * on))
         plant.step(il.tau)
     return {k: np.array(v) for k, v in rows.items()}
 
@@ -113,3 +118,41 @@ def test_et_tracks_as_if_undisturbed_and_pf_does_not(runs):
     print(f"RMSE norm with u_d / without: ET {et:.3f}, PF {pf:.3f}")
     assert et < 1.15
     assert pf > et + 0.15
+
+
+STEP_AT = 2.0  # s: mid-circle (the tracking phase starts at 1.2 s)
+
+
+def test_et_follows_a_step_in_motion_as_a_first_order_filter_eq_7():
+    """u_d steps from 0 to DISTURBANCE mid-circle: u_r(t) = (1 − e^(−Λ (t − t0))) u_d after
+    it, while the arm moves (the static case is test_theory's)."""
+    r = moving_run("ET", DISTURBANCE, start=STEP_AT)
+    lam = float(load_setup().inner_loop.et_lambda[0])
+    t, u_r = r["t"], r["u_r"]
+    before = t < STEP_AT - 1e-9
+    assert np.abs(u_r[before]).max() < 0.01 * np.abs(DISTURBANCE).max()  # nothing yet
+    after = ~before & (t < STEP_AT + 5 / lam)
+    # The torque acts over the step from t0 and the residual sees it from the next state:
+    # one tick later than the continuous response.
+    expected = (1 - np.exp(-lam * (t[after] - STEP_AT)))[:, None] * DISTURBANCE
+    assert np.abs(u_r[after] - expected).max() < 0.03 * np.abs(DISTURBANCE).max()
+    k63 = np.flatnonzero(after)[round(1 / lam / DT)]
+    big = np.abs(DISTURBANCE) > 0.5
+    assert u_r[k63, big] / DISTURBANCE[big] == pytest.approx(
+        np.full(big.sum(), 1 - np.exp(-1)), rel=0.05)
+
+
+def test_pf_after_a_step_in_motion_moves_to_the_new_balance_eq_33_34():
+    """After the step PF's s leaves 0 for −L⁻¹ u_d (eq. 33), V rising as eq. 34 says."""
+    r = moving_run("PF", DISTURBANCE, start=STEP_AT)
+    t, s, s_qs, V, sKs = r["t"], r["s"], r["s_qs"], r["V"], r["sKs"]
+    before = (t > 1.5) & (t < STEP_AT - 1e-9)
+    assert np.abs(s[before]).max() < 0.01 * np.abs(s_qs[~before]).max()
+    late = t > STEP_AT + 0.5  # K's slowest rate is ~10 /s here: settled by then
+    assert np.sqrt(((s[late] - s_qs[late]) ** 2).mean()) < 0.05 * np.sqrt(
+        (s_qs[late] ** 2).mean())
+    u = np.where((t >= STEP_AT - 1e-9)[:, None], DISTURBANCE, 0.0)
+    v_dot = (V[2:] - V[:-2]) / (2 * DT)
+    power = (-sKs - (s * u).sum(axis=1))[1:-1]
+    near = np.abs(t[1:-1] - STEP_AT) < 0.0025  # the step itself, within the difference
+    assert np.abs(v_dot - power)[~near].max() < 1e-2 * np.abs(sKs).max()

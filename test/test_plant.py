@@ -134,6 +134,28 @@ def test_joint_torque_and_tool_wrench_disturbances(model: RobotModel) -> None:
         q_prev = plant.true_state().q
 
 
+def test_a_disturbance_with_a_start_time_is_a_step_at_it(model: RobotModel) -> None:
+    """`start_time` 0.0105 s: the loads act from the step that starts at t = 0.011 s (the
+    first at or after it), none before; a reset starts the wait again."""
+    tau_d = [0.5, -1.0, 0.2, 0.3, -0.1, 0.05, 0.02]
+    wrench = np.array([0.0, 0.0, -10.0, 0.0, 0.0, 0.0])
+    plant = MujocoPlant(replace_config(PlantConfig.ideal(), disturbance={
+        "joint_torque": tau_d, "tool_wrench": list(wrench), "start_time": 0.0105}))
+    for _ in range(2):  # then again after the reset
+        seen = []
+        for _k in range(20):
+            t0, q0 = plant.data.time, plant.true_state().q
+            plant.step(model.gravity(q0))
+            dyn = model.dynamics(q0, np.zeros(7))
+            seen.append((round(t0 * 1e3), rel_err(plant.applied_forces(),
+                                                   np.array(tau_d) + dyn.J.T @ wrench)))
+        first = next(t for t, err in seen if err < 1e-9)
+        assert first == 11, seen
+        assert all(err < 1e-9 for t, err in seen if t >= 11)
+        plant.reset()
+        assert np.all(plant.applied_forces() == 0.0)
+
+
 def test_joint_torque_disturbance_accelerates_the_arm(model: RobotModel) -> None:
     """A disturbance the controller does not know of must show in the motion: from rest with
     gravity compensated, one (semi-implicit Euler) step gives q̇ = dt M⁻¹ τd."""

@@ -260,6 +260,8 @@ class MujocoPlant:
         w = np.array(cfg.disturbance.tool_wrench, dtype=float)
         self._force, self._torque = w[:3].copy(), w[3:].copy()
         self._wrench_on = bool(np.any(w))
+        self._dist_start = float(cfg.disturbance.start_time)
+        self._dist_waiting = False  # the loads' step is still to come (reset sets it)
 
         # Delay line: row `_head` is the oldest command, i.e. the one applied next.
         self._fifo = np.zeros((cfg.delay.ticks + 1, NV))
@@ -302,7 +304,8 @@ class MujocoPlant:
         if self.config.delay.prefill == "gravity":
             prefill = np.clip(d.qfrc_bias, self._lo, self._hi)
         self._qvel[:] = qd
-        self._qfrc_applied[:] = self._tau_dist
+        self._dist_waiting = self._dist_start > 0.0
+        self._qfrc_applied[:] = 0.0 if self._dist_waiting else self._tau_dist
         mujoco.mj_forward(m, d)  # everything current at (q, q̇), as after a step
         self._fifo[:] = prefill
         self._head = 0
@@ -337,7 +340,12 @@ class MujocoPlant:
         np.maximum(applied, self._lo, out=applied)
         self._ctrl[:] = applied
         m, d = self.model, self.data
-        if self._wrench_on:
+        if self._dist_waiting and round(d.time * 1e9) >= round(self._dist_start * 1e9):
+            # The loads' step: from the first step that starts at or after start_time (to
+            # the stamps' ns, as the reference's phases are timed); until then none.
+            self._dist_waiting = False
+            self._qfrc_applied[:] = self._tau_dist
+        if self._wrench_on and not self._dist_waiting:
             # Jᵀ w at the tool point, from the current kinematics (left by the last mj_step1).
             qa = self._qfrc_applied
             qa[:] = self._tau_dist

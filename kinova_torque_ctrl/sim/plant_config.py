@@ -94,7 +94,7 @@ class PayloadConfig:
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
-    """Constant external loads.
+    """Constant external loads, from `start_time` on (a step then: 0, from the start).
 
     joint_torque (7,) N m is added at the joints; tool_wrench (6,) = [force N; torque N m]
     in world axes acts at the tool point (so it enters the joints as Jᵀ w).
@@ -105,6 +105,9 @@ class DisturbanceConfig:
     tool_wrench: tuple[float, ...] = param((0.0,) * 6, n=6, broadcast=False, hi=1e4,
                                            doc="[N; N m]: a constant wrench at the tool point, "
                                                "world axes")
+    start_time: float = param(0.0, nonneg=True, hi=1e6,
+                              doc="s of sim time: the loads act from then on (a step; 0: "
+                                  "from the start)")
 
     @property
     def enabled(self) -> bool:
