@@ -290,3 +290,12 @@ def test_a_malformed_scheduler_address_is_refused_at_once(grid_file, tmp_path, a
     err = capfd.readouterr().err
     assert f"--scheduler {address}: not a scheduler address" in err
     assert "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.parametrize("study", sorted(
+    p.name for p in (Path(__file__).resolve().parents[1] / "config" / "studies").glob("*.yaml")))
+def test_every_shipped_study_file_is_a_sweep_whose_runs_all_check(study):
+    """What `ktc sweep` checks before its first run, for each file the package ships."""
+    s = sw.load_sweep(Path(__file__).resolve().parents[1] / "config" / "studies" / study)
+    sw.check(s)
+    assert s.runs and len({r.name for r in s.runs}) == len(s.runs)
