@@ -71,13 +71,16 @@ two-hosts: $(STAMP)
 # The paper's sweep and its page, from scratch: the five runs (config/studies/paper.yaml) in
 # parallel into a fresh build/report, then build/report/report.md with its figures.
 report: $(STAMP)
-	rm -rf build/report build/constant_disturbance build/step_disturbance
+	rm -rf build/report build/constant_disturbance build/step_disturbance \
+		build/high_speed
 	$(VENV)/bin/ktc sweep config/studies/paper.yaml --out build/report
 	$(VENV)/bin/ktc report build/report
 	$(VENV)/bin/ktc sweep config/studies/constant_disturbance.yaml --out build/constant_disturbance
 	$(VENV)/bin/ktc report build/constant_disturbance --figures path,error,energy
 	$(VENV)/bin/ktc sweep config/studies/step_disturbance.yaml --out build/step_disturbance
 	$(VENV)/bin/ktc report build/step_disturbance --figures path,error,residual,energy
+	$(VENV)/bin/ktc sweep config/studies/high_speed.yaml --out build/high_speed
+	$(VENV)/bin/ktc report build/high_speed --figures path,error,energy
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
