@@ -392,19 +392,25 @@ def test_residual_against_the_payload_weight(tmp_path, pin_model, offset):
 
 
 # -- 5. energy ------------------------------------------------------------------------------------
+def tracked_tick(bag: Bag, i: int) -> tuple[int, bool]:
+    """Tick i (1 ms) of a bag tracking [0.1, 0.4) s exactly: its phase change, the reference
+    and the state on it; (its stamp in ns, whether it is in the tracking window)."""
+    s = i * MS
+    for p_t, name in ((0, "settle"), (100, "track"), (400, "done")):
+        if i == p_t:
+            bag.phase(s, name)
+    ref = ref_path(s / 1e9)
+    bag.pose("/task/reference", s, ref)
+    bag.pose("/task/state", s, ref)
+    return s, 100 <= i < 400
+
+
 def test_energy_mean_and_peak_over_the_window(tmp_path):
     """Window [0.1, 0.4) s: V = 0.001 (i mod 250) J, sᵀKs 2 W when i ≡ 0 (mod 5) else 0.5 W;
     outside the window V 10 J and sᵀKs 50 W, which must not count."""
     bag = Bag(tmp_path / "energy.mcap")
     for i in range(500):
-        s = i * MS
-        for p_t, name in ((0, "settle"), (100, "track"), (400, "done")):
-            if i == p_t:
-                bag.phase(s, name)
-        ref = ref_path(s / 1e9)
-        bag.pose("/task/reference", s, ref)
-        bag.pose("/task/state", s, ref)
-        inside = 100 <= i < 400
+        s, inside = tracked_tick(bag, i)
         bag.diag(s, "PF", V=0.001 * (i % 250) if inside else 10.0,
                  sKs=(2.0 if i % 5 == 0 else 0.5) if inside else 50.0)
     en = analyse_bag(bag.finish()).energy
@@ -424,14 +430,7 @@ def test_the_power_flows_feedback_on_s_and_residual_on_the_motion(tmp_path):
     bag = Bag(tmp_path / "power.mcap")
     u_r = 0.1 * np.arange(1, 8)
     for i in range(500):
-        s = i * MS
-        for p_t, name in ((0, "settle"), (100, "track"), (400, "done")):
-            if i == p_t:
-                bag.phase(s, name)
-        ref = ref_path(s / 1e9)
-        bag.pose("/task/reference", s, ref)
-        bag.pose("/task/state", s, ref)
-        inside = 100 <= i < 400
+        s, inside = tracked_tick(bag, i)
         if i % 3:
             qd = np.full(7, (0.1 if i % 2 == 0 else 0.0) if inside else 50.0)
             bag.joints("/joint_states", s, q=np.zeros(7), qd=qd)

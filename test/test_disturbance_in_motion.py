@@ -17,13 +17,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from graph_helpers import FAST_REFERENCE
-from test_theory import ARMATURE, DT, U_D
+from test_theory import DT, U_D, make_loop
 
-from kinova_torque_ctrl.control import InnerLoop, TaskController
 from kinova_torque_ctrl.core.config import load_setup
-from kinova_torque_ctrl.model import RobotModel
-from kinova_torque_ctrl.sim.plant import MujocoPlant
-from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
 DISTURBANCE = 2 * U_D  # N m
 REFERENCE = {**FAST_REFERENCE, "approach_time": 0.4, "ramp_time": 0.2, "omega": 3.0}
@@ -34,18 +30,8 @@ def moving_run(compensator: str, u_d: np.ndarray | None, start: float = 0.0
     """The circle on the rigid plant (+ u_d, from `start` s of sim time on), per tick: time
     (s), tracking flag, tool error (m), s (rad/s), V (J), sᵀKs (W), u_r (N m) and the
     quasi-static s = −L⁻¹ u_d (rad/s)."""
-    setup = load_setup(overrides={"inner_loop": {"compensator": compensator},
-                                  "task_qp": {"reference": REFERENCE}})
-    extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
-    if u_d is not None:
-        extras["disturbance"] = {"joint_torque": list(u_d), "start_time": start}
-    plant = MujocoPlant(PlantConfig.ideal(**extras))
-    model = RobotModel(armature=ARMATURE)
-    task = TaskController(setup.task, setup.reference, model, check=False)
-    loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
-    plant.reset()
-    st = plant.state()
-    task.start(st.t, st.q)
+    plant, _, task, loop, _ = make_loop(compensator, u_d, reference=REFERENCE,
+                                        start_time=start)
     ud = np.zeros(7) if u_d is None else u_d
     rows: dict[str, list] = {k: [] for k in ("t", "track", "error", "s", "V", "sKs", "u_r",
                                              "s_qs")}

@@ -28,18 +28,20 @@ U_D = np.array([0.0, 2.0, 0.5, -1.5, 0.3, 0.4, 0.2])  # N m, constant joint dist
 ARMATURE = [0.40] * 4 + [0.22] * 3  # kg m²; the model knows it, so it stays exact
 
 
-def make_loop(compensator: str, joint_torque=None, inner: dict | None = None):
-    """Rigid plant with rotor inertia (+ a constant joint torque), the exact model of it,
-    a set-point at the start. Without the rotor inertia the wrist is so light that
-    K = 15 M + 10 I exceeds what a 1 ms loop can integrate (K dt > 2 M on joint 7)."""
+def make_loop(compensator: str, joint_torque=None, inner: dict | None = None,
+              reference: dict | None = None, start_time: float = 0.0):
+    """Rigid plant with rotor inertia (+ a constant joint torque, from `start_time` s on),
+    the exact model of it, a set-point at the start (or `reference`'s circle). Without the
+    rotor inertia the wrist is so light that K = 15 M + 10 I exceeds what a 1 ms loop can
+    integrate (K dt > 2 M on joint 7)."""
     overrides = {
         "inner_loop": {"compensator": compensator, **(inner or {})},
-        "task_qp": {"reference": {"settle_time": 1000.0}},
+        "task_qp": {"reference": reference or {"settle_time": 1000.0}},
     }
     setup = load_setup(overrides=overrides)
-    extras = {"armature": {"enabled": True, "values": ARMATURE}}
+    extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
     if joint_torque is not None:
-        extras["disturbance"] = {"joint_torque": list(joint_torque)}
+        extras["disturbance"] = {"joint_torque": list(joint_torque), "start_time": start_time}
     plant = MujocoPlant(PlantConfig.ideal(**extras))
     model = RobotModel(armature=ARMATURE)
     task = TaskController(setup.task, setup.reference, model, check=False)
