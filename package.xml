@@ -54,6 +54,8 @@
        pip-only: kortex_api (kortex_api: Kinova's wheel, not on PyPI; the real arm only,
          README "Kinova's Python API")
        pip-only: dask (dask, with distributed: `ktc sweep` on a Dask scheduler only)
+       pip-only: distributed (distributed: Dask's scheduler client and its address parser,
+         `ktc sweep` on a Dask scheduler only)
        A module imported only under `except ImportError` (a feature that says what to
        install when it is missing) may have a line like these with "optional" in place of
        "pip-only".
