@@ -308,6 +308,7 @@ LAUNCH_ARGUMENTS = {
                          "config", "namespace"),
 }
 
+
 def launch_namespace(argument: str, pushed: str | None = None) -> str:
     """A launch file's `namespace` argument under the namespace pushed around it
     (PushRosNamespace: the `ros_namespace` launch configuration), absolute as launch_ros
@@ -345,6 +346,7 @@ def launch_plan(launch_file: str, arguments: Mapping[str, str]) -> GraphPlan:
             bag_name=f"{'emulated' if emulated else 'gen3'}_{arg['compensator']}",
             params={"kortex_bridge": {"ip": arg["ip"]}}))
     return plan_graph(GraphOptions(**common, stepping=arg["stepping"]))
+
 
 #: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
 #: bridge (address, limits) and the control nodes (real-time stepping, FIFO priorities).

@@ -63,7 +63,6 @@ be a folder they all see (a shared file system), the client writes the rows.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import fcntl
 import hashlib
@@ -485,12 +484,13 @@ def run_sweep(sweep: Sweep | Path | str, out_dir: Path | str, *, jobs: int | Non
         raise ConfigError(f"--jobs: must be >= 1, got {jobs}")
     out = Path(out_dir)
     lock = FolderLock(out)
-    with contextlib.ExitStack() as held:
-        held.callback(lock.release)
+    try:
         if out.exists():  # a folder, writable (BagError else); made below, once all is checked
             check_bag_dir(out, create=False)
             lock.acquire()  # before its rows are read: another sweep may be writing them
         return _run_locked(sw, out, lock, jobs, scheduler, force, progress, on_skip)
+    finally:
+        lock.release()
 
 
 def _run_locked(sw: Sweep, out: Path, lock: FolderLock, jobs: int | None, scheduler: Any,
