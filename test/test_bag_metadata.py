@@ -205,7 +205,11 @@ def test_graph_bag_holds_the_gains_and_a_parameter_switch(tmp_path):
     client = ParamClient(domain_id=domain)
     try:
         now = sim_clock(client)
-        assert spin_until_sim_time(client, now, 0.3e9, 120), read_log(graph, "sim_bridge")
+        # Late enough that the recorder has matched the inner loop's /parameter_events
+        # publisher: the bridge starts once /joint_states has its subscribers, and under
+        # load the recorder's match with the inner loop's publishers can come later (a CI
+        # run at 0.3 s recorded no event, and /effort_command only from later on).
+        assert spin_until_sim_time(client, now, 0.6e9, 120), read_log(graph, "sim_bridge")
         result = client.set("inner_loop", "compensator", "ET")
         assert result.successful, result.reason
         first = graph.wait(120)

@@ -103,6 +103,11 @@ REL_TOL = 1e-6
 CROSS_FIELD = {
     # watchdog_exit_timeout must be > watchdog_timeout (BridgeConfig)
     ("kortex_bridge", "watchdog_exit_timeout"): {"watchdog_timeout": 1e-12},
+    # HY's hysteresis: torque_leave <= torque_enter, joint_margin_leave >= _enter
+    ("inner_loop", "hy.torque_enter"): {"hy.torque_leave": 0.0},
+    ("inner_loop", "hy.torque_leave"): {"hy.torque_enter": 1.0},
+    ("inner_loop", "hy.joint_margin_enter"): {"hy.joint_margin_leave": 3.0},
+    ("inner_loop", "hy.joint_margin_leave"): {"hy.joint_margin_enter": 0.0},
 }
 #: A node whose class is stricter than the field it shares: the Kortex bridge runs at most
 #: 4 kHz (BridgeConfig.from_dict), the graph's rate_hz (GraphConfig, every node's `/**`) up to

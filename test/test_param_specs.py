@@ -99,9 +99,12 @@ def test_the_shipped_params_files_name_only_declared_parameters(node, path):
 
 
 def test_only_the_inner_loops_gains_ages_and_compensator_change_while_running():
+    """(HY's margins, precision flag and blend time are its gains.)"""
     dynamic = {p.name for specs in NODES.values() for p in specs() if p.dynamic}
     assert dynamic == {"compensator", "pf.k_mass", "pf.k_identity", "et.lambda",
-                       "max_state_age", "max_acceleration_age"}
+                       "max_state_age", "max_acceleration_age", "hy.torque_enter",
+                       "hy.torque_leave", "hy.joint_margin_enter", "hy.joint_margin_leave",
+                       "hy.precision", "hy.blend_time"}
 
 
 @pytest.mark.parametrize("field, value, words", [

@@ -64,6 +64,7 @@ from typing import Any
 
 from ..bag import check_bag_dir, check_bag_name
 from ..core.config import (
+    COMPENSATORS,
     ConfigError,
     config_file,
     deep_merge,
@@ -767,7 +768,7 @@ def bringup_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulated", action="store_true",
                    help="with --kortex: the MuJoCo-emulated arm, no robot")
     p.add_argument("--config", type=Path, default=None, help="params file")
-    p.add_argument("--compensator", choices=("ID", "PF", "ET"))
+    p.add_argument("--compensator", choices=COMPENSATORS)
     p.add_argument("--payload", type=float, metavar="KG")
     step = p.add_mutually_exclusive_group()
     step.add_argument("--lockstep", dest="stepping", action="store_const", const="lockstep")

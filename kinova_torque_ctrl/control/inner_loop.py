@@ -1,4 +1,4 @@
-"""The switchable inner torque loop: u = u_c + u_fb with u_fb from ID, PF or ET.
+"""The switchable inner torque loop: u = u_c + u_fb with u_fb from ID, PF, ET or HY.
 
 Every loop's state runs every tick, whichever is active: the momentum residual (so its
 estimate is ready when ET is switched in), and PF's q̇c (so s is always a diagnostic). A
@@ -22,6 +22,7 @@ from ..core.gen3 import NV
 from ..model import Dynamics, RobotModel
 from .compensators import (
     Compensator,
+    HybridCompensation,
     InverseDynamics,
     LoopInput,
     MomentumResidual,
@@ -90,7 +91,7 @@ def _finite(*arrays: np.ndarray) -> bool:
 
 
 class InnerLoop:
-    """ID / PF / ET behind one `step`, switchable while running."""
+    """ID / PF / ET / HY behind one `step`, switchable while running."""
 
     MAX_STEP_TICKS = 20  # the most periods one tick integrates over (`elapsed`)
 
@@ -109,6 +110,11 @@ class InnerLoop:
             "ET": MomentumResidualCompensation(self.residual),
         }
         self.pf: PassivityFeedback = self.loops["PF"]  # type: ignore[assignment]
+        limits = model.limits if model is not None else None
+        self.hybrid = HybridCompensation(
+            self.pf, self.residual, config, self.tau_max,
+            None if limits is None else limits.lower, None if limits is None else limits.upper)
+        self.loops["HY"] = self.hybrid
         self.active = config.compensator
         self._pending: str | None = None
         self._fade_from = np.zeros(NV)  # the feedback applied at the last switch, N m
@@ -173,6 +179,7 @@ class InnerLoop:
             self.switch(config.compensator)
             switched = config.compensator
         self.config = config
+        self.hybrid.config = config  # HY's margins, precision flag and blend time: at once
         return switched
 
     def restart(self) -> None:
@@ -181,6 +188,7 @@ class InnerLoop:
         compensator and a switch asked for stay."""
         self.residual.reset()
         self.pf.qd_c = None
+        self.hybrid.beta = self.hybrid.target = 0.0
         self._last_stamp_ns = -1
         self.u_fb = np.zeros(NV)
         self.tau = np.zeros(NV)
@@ -210,7 +218,7 @@ class InnerLoop:
         if dyn is None:
             assert self.model is not None
             dyn = self.model.dynamics(q, qd)
-        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt)
+        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt, q=q)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
         if tau_prev.shape != (NV,) or not _finite(tau_prev) \
                 or (np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max).any():
@@ -250,8 +258,9 @@ class InnerLoop:
             self._restart_pf = False
             if self.active == "PF":
                 self.pf.start(x, self.u_fb)
-        # Every loop runs every tick (PF's integral gives s in any mode); the active one's
-        # feedback is applied. None of them reads this tick's q̈c.
+        # Every loop runs every tick (PF's integral gives s in any mode, HY's weight follows
+        # the margins); the active one's feedback is applied. None reads this tick's q̈c.
+        self.hybrid.observe(x.q, tau_applied_prev, x.dt)
         fb = {name: loop.feedback(x) for name, loop in self.loops.items()}
         blend = 1.0
         u_fb = fb[self.active]

@@ -24,7 +24,7 @@ from .params_yaml import read_mapping
 from .paths import config_file
 
 T = TypeVar("T")
-COMPENSATORS = ("ID", "PF", "ET")
+COMPENSATORS = ("ID", "PF", "ET", "HY")
 HOME_Q = (0.0, 0.26179939, 3.14159265, -2.26892803, 0.0, 0.95993109, 1.57079633)
 # Reflected rotor inertia Ir · 100² (kg m²) of the Gen3's drives, from the paper's authors'
 # mc_kinova/mc_kortex integration (Kinova publishes none; README.md, "The plant, and what the
@@ -693,7 +693,8 @@ class InnerLoopConfig:
 
     compensator: str = param("PF", choices=COMPENSATORS, dynamic=True,
                              doc="the inner loop: ID (inverse dynamics), PF (+ passivity-based "
-                                 "feedback) or ET (+ external-torque compensation)")
+                                 "feedback), ET (+ external-torque compensation) or HY (PF, "
+                                 "blended to ET near a limit or in a precision phase: hy.*)")
     k_mass: float = param(15.0, ros="pf.k_mass", custom=True, dynamic=True, nonneg=True,
                           doc="1/s: PF's K = k_mass M + k_identity I, its M part (eq. 36)")
     k_identity: float = param(10.0, ros="pf.k_identity", custom=True, dynamic=True,
@@ -701,6 +702,26 @@ class InnerLoopConfig:
     et_lambda: np.ndarray = param(factory=lambda: np.full(7, 15.0), ros="et.lambda",
                                   custom=True, dynamic=True, n=7, positive=True, broadcast=True,
                                   doc="1/s: ET's residual gain Λ, per joint (eq. 6); Λ dt <= 1")
+    hy_torque_enter: float = param(0.85, ros="hy.torque_enter", dynamic=True, positive=True,
+                                   hi=1.0, doc="of the effort limits: HY blends to ET once a "
+                                               "joint's applied torque reaches this")
+    hy_torque_leave: float = param(0.7, ros="hy.torque_leave", dynamic=True, nonneg=True,
+                                   hi=1.0, doc="of the effort limits: ... and back to PF once "
+                                               "every joint's is below this (<= torque_enter)")
+    hy_joint_margin_enter: float = param(0.1, ros="hy.joint_margin_enter", dynamic=True,
+                                         nonneg=True, hi=3.0,
+                                         doc="rad: HY blends to ET once a joint is this close "
+                                             "to a position limit")
+    hy_joint_margin_leave: float = param(0.2, ros="hy.joint_margin_leave", dynamic=True,
+                                         nonneg=True, hi=3.0,
+                                         doc="rad: ... and back to PF once every joint is "
+                                             "farther than this (>= joint_margin_enter)")
+    hy_precision: bool = param(False, ros="hy.precision", dynamic=True,
+                               doc="a precision-critical phase: HY takes ET whatever the "
+                                   "margins")
+    hy_blend_time: float = param(0.1, ros="hy.blend_time", dynamic=True, positive=True,
+                                 hi=10.0, doc="s: HY's weight of ET goes from 0 to 1 (or back) "
+                                              "in this, linearly")
     switch_blend_time: float = param(0.02, nonneg=True, hi=10.0,
                                      doc="s: a switch of compensator fades the old feedback "
                                          "out over this")
@@ -738,10 +759,22 @@ class InnerLoopConfig:
         pf.known("k_mass", "k_identity")
         et = f.sub("et")
         et.known("lambda")
+        hy = f.sub("hy")
+        hy.known(*(n.split(".", 1)[1] for n in (fl.metadata["ros"] for fl in _param_fields(cls))
+                   if n and n.startswith("hy.")))
         k_mass, k_identity, lam = check_loop_gains(
             pf.d.get("k_mass", dflt.k_mass), pf.d.get("k_identity", dflt.k_identity),
             et.d.get("lambda", dflt.et_lambda), dt, source)
-        return cls(k_mass=k_mass, k_identity=k_identity, et_lambda=lam, **read_fields(cls, f))
+        out = cls(k_mass=k_mass, k_identity=k_identity, et_lambda=lam, **read_fields(cls, f))
+        # HY's hysteresis: it leaves the ET side below (or beyond) where it entered, or there.
+        if not out.hy_torque_leave <= out.hy_torque_enter:
+            hy.fail("torque_leave", f"must be <= hy.torque_enter ({out.hy_torque_enter:g}), "
+                                    f"got {out.hy_torque_leave:g}")
+        if not out.hy_joint_margin_leave >= out.hy_joint_margin_enter:
+            hy.fail("joint_margin_leave", f"must be >= hy.joint_margin_enter "
+                                          f"({out.hy_joint_margin_enter:g}), got "
+                                          f"{out.hy_joint_margin_leave:g}")
+        return out
 
 
 @dataclass(frozen=True)

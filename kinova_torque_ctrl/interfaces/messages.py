@@ -182,13 +182,13 @@ FRAME = "base_link"
 #: A joint state stamped this much (ns) earlier than the last one is a new run: the plant
 #: (its bridge) restarted, and the nodes downstream start again. Less than that: out of order.
 RESTART_GAP_NS = 50_000_000
-COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0}
+COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0, "HY": 3.0}
 #: /inner_loop/diagnostics' data, in this order (the label of its one layout dimension):
 #: data[0], data[1] = sec, nanosec of the stamp of the joint state the tick answered (exact
 #: integers in float64: Float64MultiArray has no header), then the tick's power logging.
 DIAGNOSTICS_LAYOUT = (
     "stamp_sec,stamp_nanosec,"
-    "compensator(0=ID,1=PF,2=ET),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
+    "compensator(0=ID,1=PF,2=ET,3=HY),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
     "s[7],u_fb[7],u_r[7],qp_ok,qdd_c_age[s]"
 )
 DIAGNOSTICS_SIZE = 32

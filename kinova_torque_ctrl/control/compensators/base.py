@@ -11,7 +11,8 @@ import numpy as np
 @dataclass
 class LoopInput:
     """One tick's input: M (7, 7), C (7, 7), g (7,) at the measured q; q̇ (7,) rad/s;
-    q̈c (7,) rad/s² from the task QP; dt (s) the loop's own time step."""
+    q̈c (7,) rad/s² from the task QP; dt (s) the loop's own time step; q (7,) rad the
+    measured angles (None: not given, HY then watches no joint limit)."""
 
     M: np.ndarray
     C: np.ndarray
@@ -19,6 +20,7 @@ class LoopInput:
     qd: np.ndarray
     qdd_c: np.ndarray
     dt: float
+    q: np.ndarray | None = None
 
 
 class Compensator(Protocol):
