@@ -50,7 +50,6 @@ class HybridCompensation:
         self.upper = None if upper is None else np.asarray(upper, dtype=float)
         self.beta = 0.0  # ET's weight in u_fb
         self.target = 0.0  # where β is heading: 0 (PF) or 1 (ET)
-        self.reason = ""  # why the target is 1 ("" when it is 0)
 
     def observe(self, q: np.ndarray | None, tau_applied: np.ndarray, dt: float) -> None:
         """The margins of this tick (the torque applied over the last step, the measured q)
@@ -60,14 +59,10 @@ class HybridCompensation:
         margin = np.inf
         if q is not None and self.lower is not None and self.upper is not None:
             margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
-        if c.hy_precision:
-            self.target, self.reason = 1.0, "precision phase"
-        elif torque >= c.hy_torque_enter:
-            self.target, self.reason = 1.0, f"torque at {torque:.2f} of the effort limit"
-        elif margin <= c.hy_joint_margin_enter:
-            self.target, self.reason = 1.0, f"{margin:.3f} rad from a joint limit"
+        if c.hy_precision or torque >= c.hy_torque_enter or margin <= c.hy_joint_margin_enter:
+            self.target = 1.0
         elif torque < c.hy_torque_leave and margin > c.hy_joint_margin_leave:
-            self.target, self.reason = 0.0, ""
+            self.target = 0.0
         step = dt / c.hy_blend_time
         self.beta = min(self.beta + step, self.target) if self.target > self.beta \
             else max(self.beta - step, self.target)
