@@ -247,6 +247,8 @@ def _torque_steps(plant, task, loop, n, event_at, event):
 
 @pytest.mark.parametrize(("first", "target", "blend"), [
     ("ET", "PF", 0.02), ("PF", "ET", 0.02), ("PF", "ID", 0.02),
+    # into and out of HY (nominal there: its PF part, restarted as PF's on the way in)
+    ("ET", "HY", 0.02), ("HY", "ET", 0.02), ("PF", "HY", 0.0),
     # without the cross-fade only PF's restart of q̇c keeps the switch into PF smooth
     # (from ID, PF starts at s = 0 and its integral then ramps in at its own rate, K M⁻¹)
     ("ET", "PF", 0.0),

@@ -261,7 +261,9 @@ class InnerLoop:
         # Every loop runs every tick (PF's integral gives s in any mode, HY's weight follows
         # the margins); the active one's feedback is applied. None reads this tick's q̈c.
         self.hybrid.observe(x.q, tau_applied_prev, x.dt)
-        fb = {name: loop.feedback(x) for name, loop in self.loops.items()}
+        # (HY's feedback only when it is the one applied: its parts are PF's and ET's.)
+        fb = {name: loop.feedback(x) for name, loop in self.loops.items()
+              if loop is not self.hybrid or self.active == "HY"}
         blend = 1.0
         u_fb = fb[self.active]
         if self._blend_left > 0:
