@@ -174,9 +174,10 @@ def test_a_stalled_ros_thread_does_not_delay_the_cycle(peer):
     n, span = int(ran.group(1)), float(ran.group(2))
     assert span >= 0.19
     # (unloaded: all ~200 cycles, no period over 1.5 ms; the margins are for a loaded 2-core
-    # machine, where a normal-priority loop loses some cycles whatever the design; stalled
-    # with the ROS side, the loop would lose all 200 and show one 200 ms period)
-    assert n >= 0.7 * 1000 * span, (n, span)
+    # machine, where a normal-priority loop loses some cycles whatever the design: 133 of
+    # 204 in one full CI run; stalled with the ROS side, the loop would lose all 200 and
+    # show one 200 ms period, which the window check below refuses)
+    assert n >= 0.5 * 1000 * span, (n, span)
     s = node.summary()
     in_stall = [end - start for start, end in s["late"] if end > a and start < b]
     assert max(in_stall, default=0.0) < 0.05, (in_stall, s["period"])
