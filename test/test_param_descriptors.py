@@ -121,6 +121,8 @@ def accepted_by_class(node: str, name: str, value) -> str | None:
     over = {name: value, **CROSS_FIELD.get((node, name), {})}
     p = deep_merge(defaults_of(NODES[node][0]()), unflatten(over))
     try:
+        if "model" in p:  # the `/**` section's, every node reads it (common_specs)
+            ModelConfig.from_dict(p["model"], "t")
         NODES[node][1](p)
     except ConfigError as exc:
         return str(exc)

@@ -109,8 +109,8 @@ def test_a_resumed_sweep_skips_the_runs_done_and_redoes_a_damaged_one(grid_file,
 
 @pytest.mark.parametrize("grid, message", [
     ({"pf.k_mass": [15.0, -1.0]}, "pf.k_mass"),  # the second run's value is refused
-    ({"plant.friction.scale": [1.0]}, "plant.friction.scale: unknown field (known here: "
-                                      "coulomb, enabled, viscous)"),
+    ({"plant.friction.gain": [1.0]}, "plant.friction.gain: unknown field (known here: "
+                                     "coulomb, enabled, scale, viscous)"),
     ({"speed": [1.0]}, "speed: unknown field"),
 ])
 def test_a_bad_field_is_refused_before_any_run(tmp_path, grid, message, capsys):

@@ -92,6 +92,9 @@ class RunResult:
     reference: np.ndarray = field(repr=False)  # (N, 3) m
     position: np.ndarray = field(repr=False)  # (N, 3) m, from the measured joints
     tracking: np.ndarray = field(repr=False)  # (N,) bool
+    # What the plant measured that no bag topic holds: the wall's largest force and the energy
+    # put into it, the loads' work on the arm (`MujocoPlant.plant_metrics`).
+    plant_metrics: dict[str, float] = field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -123,7 +126,7 @@ class HeadlessRun:
         self.setup = setup
         self.plant_config = PlantConfig.from_dict(setup.plant, source=setup.source)
         self.plant = MujocoPlant(self.plant_config)
-        self.model = RobotModel(armature=setup.model.model_armature)
+        self.model = RobotModel.from_config(setup.model)
         self.task = TaskController(setup.task, setup.reference, self.model,
                                    source=setup.source)
         self.inner = InnerLoop(setup.inner_loop, self.model.limits.effort, self.model,
@@ -221,6 +224,7 @@ class HeadlessRun:
             max_error_mm=worst, bag=str(bag_path) if bag_path else None, sim_time_s=n * dt,
             wall_time_s=wall, fallbacks=fallbacks, qp_failures=task.failures,
             saturated_ticks=saturated, t=ts, reference=ref, position=pos, tracking=tracking,
+            plant_metrics=plant.plant_metrics(),
         )
 
     def description(self) -> dict[str, str]:

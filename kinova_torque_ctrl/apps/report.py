@@ -81,12 +81,24 @@ def _link(page_dir: Path, target: Path) -> str:
     return quote(str(target.relative_to(page_dir)), safe="/=+,")
 
 
+#: The plant's measurements a row may hold (`MujocoPlant.plant_metrics`): column, and the
+#: factor from the row's SI value to the column's unit.
+PLANT_COLUMNS: dict[str, tuple[str, float]] = {
+    "contact_peak_force_n": ("peak wall force (N)", 1.0),
+    "contact_energy_j": ("energy into the wall (J)", 1.0),
+    "contact_max_depth_m": ("deepest (mm)", 1000.0),
+    "load_work_j": ("loads' work on the arm (J)", 1.0),
+}
+
+
 def table_markdown(manifest: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> str:
-    """The runs as a Markdown table (RMSE to 3 decimals, mm, from the rows)."""
+    """The runs as a Markdown table (RMSE to 3 decimals, mm, from the rows; the plant's
+    measurements when a row has them)."""
     swept = list(dict.fromkeys(k for r in rows for k in (r.get("swept") or {})))
     paper = any((r.get("meta") or {}).get("paper_rmse_mm") for r in rows)
+    measured = [k for k in PLANT_COLUMNS if any(k in (r.get("plant") or {}) for r in rows)]
     head = ["run", *swept, "status", "RMSE x", "RMSE y", "RMSE z", "RMSE norm",
-            "max error"]
+            "max error", *(PLANT_COLUMNS[k][0] for k in measured)]
     if paper:
         head += ["paper x", "paper y", "paper z"]
     head += ["speed"]
@@ -99,6 +111,9 @@ def table_markdown(manifest: Mapping[str, Any], rows: Sequence[Mapping[str, Any]
             status += ": " + _cell(r["error"])
         cells += [status, _mm(e.get("x")), _mm(e.get("y")), _mm(e.get("z")),
                   _mm(r.get("rmse_norm_mm")), _mm(r.get("max_error_mm"))]
+        plant = r.get("plant") or {}
+        cells += [_mm(plant[k] * PLANT_COLUMNS[k][1]) if isinstance(plant.get(k), int | float)
+                  else "—" for k in measured]
         if paper:
             p = (r.get("meta") or {}).get("paper_rmse_mm") or {}
             cells += [_mm(p.get("x")), _mm(p.get("y")), _mm(p.get("z"))]

@@ -342,7 +342,7 @@ def execute(task: RunTask) -> dict[str, Any]:
             "sim_time_s": res.sim_time_s, "wall_time_s": res.wall_time_s,
             "speed": res.sim_time_s / res.wall_time_s if res.wall_time_s > 0 else None,
             "fallbacks": res.fallbacks, "qp_failures": res.qp_failures,
-            "saturated_ticks": res.saturated_ticks}
+            "saturated_ticks": res.saturated_ticks, "plant": res.plant_metrics}
 
 
 def _one_line(exc: BaseException) -> str:
@@ -652,6 +652,7 @@ def summary_record(row: Mapping[str, Any]) -> dict[str, Any]:
     rm = row.get("rmse_mm") or {}
     rec = {c: row.get(c) for c in SUMMARY_COLUMNS}
     rec.update({"rmse_x_mm": rm.get("x"), "rmse_y_mm": rm.get("y"), "rmse_z_mm": rm.get("z")})
+    rec.update(row.get("plant") or {})
     for k, v in (row.get("swept") or {}).items():
         rec[k] = v
     return rec

@@ -4,6 +4,10 @@ The run has four phases: `settle` (hold the start pose), `approach` (a minimum-j
 the start pose to the circle's start point), `ramp` (the angular speed rises from 0 to ω with
 a quintic profile, so θ̈ starts and ends at zero and the reference acceleration never jumps)
 and `track` (ω constant, N periods). Tracking error is measured over `track` only.
+
+A `jump` (m) is a step of the reference's position `jump_time` s into `track` (at its start:
+an initial offset of that size): a large error the task loop must close, with the
+reference's velocity and acceleration those of the circle still.
 """
 
 from __future__ import annotations
@@ -52,6 +56,8 @@ class CircleReference:
         self.t_end = self.t_track + config.periods * 2 * math.pi / config.omega
         # θ reached at the end of the ramp: ω T ∫σ = ω T / 2
         self.theta_ramp = config.omega * config.ramp_time / 2
+        self.jump = np.asarray(config.jump, dtype=float)
+        self.t_jump = self.t_track + config.jump_time if np.any(self.jump) else math.inf
 
     @property
     def duration(self) -> float:
@@ -99,6 +105,8 @@ class CircleReference:
         tangent = np.array([0.0, -s_, c])
         normal = np.array([0.0, c, s_])
         pos = self.center + r * normal
+        if t >= self.t_jump:
+            pos += self.jump
         vel = r * thd * tangent
         acc = r * (thdd * tangent - thd * thd * normal)
         return ReferenceSample(pos, vel, acc, phase)

@@ -493,13 +493,18 @@ class GraphConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """What the controller's model knows: the reflected rotor inertia, or not."""
+    """What the controller's model knows: the reflected rotor inertia, or not, and how far
+    its link inertias are off the URDF's (the plant keeps the URDF's: a model error)."""
 
     rotor_inertia: bool = param(True, doc="the controller's model adds the drives' reflected "
                                           "rotor inertia to M (the plant always has it)")
     armature: np.ndarray = param(factory=lambda: np.array(ROTOR_INERTIA), n=7, nonneg=True,
                                  broadcast=True,
                                  doc="kg m²: the reflected rotor inertia Ir · 100² per joint")
+    inertia_scale: float = param(1.0, lo=0.1, hi=10.0,
+                                 doc="the model's link masses and rotational inertias are the "
+                                     "URDF's times this (1: exact; 0.8 or 1.2: a 20 % error "
+                                     "the plant does not share)")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ModelConfig:
@@ -563,6 +568,12 @@ class ReferenceConfig:
     ramp_time: float = param(1.5, positive=True, hi=3600.0,
                              doc="s: the angular rate ramps up from 0 to omega")
     periods: int = param(2, lo=1, hi=100_000, doc="turns of the circle at full rate")
+    jump: np.ndarray = param(factory=lambda: np.zeros(3), n=3, broadcast=False, hi=1.0,
+                             doc="m: a step added to the reference's position (a sudden "
+                                 "error; 0: none)")
+    jump_time: float = param(0.0, nonneg=True, hi=3600.0,
+                             doc="s into the tracking phase when the jump comes (0: at its "
+                                 "start, an initial offset)")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>") -> ReferenceConfig:

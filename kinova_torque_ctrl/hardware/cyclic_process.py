@@ -995,7 +995,7 @@ def child_main(argv: list[str] | None = None) -> int:
     from .bridge_core import KortexBridge
 
     try:
-        hold = SafeHold(RobotModel(armature=cfg.model.model_armature), cfg.hold_damping)
+        hold = SafeHold(RobotModel.from_config(cfg.model), cfg.hold_damping)
         arm, where = make_arm(cfg)  # KortexUnavailableError without Kinova's wheel
     except KortexError as exc:
         if not events.send(EV_ERROR, str(exc), wait=1.0):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from ..core.config import ModelConfig
 from ..core.errors import KtcError
 from ..core.gen3 import JOINT_NAMES, NV
 from ..core.paths import default_urdf
@@ -132,8 +133,12 @@ class RobotModel:
     """Pinocchio model of the arm, with optional reflected rotor inertia (armature)."""
 
     def __init__(
-        self, urdf: Path | str | None = None, armature: np.ndarray | float | None = None
+        self, urdf: Path | str | None = None, armature: np.ndarray | float | None = None,
+        inertia_scale: float = 1.0,
     ) -> None:
+        """`armature` (7,) kg m² is added to M's diagonal; `inertia_scale` multiplies every
+        link's mass and rotational inertia (centres of mass kept): a model that is wrong by
+        that factor where the plant, built from the same URDF, is not."""
         self.urdf = Path(urdf) if urdf is not None else default_urdf()
         check_urdf(self.urdf)
         self.model = pin.buildModelFromUrdf(str(self.urdf))
@@ -142,6 +147,14 @@ class RobotModel:
             if np.any(arm < 0) or not np.all(np.isfinite(arm)):
                 raise ModelError(f"{self.urdf}: armature must be finite and >= 0, got {arm}")
             self.model.armature[:] = arm
+        if not (math.isfinite(inertia_scale) and inertia_scale > 0):
+            raise ModelError(f"{self.urdf}: inertia_scale must be finite and > 0, "
+                             f"got {inertia_scale}")
+        if inertia_scale != 1.0:
+            for i in range(1, self.model.njoints):
+                body = self.model.inertias[i]
+                self.model.inertias[i] = pin.Inertia(body.mass * inertia_scale, body.lever,
+                                                     body.inertia * inertia_scale)
         self.data = self.model.createData()
         self.tool_id = self.model.getFrameId(TOOL_FRAME)
         self._continuous = np.array(
@@ -161,6 +174,11 @@ class RobotModel:
         self._lower_flat = lo_r * NV + lo_c
         self._upper_flat = lo_c * NV + lo_r
         self.limits = _joint_limits(self.model)
+
+    @classmethod
+    def from_config(cls, config: ModelConfig, urdf: Path | str | None = None) -> RobotModel:
+        """The controller's model as `config` (the `model` section) describes it."""
+        return cls(urdf, armature=config.model_armature, inertia_scale=config.inertia_scale)
 
     # -- configuration ---------------------------------------------------------------------
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:

@@ -80,7 +80,7 @@ class InnerLoopNode(GraphNode):
         graph = GraphConfig.from_dict(p, SOURCE)
         self.dt = 1.0 / graph.rate_hz
         config = InnerLoopConfig.from_dict(p, SOURCE, dt=self.dt)
-        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         self.realtime = graph.stepping == "realtime"
         self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt)
         self.max_age_ns = round(config.max_state_age * 1e9)

@@ -68,7 +68,7 @@ class SimBridgeNode(GraphNode):
                                 takes=(m.relative(m.EFFORT_COMMAND),))
         p = declare_params(self, sim_bridge_specs())
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
-        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         bp = BridgeParams.from_dict(p, SOURCE)
         self.stepper = Stepper(plant, SafeHold(model, bp.hold_damping), bp.watchdog_timeout,
                                bp.stepping, bp.duration, log=self.get_logger().warning,

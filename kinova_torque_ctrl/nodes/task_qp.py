@@ -51,7 +51,7 @@ class TaskQPNode(GraphNode):
             m.COMMANDED_ACCELERATION, m.TASK_REFERENCE, m.TASK_STATE, m.TASK_PHASE)),
                                 takes=(m.relative(m.JOINT_STATES),))
         self.guard.require()
-        model = RobotModel(armature=ModelConfig.from_dict(p["model"], SOURCE).model_armature)
+        model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
                                    ReferenceConfig.from_dict(p["reference"], SOURCE), model,
                                    source=SOURCE)

@@ -26,6 +26,7 @@ from ..core.errors import KtcError
 from ..core.gen3 import JOINT_NAMES, NV
 from ..core.paths import default_urdf
 from ..model.robot_model import TOOL_FRAME, ModelError, check_urdf, urdf_limits
+from .disturbance import Multisine, load_window
 from .plant_config import PlantConfig
 
 TOOL_SITE = "tool_frame"
@@ -46,6 +47,26 @@ _INTEGRATORS = {
     "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
     "euler": mujoco.mjtIntegrator.mjINT_EULER,
 }
+
+
+@dataclass
+class ContactLog:
+    """What the wall took: its force now (N), the largest force (N) and depth (m), the time
+    in contact (s) and the energy the arm put into it, ∫ F ḋ dt (J; the wall's spring holds
+    ½ k d² of it, its damper dissipated the rest)."""
+
+    force: float = 0.0
+    peak_force: float = 0.0
+    max_depth: float = 0.0
+    time: float = 0.0
+    energy: float = 0.0
+
+    def add(self, force: float, depth: float, rate: float, dt: float) -> None:
+        self.force = force
+        self.peak_force = max(self.peak_force, force)
+        self.max_depth = max(self.max_depth, depth)
+        self.time += dt
+        self.energy += force * rate * dt
 
 
 class PlantDivergedError(KtcError, RuntimeError):
@@ -171,8 +192,8 @@ def build_spec(
         j = spec.joint(name)
         # Overwrite whatever the URDF's <dynamics> said: the config alone sets the extras.
         j.armature = arm.values[k] if arm.enabled else 0.0
-        j.frictionloss = fr.coulomb[k] if fr.enabled else 0.0
-        j.damping = [fr.viscous[k] if fr.enabled else 0.0, 0.0, 0.0]  # [viscous, -, -]
+        j.frictionloss = fr.coulomb[k] * fr.scale if fr.enabled else 0.0
+        j.damping = [fr.viscous[k] * fr.scale if fr.enabled else 0.0, 0.0, 0.0]  # [viscous]
         j.solimp_friction = FRICTION_SOLIMP
         j.solref_friction = FRICTION_SOLREF
         a = spec.add_actuator()
@@ -260,8 +281,24 @@ class MujocoPlant:
         w = np.array(cfg.disturbance.tool_wrench, dtype=float)
         self._force, self._torque = w[:3].copy(), w[3:].copy()
         self._wrench_on = bool(np.any(w))
-        self._dist_start = float(cfg.disturbance.start_time)
+        self._start_ns, self._end_ns = load_window(cfg.disturbance)
         self._dist_waiting = False  # the loads' step is still to come (reset sets it)
+        self._dist_on = False  # the loads act over this step
+        self._multisine = Multisine.of(cfg.disturbance) if cfg.disturbance.multisine_on else None
+        c = cfg.contact
+        self._contact_on = c.enabled
+        n = np.array(c.normal, dtype=float)
+        self._normal = n / max(float(np.linalg.norm(n)), 1e-300)
+        self._wall = float(np.dot(self._normal, c.point))  # n · p on the face
+        self._k_wall, self._c_wall = float(c.stiffness), float(c.damping)
+        self._vel6 = np.zeros(6)  # [angular; linear] of the tool site, world axes
+        self._zero3 = np.zeros(3)
+        self._fwall = np.zeros(3)
+        # Anything that changes within a step's loads: computed every step, else set once.
+        self._per_step = (self._wrench_on or self._multisine is not None or self._contact_on
+                          or self._end_ns is not None)
+        self.contact = ContactLog()
+        self.load_work = 0.0  # J: the work the loads (not the wall) did on the arm
 
         # Delay line: row `_head` is the oldest command, i.e. the one applied next.
         self._fifo = np.zeros((cfg.delay.ticks + 1, NV))
@@ -304,8 +341,11 @@ class MujocoPlant:
         if self.config.delay.prefill == "gravity":
             prefill = np.clip(d.qfrc_bias, self._lo, self._hi)
         self._qvel[:] = qd
-        self._dist_waiting = self._dist_start > 0.0
-        self._qfrc_applied[:] = 0.0 if self._dist_waiting else self._tau_dist
+        self._dist_waiting = self._start_ns > 0
+        self._dist_on = not self._dist_waiting
+        self._qfrc_applied[:] = self._tau_dist if self._dist_on else 0.0
+        self.contact = ContactLog()
+        self.load_work = 0.0
         mujoco.mj_forward(m, d)  # everything current at (q, q̇), as after a step
         self._fifo[:] = prefill
         self._head = 0
@@ -340,16 +380,14 @@ class MujocoPlant:
         np.maximum(applied, self._lo, out=applied)
         self._ctrl[:] = applied
         m, d = self.model, self.data
-        if self._dist_waiting and round(d.time * 1e9) >= round(self._dist_start * 1e9):
+        if self._dist_waiting and round(d.time * 1e9) >= self._start_ns:
             # The loads' step: from the first step that starts at or after start_time (to
             # the stamps' ns, as the reference's phases are timed); until then none.
             self._dist_waiting = False
+            self._dist_on = True
             self._qfrc_applied[:] = self._tau_dist
-        if self._wrench_on and not self._dist_waiting:
-            # Jᵀ w at the tool point, from the current kinematics (left by the last mj_step1).
-            qa = self._qfrc_applied
-            qa[:] = self._tau_dist
-            mujoco.mj_applyFT(m, d, self._force, self._torque, self._site_xpos, self._body, qa)
+        if self._per_step:
+            self._loads(m, d)
         mujoco.mj_step2(m, d)  # actuation, acceleration, constraints, integration
         mujoco.mj_step1(m, d)  # kinematics, M, bias forces at the new state
         w = self._warnings
@@ -359,6 +397,37 @@ class MujocoPlant:
             )
         if self._noise_on:
             self._draw_noise()
+
+    def _loads(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        """This step's qfrc_applied when the loads vary: the window's end, the multisine,
+        Jᵀ w at the tool point and the wall, from the current kinematics (left by the last
+        mj_step1); the loads' work and the wall's log."""
+        if self._dist_on and self._end_ns is not None and round(d.time * 1e9) >= self._end_ns:
+            self._dist_on = False
+        qa = self._qfrc_applied
+        if self._dist_on:
+            qa[:] = self._tau_dist
+            if self._multisine is not None:
+                qa += self._multisine.torque(d.time - self._start_ns * 1e-9)
+            if self._wrench_on:
+                mujoco.mj_applyFT(m, d, self._force, self._torque, self._site_xpos, self._body,
+                                  qa)
+            self.load_work += float(qa @ self._qvel) * m.opt.timestep
+        else:
+            qa[:] = 0.0
+        if self._contact_on:
+            depth = self._wall - float(self._normal @ self._site_xpos)
+            if depth > 0.0:
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self._site,
+                                         self._vel6, 0)
+                rate = -float(self._normal @ self._vel6[3:])  # ḋ
+                f = max(0.0, self._k_wall * depth + self._c_wall * rate)  # pushes, never pulls
+                np.multiply(self._normal, f, out=self._fwall)
+                mujoco.mj_applyFT(m, d, self._fwall, self._zero3, self._site_xpos, self._body,
+                                  qa)
+                self.contact.add(f, depth, rate, m.opt.timestep)
+            else:
+                self.contact.force = 0.0
 
     # -- reading ---------------------------------------------------------------------------
     def state(self) -> PlantState:
@@ -394,6 +463,19 @@ class MujocoPlant:
         damping not)."""
         return self.data.qfrc_bias.copy()
 
+    def plant_metrics(self) -> dict[str, float]:
+        """Since the reset: the wall's log (when there is a wall) and the loads' work (when
+        there are loads that vary), SI units in the keys' names."""
+        out: dict[str, float] = {}
+        if self._contact_on:
+            c = self.contact
+            out.update(contact_peak_force_n=c.peak_force, contact_energy_j=c.energy,
+                       contact_max_depth_m=c.max_depth, contact_time_s=c.time)
+        if self._per_step and self.config.disturbance.enabled:
+            out["load_work_j"] = self.load_work
+        return out
+
     def applied_forces(self) -> np.ndarray:
-        """Disturbance torque (7,) N m applied over the last step: joint_torque + Jᵀ w."""
+        """External torque (7,) N m applied over the last step: joint_torque, the multisine,
+        Jᵀ w and the wall's Jᵀ F."""
         return self._qfrc_applied.copy()

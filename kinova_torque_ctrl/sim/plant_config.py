@@ -63,6 +63,9 @@ class FrictionConfig:
                                        hi=100.0, doc="N m: Coulomb friction per joint")
     viscous: tuple[float, ...] = param(DEFAULT_VISCOUS, n=NV, broadcast=True, nonneg=True,
                                        hi=1000.0, doc="N m s/rad: viscous friction per joint")
+    scale: float = param(1.0, nonneg=True, hi=100.0,
+                         doc="both frictions are coulomb and viscous times this (a robustness "
+                             "axis: 0.5 to 2)")
 
 
 @dataclass(frozen=True)
@@ -94,10 +97,14 @@ class PayloadConfig:
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
-    """Constant external loads, from `start_time` on (a step then: 0, from the start).
+    """External loads: constant ones, from `start_time` on for `duration` (a step when that is
+    0, a push when it is short), and a multisine joint torque (for spectra).
 
     joint_torque (7,) N m is added at the joints; tool_wrench (6,) = [force N; torque N m]
-    in world axes acts at the tool point (so it enters the joints as Jᵀ w).
+    in world axes acts at the tool point (so it enters the joints as Jᵀ w). The multisine
+    (`sim.disturbance.multisine`) has `multisine_lines` lines at k · multisine_f_min Hz,
+    k = 1..lines, Schroeder phases, RMS `multisine_rms` per joint; it starts at start_time
+    too and lasts as long.
     """
 
     joint_torque: tuple[float, ...] = param(ZEROS7, n=NV, broadcast=True, hi=1000.0,
@@ -108,10 +115,43 @@ class DisturbanceConfig:
     start_time: float = param(0.0, nonneg=True, hi=1e6,
                               doc="s of sim time: the loads act from then on (a step; 0: "
                                   "from the start)")
+    duration: float = param(0.0, nonneg=True, hi=1e6,
+                            doc="s: the loads end this long after start_time (a push); 0: "
+                                "they never end")
+    multisine_rms: tuple[float, ...] = param(ZEROS7, n=NV, broadcast=True, nonneg=True,
+                                             hi=100.0, doc="N m: the multisine joint torque's "
+                                                           "RMS per joint (0: none)")
+    multisine_f_min: float = param(0.2, positive=True, hi=100.0,
+                                   doc="Hz: the multisine's lowest line, and its spacing")
+    multisine_lines: int = param(50, lo=1, hi=2000,
+                                 doc="the multisine's lines, at k · f_min Hz, k = 1..lines")
 
     @property
     def enabled(self) -> bool:
-        return any(self.joint_torque) or any(self.tool_wrench)
+        return any(self.joint_torque) or any(self.tool_wrench) or self.multisine_on
+
+    @property
+    def multisine_on(self) -> bool:
+        return any(self.multisine_rms)
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """A flat wall the tool point can press into: a unilateral spring-damper along its
+    normal, F = max(0, k d + c ḋ) n at the tool point, d = (point − p) · n the depth.
+
+    `normal` (3,) points out of the wall, into free space (made unit; zero is refused);
+    `point` (3,) m lies on its face, world frame. No friction along the face.
+    """
+
+    enabled: bool = param(False, doc="a wall the tool meets (the paper's interaction case)")
+    point: tuple[float, ...] = param((0.45, 0.0, 0.25), n=3, broadcast=False, hi=10.0,
+                                     doc="m: a point of the wall's face, world frame")
+    normal: tuple[float, ...] = param((0.0, 0.0, 1.0), n=3, broadcast=False, hi=1e3,
+                                      doc="the face's normal, out of the wall (made unit)")
+    stiffness: float = param(2e4, nonneg=True, hi=1e6,
+                             doc="N/m: the wall's stiffness k (1e5: stiff; 1e3: a soft pad)")
+    damping: float = param(50.0, nonneg=True, hi=1e4, doc="N s/m: the wall's damping c")
 
 
 @dataclass(frozen=True)
@@ -161,6 +201,7 @@ class PlantConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     delay: DelayConfig = field(default_factory=DelayConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
     initial_q: tuple[float, ...] = param(HOME_Q, n=NV, broadcast=False, hi=100.0,
                                          doc="rad: the pose the plant starts (and resets) at")
 
@@ -176,6 +217,7 @@ class PlantConfig:
             disturbance=DisturbanceConfig(),
             noise=NoiseConfig(),
             delay=DelayConfig(ticks=0, prefill="zero"),
+            contact=ContactConfig(),
         )
         return replace_config(base, **overrides) if overrides else base
 
@@ -197,12 +239,18 @@ class PlantConfig:
         fr, ar = section("friction", FrictionConfig), section("armature", ArmatureConfig)
         pl, di = section("payload", PayloadConfig), section("disturbance", DisturbanceConfig)
         no, de = section("noise", NoiseConfig), section("delay", DelayConfig)
+        co = section("contact", ContactConfig)
         def read(dc: type, sub: Fields) -> Any:
             return dc(**read_fields(dc, sub))
 
+        contact = read(ContactConfig, co)
+        if sum(x * x for x in contact.normal) < 1e-12:
+            raise PlantConfigError(f"{source}: plant.contact.normal: must not be zero, got "
+                                   f"{list(contact.normal)}")
         return cls(friction=read(FrictionConfig, fr), armature=read(ArmatureConfig, ar),
                    payload=read(PayloadConfig, pl), disturbance=read(DisturbanceConfig, di),
                    noise=read(NoiseConfig, no), delay=read(DelayConfig, de),
+                   contact=contact,
                    **read_fields(cls, f))
 
     @classmethod
@@ -266,7 +314,8 @@ def replace_config(cfg: PlantConfig, **overrides: Any) -> PlantConfig:
 #: The nested sections of `plant`, by their key.
 SECTIONS: dict[str, type] = {"friction": FrictionConfig, "armature": ArmatureConfig,
                              "payload": PayloadConfig, "disturbance": DisturbanceConfig,
-                             "noise": NoiseConfig, "delay": DelayConfig}
+                             "noise": NoiseConfig, "delay": DelayConfig,
+                             "contact": ContactConfig}
 
 
 def plant_param_specs(prefix: str = "plant.") -> list[ParamSpec]:
