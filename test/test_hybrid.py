@@ -100,11 +100,33 @@ def test_the_margins_have_hysteresis_and_a_joint_limit_counts():
         assert hy.beta == expected, (edge, hy.beta)
 
 
+def test_a_velocity_error_threshold_brings_et_in_and_out_with_hysteresis():
+    """hy.velocity_error: ET from ‖s‖ >= it, PF again below VELOCITY_ERROR_LEAVE of it;
+    0 watches nothing, however large s is."""
+    from kinova_torque_ctrl.control.compensators.hybrid import VELOCITY_ERROR_LEAVE
+
+    tau_max = np.full(7, 10.0)
+    hy = HybridCompensation(PassivityFeedback(1.0, 1.0), MomentumResidual(15.0),
+                            InnerLoopConfig(hy_blend_time=0.001, hy_velocity_error=0.2),
+                            tau_max)
+    unit = np.r_[0.6, 0.8, np.zeros(5)]  # ‖unit‖ = 1
+    leave = VELOCITY_ERROR_LEAVE * 0.2
+    for norm, expected in ((0.1, 0.0), (0.2, 1.0), (leave + 1e-6, 1.0), (leave - 1e-6, 0.0),
+                           (0.19, 0.0)):
+        hy.observe(None, np.zeros(7), 0.001, norm * unit)
+        assert hy.beta == expected, (norm, hy.beta)
+    off = HybridCompensation(PassivityFeedback(1.0, 1.0), MomentumResidual(15.0),
+                             InnerLoopConfig(hy_blend_time=0.001), tau_max)
+    off.observe(None, np.zeros(7), 0.001, 50.0 * unit)
+    assert off.beta == 0.0
+
+
 @pytest.mark.parametrize("hy, problem", [
     ({"torque_leave": 0.9}, "hy.torque_leave: must be <= hy.torque_enter"),
     ({"joint_margin_leave": 0.05}, "hy.joint_margin_leave: must be >= hy.joint_margin_enter"),
     ({"blend_time": 0.0}, "hy.blend_time"),
     ({"precision": "yes"}, "hy.precision"),
+    ({"velocity_error": -0.1}, "hy.velocity_error: must be >= 0"),
     ({"threshold": 1.0}, "hy.threshold: unknown field"),
 ])
 def test_a_bad_hy_setting_is_refused_naming_it(hy, problem):

@@ -260,7 +260,7 @@ class InnerLoop:
                 self.pf.start(x, self.u_fb)
         # Every loop runs every tick (PF's integral gives s in any mode, HY's weight follows
         # the margins); the active one's feedback is applied. None reads this tick's q̈c.
-        self.hybrid.observe(x.q, tau_applied_prev, x.dt)
+        self.hybrid.observe(x.q, tau_applied_prev, x.dt, self.pf.s)  # s: the last tick's
         # (HY's feedback only when it is the one applied: its parts are PF's and ET's.)
         fb = {name: loop.feedback(x) for name, loop in self.loops.items()
               if loop is not self.hybrid or self.active == "HY"}

@@ -727,6 +727,10 @@ class InnerLoopConfig:
                                          nonneg=True, hi=3.0,
                                          doc="rad: ... and back to PF once every joint is "
                                              "farther than this (>= joint_margin_enter)")
+    hy_velocity_error: float = param(0.0, ros="hy.velocity_error", dynamic=True, nonneg=True,
+                                     hi=100.0,
+                                     doc="rad/s: HY blends to ET once ‖s‖ reaches this, and "
+                                         "back below half of it (0: not watched)")
     hy_precision: bool = param(False, ros="hy.precision", dynamic=True,
                                doc="a precision-critical phase: HY takes ET whatever the "
                                    "margins")

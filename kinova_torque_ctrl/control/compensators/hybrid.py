@@ -5,9 +5,11 @@ motion, residual-based compensation near a safety limit or in a precision-critic
 
 with L s PF's feedback (eq. 4) and −u_r ET's (eq. 9). β's target is 1 while a joint's applied
 torque is at `hy.torque_enter` of its effort limit or more, or a joint is within
-`hy.joint_margin_enter` of a position limit, or `hy.precision` is set; it falls back to 0
-only once every joint is below `hy.torque_leave` and farther than `hy.joint_margin_leave`
-(hysteresis: no chattering on the boundary). β moves towards its target linearly over
+`hy.joint_margin_enter` of a position limit, or the velocity error ‖s‖ (the inner loop's
+tracking error, rad/s) is at `hy.velocity_error` or more (0: not watched), or
+`hy.precision` is set; it falls back to 0 only once every joint is below `hy.torque_leave`
+and farther than `hy.joint_margin_leave`, and ‖s‖ below `VELOCITY_ERROR_LEAVE` of its
+threshold (hysteresis: no chattering on the boundary). β moves towards its target linearly over
 `hy.blend_time`, so u_fb is as continuous as its two parts: bumpless.
 
 What holds while blended (exact model; eq. 1 with this u_fb gives
@@ -32,6 +34,9 @@ from .base import LoopInput
 from .momentum_residual import MomentumResidual
 from .passivity_feedback import PassivityFeedback
 
+#: Of `hy.velocity_error`: ‖s‖ must fall below this share of it before HY leaves ET.
+VELOCITY_ERROR_LEAVE = 0.5
+
 
 class HybridCompensation:
     name = "HY"
@@ -51,17 +56,23 @@ class HybridCompensation:
         self.beta = 0.0  # ET's weight in u_fb
         self.target = 0.0  # where β is heading: 0 (PF) or 1 (ET)
 
-    def observe(self, q: np.ndarray | None, tau_applied: np.ndarray, dt: float) -> None:
-        """The margins of this tick (the torque applied over the last step, the measured q)
-        set the target with hysteresis; β moves towards it by dt / blend_time at most."""
+    def observe(self, q: np.ndarray | None, tau_applied: np.ndarray, dt: float,
+                s: np.ndarray | None = None) -> None:
+        """The margins of this tick (the torque applied over the last step, the measured q,
+        the last velocity error s (7,) rad/s) set the target with hysteresis; β moves
+        towards it by dt / blend_time at most."""
         c = self.config
         torque = float(np.max(np.abs(tau_applied) / self.tau_max))
         margin = np.inf
         if q is not None and self.lower is not None and self.upper is not None:
             margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
-        if c.hy_precision or torque >= c.hy_torque_enter or margin <= c.hy_joint_margin_enter:
+        v_on = c.hy_velocity_error
+        speed = float(np.sqrt(s @ s)) if v_on > 0 and s is not None else 0.0
+        if (c.hy_precision or torque >= c.hy_torque_enter or margin <= c.hy_joint_margin_enter
+                or (v_on > 0 and speed >= v_on)):
             self.target = 1.0
-        elif torque < c.hy_torque_leave and margin > c.hy_joint_margin_leave:
+        elif (torque < c.hy_torque_leave and margin > c.hy_joint_margin_leave
+              and speed < VELOCITY_ERROR_LEAVE * v_on + (v_on == 0)):
             self.target = 0.0
         step = dt / c.hy_blend_time
         self.beta = min(self.beta + step, self.target) if self.target > self.beta \
