@@ -178,6 +178,8 @@ def cmd_analyse(a: argparse.Namespace) -> int:
         except ValueError as exc:
             error(str(exc))
             return 2
+    if a.spectrum:
+        return cmd_spectrum(a)
     if a.plots is not None:
         from ..apps.figures import check_folder
 
@@ -222,6 +224,54 @@ def cmd_analyse(a: argparse.Namespace) -> int:
         for p in write_grouped(out, rows, a.plots, overwrite=a.force):
             print(f"figure: {p}", file=sys.stderr if (a.json or a.csv) else sys.stdout)
     return 2 if failed else (1 if any(r.warnings for r in out) else 0)
+
+
+def cmd_spectrum(a: argparse.Namespace) -> int:
+    """`ktc analyse BAG... --spectrum`: per bag the multisine's transfers against eqs. 7 and
+    12 (`apps.spectrum`), a table on stdout (--json: one object a bag) and a figure
+    `<bag stem>.spectrum.png` beside the bag or in --out DIR (an existing one is replaced only
+    with --force). A bag that cannot be analysed is one error line, the others go on (exit 2)."""
+    from ..apps.spectrum import analyse_spectrum, spectrum_figure
+    from ..bag import BagError
+    from ..core.config import ConfigError
+
+    if a.csv or a.table or a.plots is not None:
+        error("--spectrum: not with --csv, --table or --plots (its own table and figure)")
+        return 2
+    window = None
+    if a.window is not None:
+        from ..apps.analysis import parse_window
+
+        window = parse_window(a.window)  # checked by cmd_analyse already
+    if a.out is not None:
+        from ..apps.figures import check_folder
+
+        check_folder(a.out)
+    failed = False
+    items = []
+    for path in a.bags:
+        try:
+            sp = analyse_spectrum(path, window=window)
+            folder = Path(a.out) if a.out is not None else Path(path).parent
+            folder.mkdir(parents=True, exist_ok=True)
+            fig = spectrum_figure([sp], folder / f"{Path(path).stem}.spectrum.png",
+                                  overwrite=a.force)
+        except (BagError, ConfigError) as exc:
+            error(str(exc))
+            failed = True
+            continue
+        except OSError as exc:  # an existing figure, an unwritable folder, ...
+            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            failed = True
+            continue
+        if a.json:
+            items.append({**sp.as_json(), "figure": str(fig)})
+        else:
+            print(sp.text(), flush=True)
+            print(f"figure: {fig}")
+    if a.json:
+        print(json.dumps(items))
+    return 2 if failed else 0
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
@@ -357,6 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
                          "energy) of all the bags into DIR, one folder a table when they "
                          "span both")
     an.add_argument("--force", action="store_true", help="replace existing figures")
+    an.add_argument("--spectrum", action="store_true",
+                    help="a multisine run's spectra: u_r/u_d against eq. 7 and s/u_d against "
+                         "the closed loop per line (a table), and a Bode figure "
+                         "<bag>.spectrum.png beside the bag or in --out (--window: its "
+                         "span; --json: one object a bag)")
+    an.add_argument("--out", metavar="DIR", type=Path, default=None,
+                    help="with --spectrum: the folder for the figures (default: beside "
+                         "each bag)")
     an.set_defaults(func=cmd_analyse)
 
     pl = sub.add_parser("plot", help="y–z path and error plots (PNG beside each bag)")
