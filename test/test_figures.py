@@ -35,7 +35,8 @@ def run(label: str, shift_m: float, tau_ext: bool = False) -> RunSeries:
         label=label, window_s=(T0, T0 + 4.0), t=t, reference=ref,
         position=ref + np.array([0.0, shift_m, 0.0]),
         t_torque=t, torque=np.outer(np.cos(t), np.arange(7.0)),
-        t_diag=td, V=np.exp(-(td - T0)), s_K_s=np.exp(-2 * (td - T0)), u_r=u_r,
+        t_diag=td, V=np.exp(-(td - T0)), s_K_s=np.exp(-2 * (td - T0)),
+        s_u_fb=np.cos(td) * np.exp(-(td - T0)), u_r=u_r,
         tau_ext=u_r + 0.1 if tau_ext else np.empty((0, 7)),
         switches=[Switch(T0 + 2.0, "PF", "ET"), Switch(T0 + 9.0, "ET", "ID")],  # 2nd: outside
     )
@@ -137,7 +138,8 @@ def test_seven_joint_panels_each_with_a_time_axis_below(runs):
 def test_the_svg_says_what_is_drawn_in_what_unit(tmp_path, runs):
     write_figures(runs, tmp_path, names=["energy"])
     svg = (tmp_path / "energy.svg").read_text()
-    for text in ("V (J)", "sᵀKs (W)", TIME_LABEL, "Lyapunov function V", "shifted 5 mm"):
+    for text in ("V (J)", "sᵀKs (W)", "sᵀu_fb (W)", TIME_LABEL, "Lyapunov function V",
+                 "shifted 5 mm"):
         assert text in svg, text
 
 
@@ -161,3 +163,58 @@ def test_a_long_run_name_is_wrapped_in_the_legend_not_changed():
     assert _wrapped("PF__payload_kg=1.25") == "PF__payload_kg=1.25"
     assert _wrapped("load_ET_20261218_031453: ET, 1.25 kg") == \
         "load_ET_20261218_031453: ET, 1.25 kg"
+
+
+def test_the_energy_figure_draws_v_sks_and_s_u_fb_given(runs):
+    fig = build_figure("energy", runs)
+    assert [a.get_ylabel() for a in fig.axes] == ["V (J)", "sᵀKs (W)", "sᵀu_fb (W)"]
+    for panel, field in enumerate(("V", "s_K_s", "s_u_fb")):
+        np.testing.assert_array_equal(fig.axes[panel].lines[1].get_ydata(),
+                                      getattr(runs[1], field))
+    # sᵀu_fb changes sign (ET's −sᵀu_r may): that panel stays linear
+    assert fig.axes[2].get_yscale() == "linear"
+
+
+def test_the_s_u_fb_panel_is_the_diagnostics_column(tmp_path):
+    """A bag written with the independent writer, its /inner_loop/diagnostics in
+    DIAGNOSTICS_LAYOUT order (stamp, compensator, V, sKs, s_u_fb, ...): the analysis's
+    series and the energy figure's panels are those columns, tick by tick."""
+    from mcap_ros2.writer import Writer
+    from msgdefs import MSGDEFS
+
+    from kinova_torque_ctrl.apps.analysis import analyse_bag
+    from kinova_torque_ctrl.interfaces.messages import DIAGNOSTICS_SIZE
+
+    types = {"/task/reference": "geometry_msgs/msg/PoseStamped",
+             "/task/state": "geometry_msgs/msg/PoseStamped",
+             "/inner_loop/diagnostics": "std_msgs/msg/Float64MultiArray"}
+    n = 300  # ticks at 1 kHz
+    t = np.arange(n) * 1e-3
+    V, sKs, sufb = 1.0 + t, np.exp(-t), np.sin(20 * t) - 0.2  # J, W, W: distinct columns
+    path = tmp_path / "diag.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        sch = {k: w.register_msgdef(v, MSGDEFS[v]) for k, v in types.items()}
+        for i in range(n):
+            t_ns = i * 1_000_000
+            st = {"sec": 0, "nanosec": t_ns}
+            p = {"header": {"stamp": st, "frame_id": "base_link"},
+                 "pose": {"position": {"x": 0.45, "y": 0.0, "z": 0.4},
+                          "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+            for topic in ("/task/reference", "/task/state"):
+                w.write_message(topic, sch[topic], p, log_time=t_ns, publish_time=t_ns)
+            data = np.zeros(DIAGNOSTICS_SIZE)
+            data[:6] = [0.0, t_ns, 1.0, V[i], sKs[i], sufb[i]]  # stamp, PF, V, sKs, s_u_fb
+            w.write_message("/inner_loop/diagnostics", sch["/inner_loop/diagnostics"],
+                            {"layout": {"dim": [], "data_offset": 0},
+                             "data": [float(x) for x in data]},
+                            log_time=t_ns, publish_time=t_ns)
+        w.finish()
+    series = analyse_bag(path, whole_run=True).series
+    k = np.rint(series.t_diag * 1e3).astype(int)  # the ticks kept (decimation may drop some)
+    assert len(k) > n // 2
+    np.testing.assert_allclose(series.V, V[k])
+    np.testing.assert_allclose(series.s_K_s, sKs[k])
+    np.testing.assert_allclose(series.s_u_fb, sufb[k])
+    fig = build_figure("energy", [series])
+    np.testing.assert_allclose(fig.axes[2].lines[0].get_ydata(), sufb[k])

@@ -497,7 +497,7 @@ class _Pass:
         # series for the figures
         self.s_err = DecimatedSeries(6, capacity)
         self.s_tau = DecimatedSeries(NV, capacity)
-        self.s_diag = DecimatedSeries(2 + 2 * NV, capacity)
+        self.s_diag = DecimatedSeries(3 + 2 * NV, capacity)
 
     @property
     def model(self) -> Any:
@@ -806,7 +806,8 @@ class _Pass:
             known = np.isfinite(tau_ext[:, 0])
             self.tau_ext.add(tau_ext[known])
             self.res_err.add(u_r[known] - tau_ext[known])
-            self.s_diag.extend(t_s[dsel], np.hstack([V[:, None], sKs[:, None], u_r, tau_ext]))
+            self.s_diag.extend(t_s[dsel], np.hstack([V[:, None], sKs[:, None], D[:, 3:4], u_r,
+                                                     tau_ext]))
 
 
 # -- the analysis -----------------------------------------------------------------------------
@@ -996,7 +997,7 @@ def _residual(run: _Pass) -> dict[str, Any] | None:
 
 def _series(path: Path, run: _Pass, window_s: tuple[float, float]) -> RunSeries:
     err, diag = run.s_err.values, run.s_diag.values
-    tau_ext = diag[:, 2 + NV:]
+    tau_ext = diag[:, 3 + NV:]
     has_ext = tau_ext.size and np.all(np.isfinite(tau_ext))
     uniq = list(dict.fromkeys(s.compensator for s in run.segments)) or ["?"]
     load = "" if run.payload_kg is None else f", {run.payload_kg:g} kg"
@@ -1004,7 +1005,8 @@ def _series(path: Path, run: _Pass, window_s: tuple[float, float]) -> RunSeries:
         label=f"{path.stem}: {'->'.join(uniq)}{load}", window_s=window_s,
         t=run.s_err.t, reference=err[:, :3], position=err[:, 3:],
         t_torque=run.s_tau.t, torque=run.s_tau.values,
-        t_diag=run.s_diag.t, V=diag[:, 0], s_K_s=diag[:, 1], u_r=diag[:, 2:2 + NV],
+        t_diag=run.s_diag.t, V=diag[:, 0], s_K_s=diag[:, 1], s_u_fb=diag[:, 2],
+        u_r=diag[:, 3:3 + NV],
         tau_ext=tau_ext if has_ext else np.empty((0, NV)),
         switches=[Switch(b.start_ns / _NS, a.compensator, b.compensator)
                   for a, b in zip(run.segments, run.segments[1:], strict=False)],

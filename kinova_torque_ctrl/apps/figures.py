@@ -8,7 +8,7 @@ returning the paths it wrote (none when no run has the figure's data):
 - `torque_figure`: the seven joint torques against time;
 - `residual_figure`: the residual u_r (solid) against the payload's weight torque
   τ_ext = Jₚᵀ m g (dashed), per joint; only runs that have both;
-- `energy_figure`: V (J) and sᵀKs (W) against time.
+- `energy_figure`: V (J), sᵀKs (W) and sᵀu_fb (W, the applied feedback's power) against time.
 
 A run keeps one colour in every figure (its place in `runs`), and its legend entry is its
 label. Time is seconds from the start of the run's analysed window (t − window_s[0]); a
@@ -187,12 +187,20 @@ def _residual(runs: list[RunSeries]) -> Figure:
                         "τ_ext = Jₚᵀ m g (dashed), per joint")
 
 
+def _energy_lines(r: RunSeries) -> list[Line]:
+    """V = ½ sᵀM s (eq. 20), sᵀKs (eq. 13's dissipation) and sᵀu_fb, the applied feedback's
+    power on s (PF: sᵀ(C + K)s, eq. 34 without the disturbance; ET: −sᵀu_r), in W; the
+    last only for a bag that logs it (its rows are the diagnostics')."""
+    lines: list[Line] = [(0, r.t_diag, r.V, "-", r.label), (1, r.t_diag, r.s_K_s, "-", r.label)]
+    if len(r.s_u_fb) == len(r.t_diag):
+        lines.append((2, r.t_diag, r.s_u_fb, "-", r.label))
+    return lines
+
+
 def _energy(runs: list[RunSeries]) -> Figure:
     fig = _time_panels(
-        runs, _has_energy,
-        lambda r: [(0, r.t_diag, r.V, "-", r.label), (1, r.t_diag, r.s_K_s, "-", r.label)],
-        ["V (J)", "sᵀKs (W)"],
-        "Lyapunov function V and dissipation sᵀKs against time")
+        runs, _has_energy, _energy_lines, ["V (J)", "sᵀKs (W)", "sᵀu_fb (W)"],
+        "Lyapunov function V, dissipation sᵀKs and feedback power sᵀu_fb against time")
     for ax in fig.axes:  # ID's V is 10³× PF's: on a linear axis PF would be a flat line
         y = np.concatenate([np.asarray(ln.get_ydata(), dtype=float) for ln in ax.lines]
                            or [np.empty(0)])

@@ -105,6 +105,8 @@ class RunSeries:
     t_diag: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) s
     V: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) J, eq. 20
     s_K_s: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) W, sᵀKs
+    #: (d,) W, sᵀu_fb: the applied feedback's power on s (PF: sᵀ(C + K)s; ET: −sᵀu_r)
+    s_u_fb: np.ndarray = field(default_factory=lambda: np.empty(0))
     u_r: np.ndarray = field(default_factory=lambda: np.empty((0, 7)))  # (d, 7) N m
     #: (d, 7) N m, the payload's known external torque Jᵀ(q) F at the diagnostics' stamps
     #: (no rows: no payload in the metadata, or no joint states to take J from)
