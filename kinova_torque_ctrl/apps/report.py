@@ -12,7 +12,11 @@ The page (default STUDY_DIR/report.md; its files in `<page stem>_files/` beside 
 4. the runs overlaid by table (free motion, payload: the paper's Figs. 1–6), when the sweep
    has at most `MAX_OVERLAID` runs (`figures.write_grouped`);
 5. per run: the bag's analysis (`analysis.analyse_bag`: its window, samples, RMSE from the
-   bag) and its figures (`figures.write_figures`: path, error, torque, residual, energy).
+   bag) and its figures (`figures.write_figures`: path, error, torque, residual, energy);
+6. "Spectra", when runs had a multisine disturbance (`apps.spectrum`): one Bode figure of
+   them all (u_r/u_d against eq. 7, s/u_d against the closed loop, the error and
+   disturbance spectra) and a table of the transfers at a few lines with the worst
+   deviations.
 
 Nothing is computed twice: the table is the rows', the figures the analysis'. An existing
 page or figure is replaced only with `force` (FileExistsError naming it, before anything is
@@ -301,8 +305,50 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
         md += [f"![{p.stem}]({_link(pdir, p)})" for p in written if p.suffix == ".png"]
         md.append("")
         assert set(written) == set(figure_targets([a.series], files / name, figures))
+    md += spectra_section(d, rows, files, pdir)
     tmp = page.with_name(f".{page.name}.tmp")
     tmp.write_text("\n".join(md))
     tmp.replace(page)
     return page
 
+
+
+SPECTRUM_PNG = "spectrum.png"
+
+
+def spectra_section(d: Path, rows: Sequence[Mapping[str, Any]], files: Path,
+                    pdir: Path) -> list[str]:
+    """The "Spectra" section (module docstring, item 6): the runs whose bag's parameters
+    have a multisine (others, and bags that cannot be analysed so, are left out; the reason
+    is listed). [] when there is none."""
+    from ..bag import BagError
+    from .spectrum import analyse_spectrum, has_multisine, spectrum_figure, transfer_markdown
+
+    spectra = []
+    skipped = []
+    for r in rows:
+        if r.get("status") != "ok" or not r.get("bag"):
+            continue
+        try:
+            if not has_multisine(d / str(r["bag"])):
+                continue
+            sp = analyse_spectrum(d / str(r["bag"]))
+        except (BagError, ConfigError, OSError) as exc:
+            skipped.append(f"- {r['name']}: {exc}")
+            continue
+        sp.compensator = str(r["name"])  # the run's name labels it (compensator × grid)
+        spectra.append(sp)
+    if not spectra and not skipped:
+        return []
+    md = ["## Spectra", "",
+          "Multisine runs (`ktc analyse BAG --spectrum`): dots measured, lines the closed forms "
+          "(u_r/u_d = λ/(jω + λ), eq. 7; s/u_d: −(jωM + K)⁻¹ for PF and HY, −M⁻¹/(jω + λ) for "
+          "ET, −(jωM)⁻¹ for ID), at the held pose's M.", ""]
+    if spectra:
+        png = spectrum_figure(spectra, files / SPECTRUM_PNG, overwrite=True,
+                              title="multisine spectra")
+        every = max(1, len(spectra[0].frequencies) // 5)
+        md += [f"![spectra]({_link(pdir, png)})", "", transfer_markdown(spectra, every=every),
+               ""]
+    md += skipped + ([""] if skipped else [])
+    return md

@@ -37,7 +37,12 @@ differ by |ψ/jω − 1| ≈ ω dt/2 (a half-step lag: 6 % at 20 Hz, 0.3 % at 1 
 tests allow between the measurement and the paper's forms.
 
 The error spectrum: the task error e = x − x_ref (m, /task/state − /task/reference at the
-same stamp), its amplitude per line, beside that of u_d,j (N m).
+same stamp), its amplitude per line, beside that of u_d,j (N m). Its closed form: the QP
+tracks ẍc = ẍ_ref − Dd ė − Dp e (the 3-D position task; the posture task's weight is 1e-4)
+and ẍ = J q̈ + J̇ q̇ = ẍc − J ṡ, so ë + Dd ė + Dp e = −J ṡ (the task loop, driven by the
+velocity error whose closed loop is eq. 12 with u_d, eq. 33) and, per line,
+
+    e/u_d = −J jω H_s / (Dp + jω Dd − ω²)    (J the position rows at the mean pose).
 
 The window: whole multisine periods from `transient` s after the loads start (the loops'
 transients, 1/λ and M/K ≈ 67 ms, have died out), inside the load window and inside the bag
@@ -140,6 +145,9 @@ class Spectrum:
     eq7_discrete: np.ndarray = field(repr=False)
     closed_loop: np.ndarray = field(repr=False)
     closed_loop_discrete: np.ndarray = field(repr=False)
+    # (L, 3) complex m/(N m): the task error per unit u_d,j, measured and the closed form
+    error_transfer: np.ndarray = field(repr=False)
+    error_theory: np.ndarray = field(repr=False)
 
     def deviation(self, measured: np.ndarray, theory: np.ndarray) -> np.ndarray:
         """(L,) ‖H_meas[:, j] − H_th[:, j]‖ / ‖H_th[:, j]‖ per line: the column's relative error
@@ -155,6 +163,7 @@ class Spectrum:
             "closed_loop_worst": float(self.deviation(self.velocity, self.closed_loop).max()),
             "closed_loop_discrete_worst": float(
                 self.deviation(self.velocity, self.closed_loop_discrete).max()),
+            "error_worst": float(self.deviation(self.error_transfer, self.error_theory).max()),
         }
 
     def rows(self) -> list[dict[str, float]]:
@@ -176,6 +185,8 @@ class Spectrum:
                 "hs_deg_theory": float(np.degrees(np.angle(self.closed_loop[k, j]))),
                 "ud_nm": float(abs(self.u_d[k])),
                 "error_mm": float(np.linalg.norm(np.abs(self.error[k])) * 1e3),
+                "error_mm_theory": float(np.linalg.norm(np.abs(self.error_theory[k]
+                                                               * self.u_d[k])) * 1e3),
             })
         return out
 
@@ -206,7 +217,8 @@ class Spectrum:
             self.table(),
             f"worst column deviation: u_r/u_d vs eq. 7 {s['eq7_worst']:.1%} (vs its 1 kHz form "
             f"{s['eq7_discrete_worst']:.1%}); H_s vs the closed loop {s['closed_loop_worst']:.1%}"
-            f" (vs its 1 kHz form {s['closed_loop_discrete_worst']:.1%})",
+            f" (vs its 1 kHz form {s['closed_loop_discrete_worst']:.1%}); e/u_d vs its "
+            f"closed form {s['error_worst']:.1%}",
         ])
 
     def as_json(self) -> dict[str, Any]:
@@ -229,6 +241,14 @@ def _parameters(path: Path) -> dict[str, Any]:
         raise BagError(f"{path}: {KTC_PARAMETERS} has no plant section: the multisine "
                        f"cannot be rebuilt")
     return params
+
+
+def has_multisine(path: Path | str) -> bool:
+    """Whether the bag's run had a multisine disturbance (its parameters say; BagError as
+    `analyse_spectrum`'s, a bad plant section ConfigError)."""
+    p = Path(path)
+    plant = PlantConfig.from_dict(_parameters(p)["plant"], source=f"{p}: {KTC_PARAMETERS}")
+    return plant.disturbance.multisine_on
 
 
 def _series(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -290,8 +310,9 @@ def analyse_spectrum(path: Path | str, window: tuple[float, float] | None = None
         k_mass, k_identity = float(inner["k_mass"]), float(inner["k_identity"])
         lam = np.asarray(inner["et_lambda"], dtype=float)
         dt = 1.0 / float(params["rate_hz"])
+        dp, dd = float(params["task"]["dp"]), float(params["task"]["dd"])
     except (KeyError, TypeError, ValueError) as exc:
-        raise BagError(f"{path}: {KTC_PARAMETERS}: no {exc} (inner_loop, rate_hz)") from None
+        raise BagError(f"{path}: {KTC_PARAMETERS}: no {exc} (inner_loop, task, rate_hz)") from None
     dist = plant.disturbance
     if not dist.multisine_on:
         raise ConfigError(f"{path}: the run had no multisine disturbance "
@@ -342,11 +363,14 @@ def analyse_spectrum(path: Path | str, window: tuple[float, float] | None = None
     U = _lines(u_d[:, None], bins)[:, 0]
     S, UR, E = _lines(d[:, _S], bins), _lines(d[:, _UR], bins), _lines(x - xr, bins)
     model = RobotModel.from_config(model_cfg)
-    M = model.mass_matrix(q.mean(axis=0))
+    dyn = model.dynamics(q.mean(axis=0), np.zeros(NV))
+    M = dyn.M
     K = k_mass * M + k_identity * np.eye(NV)
     Lambda = np.diag(np.broadcast_to(lam, (NV,))) if lam.ndim < 2 else lam.reshape(NV, NV)
     f = ms.frequencies
     pc, pd = psi(f, None), psi(f, dt)
+    H = velocity_transfer(compensator, pc, M, K, Lambda)[:, :, j]
+    outer = (dp + pc * dd + pc * pc)[:, None]  # Dp + jω Dd − ω²
     return Spectrum(
         bag=str(path), compensator=compensator, joint=j, dt=dt,
         window_s=(first / _NS, (first + n * step_ns) / _NS), periods=int(periods),
@@ -354,8 +378,10 @@ def analyse_spectrum(path: Path | str, window: tuple[float, float] | None = None
         residual=UR / U[:, None], velocity=S / U[:, None],
         eq7=residual_transfer(pc, Lambda)[:, :, j],
         eq7_discrete=residual_transfer(pd, Lambda)[:, :, j],
-        closed_loop=velocity_transfer(compensator, pc, M, K, Lambda)[:, :, j],
+        closed_loop=H,
         closed_loop_discrete=velocity_transfer(compensator, pd, M, K, Lambda)[:, :, j],
+        error_transfer=E / U[:, None],
+        error_theory=-(pc[:, None] * (H @ dyn.J[:3].T)) / outer,
     )
 
 
@@ -391,8 +417,10 @@ def spectrum_figure(spectra: list[Spectrum], out: Path | str, overwrite: bool = 
                           color=c, lw=1)
         ax[1, 1].semilogx(f, np.degrees(np.unwrap(np.angle(sp.velocity[:, j]))), "o",
                           color=c, ms=3)
-        ax[0, 2].loglog(f, np.linalg.norm(np.abs(sp.error), axis=1) * 1e3, "o-", color=c,
-                        ms=3, lw=0.8, label=lab)
+        ax[0, 2].loglog(f, np.linalg.norm(np.abs(sp.error), axis=1) * 1e3, "o", color=c,
+                        ms=3, label=lab)
+        ax[0, 2].loglog(f, np.linalg.norm(np.abs(sp.error_theory * sp.u_d[:, None]), axis=1)
+                        * 1e3, "-", color=c, lw=1)
         ax[1, 2].semilogx(f, np.abs(sp.u_d), "o-", color=c, ms=3, lw=0.8, label=lab)
         # The 1 kHz loop's forms (jω → ψ), dashed: where the dots sit at the top lines.
         ax[1, 0].semilogx(f, np.degrees(np.angle(sp.eq7_discrete[:, j])), "--", color=c,
@@ -409,7 +437,7 @@ def spectrum_figure(spectra: list[Spectrum], out: Path | str, overwrite: bool = 
     ax[0, 1].set_title(f"s_{j}/u_d,{j}: dots measured, lines the closed loop")
     ax[0, 1].set_ylabel("(rad/s)/(N m)")
     ax[1, 1].set_ylabel("phase (deg); dashed: the 1 kHz loop's form")
-    ax[0, 2].set_title("task error amplitude per line")
+    ax[0, 2].set_title("task error per line: dots measured, lines the task loop")
     ax[0, 2].set_ylabel("‖|e|‖ (mm)")
     ax[1, 2].set_title(f"disturbance amplitude per line (joint {j})")
     ax[1, 2].set_ylabel("|u_d| (N m)")
