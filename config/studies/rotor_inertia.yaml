@@ -4,7 +4,7 @@
 # always has it) or not, × the plant's friction ×0.5/1/2. Leaving it out is a disturbance
 # u_d = −diag(armature) q̈ in the model's frame (test/test_model_error.py): ET's residual
 # takes it in, PF's K resists it, ID has only the task loop. The grid is also the search for
-# the "paper-like" profile (config/gen3_paper_like.yaml, config/studies/paper_like.yaml).
+# the "paper-like" profile (config/studies/paper_like.yaml).
 #
 #   ktc sweep config/studies/rotor_inertia.yaml --out runs/rotor_inertia --jobs 2
 #   ktc report runs/rotor_inertia   # RMSE-norm maps (rotor inertia × friction), one a run
