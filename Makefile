@@ -69,18 +69,21 @@ two-hosts: $(STAMP)
 	KTC_TWO_HOSTS_SWEEP=1 $(PY) -m pytest -q -s -rs test/test_two_hosts.py
 
 # The paper's sweep and its page, from scratch: the five runs (config/studies/paper.yaml) in
-# parallel into a fresh build/report, then build/report/report.md with its figures.
+# parallel into a fresh build/report, then build/report/report.md with its figures; then each
+# study beyond the paper (issue 14) into build/<study>, its page with the figures named
+# after the colon. ~30 min on two cores.
+STUDIES := constant_disturbance:path,error,energy step_disturbance:path,error,residual,energy \
+	high_speed:path,error,energy large_error:error,torque,energy model_error:error \
+	rotor_inertia:error delay_noise:error robustness:error paper_like:path,error,torque,residual \
+	wall_contact:path,error,torque,energy push:error,torque,energy \
+	disturbance_spectrum:error,residual
 report: $(STAMP)
-	rm -rf build/report build/constant_disturbance build/step_disturbance \
-		build/high_speed
+	rm -rf build/report $(foreach s,$(STUDIES),build/$(firstword $(subst :, ,$(s))))
 	$(VENV)/bin/ktc sweep config/studies/paper.yaml --out build/report
 	$(VENV)/bin/ktc report build/report
-	$(VENV)/bin/ktc sweep config/studies/constant_disturbance.yaml --out build/constant_disturbance
-	$(VENV)/bin/ktc report build/constant_disturbance --figures path,error,energy
-	$(VENV)/bin/ktc sweep config/studies/step_disturbance.yaml --out build/step_disturbance
-	$(VENV)/bin/ktc report build/step_disturbance --figures path,error,residual,energy
-	$(VENV)/bin/ktc sweep config/studies/high_speed.yaml --out build/high_speed
-	$(VENV)/bin/ktc report build/high_speed --figures path,error,energy
+	set -e; for s in $(STUDIES); do name=$${s%%:*}; \
+		$(VENV)/bin/ktc sweep config/studies/$$name.yaml --out build/$$name --quiet; \
+		$(VENV)/bin/ktc report build/$$name --figures $${s#*:}; done
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

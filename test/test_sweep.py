@@ -299,3 +299,14 @@ def test_every_shipped_study_file_is_a_sweep_whose_runs_all_check(study):
     s = sw.load_sweep(Path(__file__).resolve().parents[1] / "config" / "studies" / study)
     sw.check(s)
     assert s.runs and len({r.name for r in s.runs}) == len(s.runs)
+
+
+def test_make_report_runs_every_shipped_study():
+    """The Makefile's `report` target: paper.yaml, then each other file of config/studies in
+    STUDIES (a study shipped but not in the report would go unseen)."""
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "Makefile").read_text()
+    block = text[text.index("STUDIES :="):text.index("report: $(STAMP)")]
+    listed = {item.split(":")[0] for item in block.replace("\\", " ").split()[2:]}
+    shipped = {p.stem for p in (root / "config" / "studies").glob("*.yaml")} - {"paper"}
+    assert listed == shipped
