@@ -37,11 +37,8 @@ from typing import Any
 import mujoco
 import numpy as np
 import pytest
-from test_theory import ARMATURE, DT
+from test_theory import DT, make_loop
 
-from kinova_torque_ctrl.control import InnerLoop, TaskController
-from kinova_torque_ctrl.core.config import load_setup
-from kinova_torque_ctrl.model import RobotModel
 from kinova_torque_ctrl.sim.plant import TOOL_SITE, MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
 
@@ -68,9 +65,7 @@ def make(compensator: str, wall: dict | None = None, push: dict | None = None):
     """Rigid plant with rotor inertia, its exact model, the set-point at the start pose; a
     wall (`wall`: normal, stiffness N/m, delta m: the face δ beyond x0 along n: x0 is δ deep) and/or
     a push (`push`: force (3,) N at the tool from `start` s for `duration` s)."""
-    setup = load_setup(overrides={"inner_loop": {"compensator": compensator},
-                                  "task_qp": {"reference": {"settle_time": 1000.0}}})
-    extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
+    extras: dict = {}
     if wall is not None:
         n = np.asarray(wall["normal"])
         extras["contact"] = {"enabled": True, "normal": list(n), "stiffness": wall["stiffness"],
@@ -78,14 +73,7 @@ def make(compensator: str, wall: dict | None = None, push: dict | None = None):
     if push is not None:
         extras["disturbance"] = {"tool_wrench": [*push["force"], 0.0, 0.0, 0.0],
                                  "start_time": push["start"], "duration": push["duration"]}
-    plant = MujocoPlant(PlantConfig.ideal(**extras))
-    model = RobotModel(armature=np.array(ARMATURE))
-    task = TaskController(setup.task, setup.reference, model, check=False)
-    loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
-    plant.reset()
-    st = plant.state()
-    task.start(st.t, st.q)
-    return plant, model, task, loop, setup
+    return make_loop(compensator, plant=extras)
 
 
 def headless(compensator: str, seconds: float, wall: dict | None = None,

@@ -29,11 +29,12 @@ ARMATURE = [0.40] * 4 + [0.22] * 3  # kg m²; the model knows it, so it stays ex
 
 
 def make_loop(compensator: str, joint_torque=None, inner: dict | None = None,
-              reference: dict | None = None, start_time: float = 0.0):
-    """Rigid plant with rotor inertia (+ a constant joint torque, from `start_time` s on),
-    the exact model of it, a set-point at the start (or `reference`'s circle). Without the
-    rotor inertia the wrist is so light that K = 15 M + 10 I exceeds what a 1 ms loop can
-    integrate (K dt > 2 M on joint 7)."""
+              reference: dict | None = None, start_time: float = 0.0,
+              plant: dict | None = None):
+    """Rigid plant with rotor inertia (+ a constant joint torque, from `start_time` s on;
+    + `plant`'s sections, e.g. a wall), the exact model of it, a set-point at the start (or
+    `reference`'s circle). Without the rotor inertia the wrist is so light that
+    K = 15 M + 10 I exceeds what a 1 ms loop can integrate (K dt > 2 M on joint 7)."""
     overrides = {
         "inner_loop": {"compensator": compensator, **(inner or {})},
         "task_qp": {"reference": reference or {"settle_time": 1000.0}},
@@ -42,14 +43,14 @@ def make_loop(compensator: str, joint_torque=None, inner: dict | None = None,
     extras: dict = {"armature": {"enabled": True, "values": ARMATURE}}
     if joint_torque is not None:
         extras["disturbance"] = {"joint_torque": list(joint_torque), "start_time": start_time}
-    plant = MujocoPlant(PlantConfig.ideal(**extras))
+    plant_ = MujocoPlant(PlantConfig.ideal(**extras, **(plant or {})))
     model = RobotModel(armature=ARMATURE)
     task = TaskController(setup.task, setup.reference, model, check=False)
     loop = InnerLoop(setup.inner_loop, model.limits.effort, model)
-    plant.reset()
-    st = plant.state()
+    plant_.reset()
+    st = plant_.state()
     task.start(st.t, st.q)
-    return plant, model, task, loop, setup
+    return plant_, model, task, loop, setup
 
 
 def run(plant, task, loop, n, record=None):
