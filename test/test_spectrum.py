@@ -141,3 +141,17 @@ def test_cli_bad_bags_give_one_error_line(tmp_path, capsys, spectra):
     assert "worst column deviation" in out and "figure:" in out
     assert main(["analyse", bag, "--spectrum", "--out", str(tmp_path)]) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_the_reports_table_has_as_many_cells_on_every_row(spectra):
+    """`transfer_markdown`: a Markdown table whose header and rows split into the same cells
+    (a bare "|" inside a cell, as in |u_r/u_d|, would break it), one row a line."""
+    import re
+
+    from kinova_torque_ctrl.apps.spectrum import transfer_markdown
+
+    sps = list(spectra.values())
+    table = [ln for ln in transfer_markdown(sps).splitlines() if ln.startswith("|")]
+    cells = {len(re.split(r"(?<!\\)\|", ln)) for ln in table}
+    assert len(cells) == 1, cells
+    assert len(table) == 2 + sum(len(sp.frequencies) for sp in sps)

@@ -456,7 +456,8 @@ def spectrum_figure(spectra: list[Spectrum], out: Path | str, overwrite: bool = 
 def transfer_markdown(spectra: list[Spectrum], every: int = 1) -> str:
     """A Markdown table: per bag and line (every `every`-th, and the last), |u_r/u_d|
     measured/eq. 7 and |H_s| measured/closed loop with the phases, then the worst deviations."""
-    head = ["run", "f (Hz)", "|u_r/u_d|", "eq. 7", "|H_s|", "closed loop", "phase H_s",
+    # Markdown cells: a bare "|" would end the cell, so the magnitudes' bars are escaped.
+    head = ["run", "f (Hz)", "\\|u_r/u_d\\|", "eq. 7", "\\|H_s\\|", "closed loop", "phase H_s",
             "theory"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for sp in spectra:
