@@ -108,6 +108,14 @@ def test_nothing_is_replaced_without_force(study, page, capsys):
                  "--force"]) == 0
     names = [r["name"] for r in study.rows]
     assert table_rows(other.read_text(), names) == table_rows(before, names)
+    # A spectra figure left beside a page that is gone is not replaced without --force either.
+    third = study.out_dir / "third.md"
+    leftover = study.out_dir / "third_files" / report.SPECTRUM_PNG
+    leftover.parent.mkdir()
+    leftover.write_bytes(b"not ours")
+    assert main(["report", str(study.out_dir), "--out", str(third), "--figures", "path"]) == 2
+    assert str(leftover) in capsys.readouterr().err
+    assert leftover.read_bytes() == b"not ours" and not third.exists()
 
 
 def test_a_missing_or_non_sweep_folder_is_refused(tmp_path, capsys):

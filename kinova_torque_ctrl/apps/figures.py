@@ -188,7 +188,7 @@ def _residual(runs: list[RunSeries]) -> Figure:
 
 
 def _energy_lines(r: RunSeries) -> list[Line]:
-    """V = ½ sᵀM s (eq. 20), sᵀKs (eq. 13's dissipation) and sᵀu_fb, the applied feedback's
+    """V = ½ sᵀM s (eq. 13), sᵀKs (its dissipation, eq. 20) and sᵀu_fb, the applied feedback's
     power on s (PF: sᵀ(C + K)s, eq. 34 without the disturbance; ET: −sᵀu_r), in W; the
     last only for a bag that logs it (its rows are the diagnostics')."""
     lines: list[Line] = [(0, r.t_diag, r.V, "-", r.label), (1, r.t_diag, r.s_K_s, "-", r.label)]

@@ -41,6 +41,7 @@ from .sweep import MANIFEST, read_row, row_path
 #: At most this many runs are overlaid in one set of figures (beyond, the lines are a blur).
 MAX_OVERLAID = 8
 ROBUSTNESS_PNG = "robustness.png"
+SPECTRUM_PNG = "spectrum.png"
 
 
 def load_study_dir(study_dir: Path | str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -243,6 +244,9 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
         if robust is not None and (files / ROBUSTNESS_PNG).exists():
             raise FileExistsError(errno.EEXIST, "exists (--force replaces it)",
                                   str(files / ROBUSTNESS_PNG))
+        if (files / SPECTRUM_PNG).exists():  # an earlier page's spectra (this one may have)
+            raise FileExistsError(errno.EEXIST, "exists (--force replaces it)",
+                                  str(files / SPECTRUM_PNG))
     files.mkdir(parents=True, exist_ok=True)
     pdir = page.parent
     # First written: write_grouped checks its own targets before it draws (nothing else is
@@ -310,10 +314,6 @@ def write_report(study_dir: Path | str, out: Path | str | None = None,
     tmp.write_text("\n".join(md))
     tmp.replace(page)
     return page
-
-
-
-SPECTRUM_PNG = "spectrum.png"
 
 
 def spectra_section(d: Path, rows: Sequence[Mapping[str, Any]], files: Path,

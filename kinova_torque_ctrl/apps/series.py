@@ -103,7 +103,7 @@ class RunSeries:
     t_torque: np.ndarray = field(default_factory=lambda: np.empty(0))  # (k,) s
     torque: np.ndarray = field(default_factory=lambda: np.empty((0, 7)))  # (k, 7) N m
     t_diag: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) s
-    V: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) J, eq. 20
+    V: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) J, eq. 13
     s_K_s: np.ndarray = field(default_factory=lambda: np.empty(0))  # (d,) W, sᵀKs
     #: (d,) W, sᵀu_fb: the applied feedback's power on s (PF: sᵀ(C + K)s; ET: −sᵀu_r)
     s_u_fb: np.ndarray = field(default_factory=lambda: np.empty(0))
