@@ -141,6 +141,9 @@ def test_cli_bad_bags_give_one_error_line(tmp_path, capsys, spectra):
     assert "worst column deviation" in out and "figure:" in out
     assert main(["analyse", bag, "--spectrum", "--out", str(tmp_path)]) == 2
     assert "--force" in capsys.readouterr().err
+    # --out without --spectrum is refused, not ignored
+    assert main(["analyse", bag, "--out", str(tmp_path)]) == 2
+    assert "--out: only with --spectrum" in capsys.readouterr().err
 
 
 def test_the_reports_table_has_as_many_cells_on_every_row(spectra):

@@ -180,6 +180,9 @@ def cmd_analyse(a: argparse.Namespace) -> int:
             return 2
     if a.spectrum:
         return cmd_spectrum(a)
+    if a.out is not None:  # not silently ignored
+        error("--out: only with --spectrum (the figures of --plots go to its DIR)")
+        return 2
     if a.plots is not None:
         from ..apps.figures import check_folder
 
