@@ -121,12 +121,74 @@ def test_a_velocity_error_threshold_brings_et_in_and_out_with_hysteresis():
     assert off.beta == 0.0
 
 
+def test_a_workspace_radius_brings_et_in_and_out_with_hysteresis():
+    """hy.workspace_radius: ET from ‖p‖ >= it (the tool from the base frame's origin), PF
+    again inside WORKSPACE_LEAVE of it; 0 watches nothing."""
+    from kinova_torque_ctrl.control.compensators.hybrid import WORKSPACE_LEAVE
+
+    tau_max = np.full(7, 10.0)
+    hy = HybridCompensation(PassivityFeedback(1.0, 1.0), MomentumResidual(15.0),
+                            InnerLoopConfig(hy_blend_time=0.001, hy_workspace_radius=0.6),
+                            tau_max)
+    unit = np.array([0.6, 0.0, 0.8])
+    leave = WORKSPACE_LEAVE * 0.6
+    for r, expected in ((0.5, 0.0), (0.6, 1.0), (leave + 1e-6, 1.0), (leave - 1e-6, 0.0),
+                        (0.59, 0.0)):
+        hy.observe(None, np.zeros(7), 0.001, None, r * unit)
+        assert hy.beta == expected, (r, hy.beta)
+    off = HybridCompensation(PassivityFeedback(1.0, 1.0), MomentumResidual(15.0),
+                             InnerLoopConfig(hy_blend_time=0.001), tau_max)
+    off.observe(None, np.zeros(7), 0.001, None, 5.0 * unit)
+    assert off.beta == 0.0
+
+
+def test_on_the_circle_the_workspace_radius_follows_the_tool():
+    """The paper's free-motion run with the radius between the tool's nearest and farthest
+    reach on the circle: HY's target is ET on every tick the tool (the model's, at the
+    measured q) is at the radius or beyond, PF again only once inside 95 % of it; u_fb the
+    blend of the two loops' own feedback throughout."""
+    from kinova_torque_ctrl.control.compensators.hybrid import WORKSPACE_LEAVE
+
+    setup = load_setup(overrides={"inner_loop": {"compensator": "HY"},
+                                  "task_qp": {"reference": REFERENCE}})
+    plain = HeadlessRun(setup)
+    reach: list[float] = []
+    plain.run(None, on_tick=lambda k, st, out, il: reach.append(
+        float(np.linalg.norm(out.position))))
+    radius = float(np.quantile(reach, 0.8))
+    setup = load_setup(overrides={"inner_loop": {"compensator": "HY",
+                                                 "hy": {"workspace_radius": radius}},
+                                  "task_qp": {"reference": REFERENCE}})
+    run = HeadlessRun(setup)
+    rows: dict[str, list] = {"r": [], "target": [], "u_fb": [], "u_pf": [], "u_r": [],
+                             "beta": []}
+
+    def on_tick(k, st, out, il):
+        rows["r"].append(float(np.linalg.norm(out.position)))
+        rows["target"].append(run.inner.hybrid.target)
+        rows["beta"].append(run.inner.hybrid.beta)
+        rows["u_fb"].append(il.u_fb)
+        rows["u_pf"].append((out.dyn.C + run.inner.pf.K) @ il.s)
+        rows["u_r"].append(il.u_r)
+
+    run.run(None, on_tick=on_tick)
+    r, target = np.array(rows["r"]), np.array(rows["target"])
+    assert np.all(target[r >= radius] == 1.0)
+    assert target.min() == 0.0 and target.max() == 1.0  # it went both ways
+    left = np.flatnonzero((target[1:] == 0.0) & (target[:-1] == 1.0)) + 1
+    assert left.size and np.all(r[left] < WORKSPACE_LEAVE * radius)
+    b = np.array(rows["beta"])[:, None]
+    assert np.allclose(rows["u_fb"], (1 - b) * np.array(rows["u_pf"]) - b * np.array(rows["u_r"]),
+                       rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("hy, problem", [
     ({"torque_leave": 0.9}, "hy.torque_leave: must be <= hy.torque_enter"),
     ({"joint_margin_leave": 0.05}, "hy.joint_margin_leave: must be >= hy.joint_margin_enter"),
     ({"blend_time": 0.0}, "hy.blend_time"),
     ({"precision": "yes"}, "hy.precision"),
     ({"velocity_error": -0.1}, "hy.velocity_error: must be >= 0"),
+    ({"workspace_radius": float("inf")}, "hy.workspace_radius"),
     ({"threshold": 1.0}, "hy.threshold: unknown field"),
 ])
 def test_a_bad_hy_setting_is_refused_naming_it(hy, problem):

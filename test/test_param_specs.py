@@ -104,7 +104,8 @@ def test_only_the_inner_loops_gains_ages_and_compensator_change_while_running():
     assert dynamic == {"compensator", "pf.k_mass", "pf.k_identity", "et.lambda",
                        "max_state_age", "max_acceleration_age", "hy.torque_enter",
                        "hy.torque_leave", "hy.joint_margin_enter", "hy.joint_margin_leave",
-                       "hy.precision", "hy.blend_time", "hy.velocity_error"}
+                       "hy.precision", "hy.blend_time", "hy.velocity_error",
+                       "hy.workspace_radius"}
 
 
 @pytest.mark.parametrize("field, value, words", [

@@ -218,7 +218,8 @@ class InnerLoop:
         if dyn is None:
             assert self.model is not None
             dyn = self.model.dynamics(q, qd)
-        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt, q=q)
+        x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt, q=q,
+                      position=dyn.position)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
         if tau_prev.shape != (NV,) or not _finite(tau_prev) \
                 or (np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max).any():
@@ -260,7 +261,8 @@ class InnerLoop:
                 self.pf.start(x, self.u_fb)
         # Every loop runs every tick (PF's integral gives s in any mode, HY's weight follows
         # the margins); the active one's feedback is applied. None reads this tick's q̈c.
-        self.hybrid.observe(x.q, tau_applied_prev, x.dt, self.pf.s)  # s: the last tick's
+        # s: the last tick's (this tick's comes with PF's feedback)
+        self.hybrid.observe(x.q, tau_applied_prev, x.dt, self.pf.s, x.position)
         # (HY's feedback only when it is the one applied: its parts are PF's and ET's.)
         fb = {name: loop.feedback(x) for name, loop in self.loops.items()
               if loop is not self.hybrid or self.active == "HY"}

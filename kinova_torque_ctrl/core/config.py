@@ -731,6 +731,11 @@ class InnerLoopConfig:
                                      hi=100.0,
                                      doc="rad/s: HY blends to ET once ‖s‖ reaches this, and "
                                          "back below half of it (0: not watched)")
+    hy_workspace_radius: float = param(0.0, ros="hy.workspace_radius", dynamic=True,
+                                       nonneg=True, hi=10.0,
+                                       doc="m: HY blends to ET once the tool is this far from "
+                                           "the base frame's origin, and back inside 95 % of "
+                                           "it (0: not watched)")
     hy_precision: bool = param(False, ros="hy.precision", dynamic=True,
                                doc="a precision-critical phase: HY takes ET whatever the "
                                    "margins")

@@ -12,7 +12,8 @@ import numpy as np
 class LoopInput:
     """One tick's input: M (7, 7), C (7, 7), g (7,) at the measured q; q̇ (7,) rad/s;
     q̈c (7,) rad/s² from the task QP; dt (s) the loop's own time step; q (7,) rad the
-    measured angles (None: not given, HY then watches no joint limit)."""
+    measured angles (None: not given, HY then watches no joint limit); position (3,) m the
+    tool point in the base frame at q (None: HY watches no workspace)."""
 
     M: np.ndarray
     C: np.ndarray
@@ -21,6 +22,7 @@ class LoopInput:
     qdd_c: np.ndarray
     dt: float
     q: np.ndarray | None = None
+    position: np.ndarray | None = None
 
 
 class Compensator(Protocol):

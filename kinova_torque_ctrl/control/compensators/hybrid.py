@@ -6,10 +6,12 @@ motion, residual-based compensation near a safety limit or in a precision-critic
 with L s PF's feedback (eq. 4) and −u_r ET's (eq. 9). β's target is 1 while a joint's applied
 torque is at `hy.torque_enter` of its effort limit or more, or a joint is within
 `hy.joint_margin_enter` of a position limit, or the velocity error ‖s‖ (the inner loop's
-tracking error, rad/s) is at `hy.velocity_error` or more (0: not watched), or
+tracking error, rad/s) is at `hy.velocity_error` or more, or the tool is
+`hy.workspace_radius` (m) or farther from the base frame's origin (each 0: not watched), or
 `hy.precision` is set; it falls back to 0 only once every joint is below `hy.torque_leave`
-and farther than `hy.joint_margin_leave`, and ‖s‖ below `VELOCITY_ERROR_LEAVE` of its
-threshold (hysteresis: no chattering on the boundary). β moves towards its target linearly over
+and farther than `hy.joint_margin_leave`, ‖s‖ below `VELOCITY_ERROR_LEAVE` of its threshold
+and the tool inside `WORKSPACE_LEAVE` of its radius (hysteresis: no chattering on the
+boundary). β moves towards its target linearly over
 `hy.blend_time`, so u_fb is as continuous as its two parts: bumpless.
 
 What holds while blended (exact model; eq. 1 with this u_fb gives
@@ -36,6 +38,9 @@ from .passivity_feedback import PassivityFeedback
 
 #: Of `hy.velocity_error`: ‖s‖ must fall below this share of it before HY leaves ET.
 VELOCITY_ERROR_LEAVE = 0.5
+#: Of `hy.workspace_radius`: the tool must come back inside this share of it before HY
+#: leaves ET.
+WORKSPACE_LEAVE = 0.95
 
 
 class HybridCompensation:
@@ -57,22 +62,25 @@ class HybridCompensation:
         self.target = 0.0  # where β is heading: 0 (PF) or 1 (ET)
 
     def observe(self, q: np.ndarray | None, tau_applied: np.ndarray, dt: float,
-                s: np.ndarray | None = None) -> None:
+                s: np.ndarray | None = None, position: np.ndarray | None = None) -> None:
         """The margins of this tick (the torque applied over the last step, the measured q,
-        the last velocity error s (7,) rad/s) set the target with hysteresis; β moves
-        towards it by dt / blend_time at most."""
+        the last velocity error s (7,) rad/s, the tool point (3,) m in the base frame) set
+        the target with hysteresis; β moves towards it by dt / blend_time at most."""
         c = self.config
         torque = float(np.max(np.abs(tau_applied) / self.tau_max))
         margin = np.inf
         if q is not None and self.lower is not None and self.upper is not None:
             margin = float(np.min(np.minimum(q - self.lower, self.upper - q)))
-        v_on = c.hy_velocity_error
+        v_on, r_on = c.hy_velocity_error, c.hy_workspace_radius
         speed = float(np.sqrt(s @ s)) if v_on > 0 and s is not None else 0.0
+        reach = float(np.sqrt(position @ position)) if r_on > 0 and position is not None \
+            else 0.0
         if (c.hy_precision or torque >= c.hy_torque_enter or margin <= c.hy_joint_margin_enter
-                or (v_on > 0 and speed >= v_on)):
+                or (v_on > 0 and speed >= v_on) or (r_on > 0 and reach >= r_on)):
             self.target = 1.0
         elif (torque < c.hy_torque_leave and margin > c.hy_joint_margin_leave
-              and speed < VELOCITY_ERROR_LEAVE * v_on + (v_on == 0)):
+              and speed < VELOCITY_ERROR_LEAVE * v_on + (v_on == 0)
+              and reach < WORKSPACE_LEAVE * r_on + (r_on == 0)):
             self.target = 0.0
         step = dt / c.hy_blend_time
         self.beta = min(self.beta + step, self.target) if self.target > self.beta \
