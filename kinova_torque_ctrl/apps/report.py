@@ -322,17 +322,22 @@ def spectra_section(d: Path, rows: Sequence[Mapping[str, Any]], files: Path,
     have a multisine (others, and bags that cannot be analysed so, are left out; the reason
     is listed). [] when there is none."""
     from ..bag import BagError
-    from .spectrum import analyse_spectrum, has_multisine, spectrum_figure, transfer_markdown
+    from .spectrum import (
+        NoMultisineError,
+        analyse_spectrum,
+        spectrum_figure,
+        transfer_markdown,
+    )
 
     spectra = []
     skipped = []
     for r in rows:
         if r.get("status") != "ok" or not r.get("bag"):
             continue
-        try:
-            if not has_multisine(d / str(r["bag"])):
-                continue
+        try:  # one read of the bag's parameters: a run without a multisine is passed by
             sp = analyse_spectrum(d / str(r["bag"]))
+        except NoMultisineError:
+            continue
         except (BagError, ConfigError, OSError) as exc:
             skipped.append(f"- {r['name']}: {exc}")
             continue

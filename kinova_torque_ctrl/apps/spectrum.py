@@ -243,12 +243,9 @@ def _parameters(path: Path) -> dict[str, Any]:
     return params
 
 
-def has_multisine(path: Path | str) -> bool:
-    """Whether the bag's run had a multisine disturbance (its parameters say; BagError as
-    `analyse_spectrum`'s, a bad plant section ConfigError)."""
-    p = Path(path)
-    plant = PlantConfig.from_dict(_parameters(p)["plant"], source=f"{p}: {KTC_PARAMETERS}")
-    return plant.disturbance.multisine_on
+class NoMultisineError(ConfigError):
+    """The bag's run had no multisine disturbance: nothing to analyse (the report passes
+    such a bag by; the CLI says it)."""
 
 
 def _series(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -315,7 +312,7 @@ def analyse_spectrum(path: Path | str, window: tuple[float, float] | None = None
         raise BagError(f"{path}: {KTC_PARAMETERS}: no {exc} (inner_loop, task, rate_hz)") from None
     dist = plant.disturbance
     if not dist.multisine_on:
-        raise ConfigError(f"{path}: the run had no multisine disturbance "
+        raise NoMultisineError(f"{path}: the run had no multisine disturbance "
                           f"(plant.disturbance.multisine_rms is 0): no spectrum")
     excited = np.flatnonzero(np.asarray(dist.multisine_rms) > 0)
     if excited.size != 1:
