@@ -166,13 +166,17 @@ class Spectrum:
             "error_worst": float(self.deviation(self.error_transfer, self.error_theory).max()),
         }
 
-    def rows(self) -> list[dict[str, float]]:
-        """One dict a line: f (Hz), |u_r/u_d| and its phase (deg) measured and eq. 7's, |H_s|
-        (joint j's diagonal entry, (rad/s)/(N m)) and phase measured and the closed loop's,
-        |u_d,j| (N m) and |e| (mm, the norm of the 3 axes' amplitudes)."""
+    def rows(self, every: int = 1) -> list[dict[str, float]]:
+        """One dict a line (every `every`-th line, and the last): f (Hz), |u_r/u_d| and its
+        phase (deg) measured and eq. 7's, |H_s| (joint j's diagonal entry, (rad/s)/(N m)) and
+        phase measured and the closed loop's, |u_d,j| (N m) and |e| (mm, the norm of the 3
+        axes' amplitudes)."""
         j = self.joint
         out = []
+        last = len(self.frequencies) - 1
         for k, f in enumerate(self.frequencies):
+            if k % every and k != last:
+                continue
             out.append({
                 "f_hz": float(f),
                 "ur_mag": float(abs(self.residual[k, j])),
@@ -196,10 +200,7 @@ class Spectrum:
                 f"{'|Hs|':>9} {'theory':>9} {'ph':>7} {'theory':>7} {'|ud| Nm':>8} "
                 f"{'|e| mm':>8}")
         lines = [head]
-        rows = self.rows()
-        for i, r in enumerate(rows):
-            if i % every and i != len(rows) - 1:
-                continue
+        for r in self.rows(every):
             lines.append(f"{r['f_hz']:8.2f} {r['ur_mag']:8.4f} {r['ur_mag_eq7']:8.4f} "
                          f"{r['ur_deg']:7.1f} {r['ur_deg_eq7']:7.1f} {r['hs_mag']:9.3e} "
                          f"{r['hs_mag_theory']:9.3e} {r['hs_deg']:7.1f} "
@@ -458,10 +459,7 @@ def transfer_markdown(spectra: list[Spectrum], every: int = 1) -> str:
             "theory"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for sp in spectra:
-        rows = sp.rows()
-        for i, r in enumerate(rows):
-            if i % every and i != len(rows) - 1:
-                continue
+        for r in sp.rows(every):
             lines.append(f"| {sp.compensator} | {r['f_hz']:.2f} | {r['ur_mag']:.4f} | "
                          f"{r['ur_mag_eq7']:.4f} | {r['hs_mag']:.3e} | {r['hs_mag_theory']:.3e} | "
                          f"{r['hs_deg']:.1f}° | {r['hs_deg_theory']:.1f}° |")
