@@ -197,7 +197,7 @@ def cmd_analyse(a: argparse.Namespace) -> int:
             failed = True
             continue
         except OSError as exc:  # whatever the reader did not turn into a BagError
-            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            error(os_error_text(exc, of=path))
             failed = True
             continue
         out.append(r)
@@ -264,7 +264,7 @@ def cmd_spectrum(a: argparse.Namespace) -> int:
             failed = True
             continue
         except OSError as exc:  # an existing figure, an unwritable folder, ...
-            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            error(os_error_text(exc, of=path))
             failed = True
             continue
         if a.json:
@@ -293,7 +293,7 @@ def cmd_plot(a: argparse.Namespace) -> int:
             failed = True
             continue
         except OSError as exc:  # an existing PNG, an unwritable folder, ...
-            error(os_error_text(exc) if exc.filename else f"{path}: {os_error_text(exc)}")
+            error(os_error_text(exc, of=path))
             failed = True
             continue
         for w in r.warnings:
@@ -452,12 +452,15 @@ def error(text: str) -> None:
     print(f"ktc: error: {' '.join(text.split())}", file=sys.stderr, flush=True)
 
 
-def os_error_text(exc: OSError) -> str:
-    """`<path>: <reason>` of an operating-system error (both paths for a rename or a copy)."""
+def os_error_text(exc: OSError, of: object = None) -> str:
+    """`<path>: <reason>` of an operating-system error (both paths for a rename or a copy;
+    `of`, e.g. the bag being read, when the error names no path)."""
     reason = exc.strerror or str(exc) or type(exc).__name__
     if exc.errno == errno.ENOSPC:
         reason = "no space left on device"
     paths = [str(p) for p in (exc.filename, exc.filename2) if p is not None]
+    if not exc.filename and of is not None:
+        paths = [str(of), *paths]
     return ": ".join([*paths, reason])
 
 
