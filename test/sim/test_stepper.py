@@ -1,12 +1,14 @@
 """The sim bridge's stepping without ROS, on wall times we choose: in lockstep the watchdog
 counts unanswered steps (sim time), so a slow graph changes nothing while a dead one is
-held after exactly `watchdog_timeout` of sim time; in real time it runs on wall time."""
+held after exactly `watchdog_timeout` of sim time; in real time it runs on wall time.
+What the sim bridge shares with the Kortex one (the frozen gap, the dead graph, the re-sends,
+invalid answers) is tested over both plants in test/control/test_bridge_pacer.py; here, what
+only the sim's stepping does (catch-up of a late tick, slow answers changing nothing)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from kinova_torque_ctrl.control.pacing import LockstepPacing
 from kinova_torque_ctrl.control.safety import SafeHold
 from kinova_torque_ctrl.sim.plant import MujocoPlant
 from kinova_torque_ctrl.sim.plant_config import PlantConfig
@@ -59,53 +61,6 @@ def test_lockstep_slow_answers_change_nothing(model):
     assert slow.stats.resent > 0  # it asked again (a best-effort sample may be lost)
 
 
-def test_lockstep_dead_graph_steps_last_command_then_holds_after_the_timeout(model):
-    s = make(model, timeout=0.010, dead=0.5)
-    now = 0.0
-    s.published(now)
-    for _ in range(50):
-        s.on_command(s.stamp, controller(model, s.state), now)
-        s.published(now)
-    t_last = s.state.t  # the state the last command answered
-    # Silence. Nothing steps before dead_graph_timeout of wall time.
-    while now < 0.499:
-        now += 0.001
-        if s.poll(now):
-            s.published(now)
-    assert s.stats.ticks == 50 and not s.tripped
-    # Then one unanswered step per HOLD_PERIOD: the last command for 10 ms of sim time ...
-    for _ in range(400):
-        now += 0.001
-        if s.poll(now):
-            s.published(now)
-    assert s.stats.unanswered == 10  # steps at t_last + 1 ms .. t_last + 10 ms
-    assert s.tripped and s.stats.trips == 1
-    assert s.stats.held == s.stats.ticks - 50 - 10 > 0
-    # ... tripped once the command it would apply was older than the timeout, in sim time.
-    first_held = t_last + 11 * DT
-    assert s.state.t > first_held
-    # An answer to the current stamp brings commands back.
-    assert s.on_command(s.stamp, controller(model, s.state), now)
-    assert not s.tripped
-    stale = s.on_command(s.stamp - 1_000_000, controller(model, s.state), now)
-    assert not stale and s.stats.stale_commands == 1
-
-
-def test_lockstep_resends_at_growing_intervals(model):
-    s = make(model)
-    s.published(0.0)
-    s.on_command(s.stamp, controller(model, s.state), 0.0)
-    s.published(0.0)
-    resends = []
-    for k in range(1, 400):
-        if s.poll(k * 0.001):
-            resends.append(k)
-            s.published(k * 0.001)
-    first = round(LockstepPacing.RESEND_AFTER * 1e3)  # ms after the state was first sent
-    assert resends[:4] == [first, 2 * first, 4 * first, 8 * first]
-    assert s.stats.ticks == 1  # re-sends do not step
-
-
 def test_realtime_watchdog_on_wall_time_and_missed_deadlines(model):
     s = make(model, mode="realtime", timeout=0.010)
     now = 0.0
@@ -154,21 +109,6 @@ def test_realtime_a_stopped_bridge_trips_when_a_command_comes_before_the_late_ti
     assert s.stats.held - held >= stepped - 20  # all but the first ~10 ms on the hold
     s.tick(resumed + 0.0005)  # the timer's late tick: not due yet, nothing more to step
     assert s.stats.ticks - ticks in (stepped, stepped + 1)
-
-
-def test_lockstep_a_stopped_bridge_does_not_blame_the_graph(model):
-    """SIGSTOP of the bridge itself for 1 s: no poll ran, so that time is no silence of the
-    graph (the fault suite saw 'the graph counts as gone' after a stop of the bridge)."""
-    s = make(model, dead=0.5)
-    s.published(0.0)
-    s.on_command(s.stamp, controller(model, s.state), 0.0)
-    s.published(0.0)
-    for k in range(1, 4):
-        s.poll(k * 0.001)
-    s.poll(1.003)  # the next poll, a second later: the process was stopped
-    assert not s.pacing.dead and s.stats.unanswered == 0
-    assert s.on_command(s.stamp, controller(model, s.state), 1.004)  # the answer counts
-    assert s.stats.commanded == 2 and not s.tripped
 
 
 def test_realtime_stats_stay_bounded_and_their_median_is_numpys(model):

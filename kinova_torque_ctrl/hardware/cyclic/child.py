@@ -508,6 +508,18 @@ class CyclicLoop:
         self._next_diag = self._diag_t + self.diag_period
         return self._cycle_lockstep(pacer) if cfg.lockstep else self._cycle(pacer)
 
+    def _intake(self, pacer: BridgePacer, now: float) -> tuple[int | None, bool]:
+        """A cycle's start, in both loops: the command records read, a stop or the node's
+        loss seen (the exit code, torque control ended), the newest torque handed to the
+        pacer; whether the plant stepped on it (lockstep: the answer to the last state)."""
+        tau = self.read_commands(now)
+        code = self._stopped(now)
+        if code is not None:
+            return code, False
+        if tau is None:
+            return None, False
+        return None, pacer.on_command(self.last_cmd_stamp, tau, now)
+
     def _wait_for_command(self, timeout: float) -> None:
         if self.cmd_eof:
             time.sleep(timeout)
@@ -563,11 +575,10 @@ class CyclicLoop:
         try:
             while True:
                 now = time.monotonic()
-                tau = self.read_commands(now)
-                code = self._stopped(now)
+                code, answered = self._intake(pacer, now)
                 if code is not None:
                     return code
-                if tau is None or not pacer.on_command(self.last_cmd_stamp, tau, now):
+                if not answered:
                     action = pacer.poll(now)
                     if action is PaceAction.RESEND:
                         self._resend()
@@ -600,12 +611,9 @@ class CyclicLoop:
         seq = 0
         while True:
             now = time.monotonic()
-            tau = self.read_commands(now)
-            code = self._stopped(now)
+            code, _ = self._intake(pacer, now)
             if code is not None:
                 return code
-            if tau is not None:
-                pacer.on_command(self.last_cmd_stamp, tau, now)
             pacer.tick(now)
             seq += 1
             self._stepped(pacer, seq, now, prev)
