@@ -67,3 +67,21 @@ def test_the_command_checks_and_writes(tmp_path, capsys):
     assert ref.main(["--output", str(page)]) == 0
     assert ref.main(["--output", str(page), "--check"]) == 0
     assert page.read_text() == PAGE.read_text()
+
+
+def test_a_file_it_did_not_write_is_kept_unless_forced(tmp_path, capsys):
+    """`-o README.md` by mistake: refused with the reason, the file unchanged; --force
+    replaces it; a page it wrote is replaced without asking (that is its job)."""
+    other = tmp_path / "README.md"
+    other.write_text("# my notes\n")
+    assert ref.main(["--output", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert f"{other}: exists and is not a parameter reference" in err and "--force" in err
+    assert other.read_text() == "# my notes\n"
+    assert ref.main(["--output", str(tmp_path)]) == 2  # a folder: refused, not a traceback
+    assert ref.main(["--output", str(other), "--force"]) == 0
+    assert other.read_text() == PAGE.read_text()
+    stale = tmp_path / "parameters.md"
+    stale.write_text(PAGE.read_text().replace("| yes |", "| no |", 1))
+    assert ref.main(["--output", str(stale)]) == 0
+    assert stale.read_text() == PAGE.read_text()
