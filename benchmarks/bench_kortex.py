@@ -4,6 +4,7 @@ latency with and without SCHED_FIFO (prints only).
 
     .venv/bin/python benchmarks/bench_kortex.py [--cycles N] [--seconds S]
         [--jitter-seconds S] [--rt-priority P] [--parts core,designs,jitter] [--core-only]
+        [--arms emulated,standin,latency]
 
 1. `KortexBridge.step` in this process, `cycles` 1 kHz cycles of gravity compensation: the
    whole step (bridge + emulated arm, i.e. + MuJoCo step and Kortex-unit conversions), the
@@ -35,6 +36,9 @@ latency with and without SCHED_FIFO (prints only).
    cycle), and in cycles, from the records' command stamps (1: answered at the next cycle;
    states never answered: superseded on the way). The aim (SCHED_FIFO: p99 jitter ≤ 100 µs,
    0 overruns per 10,000) is printed beside, with the margin by which it is met or missed.
+   With `--arms`, part 3 runs once per arm behind the node (`ARMS`): the emulated arm, or
+   the real arm's client (`KortexApiArm`) on the kortex_api stand-in answering at once or
+   with a Gen3's Refresh latency.
    SCHED_FIFO runs are bounded (every loop sleeps each cycle, and the run ends after S s);
    where the system refuses FIFO the run says so and the figures are the normal scheduler's.
 """
@@ -387,8 +391,33 @@ def run_bare(seconds: float, priority: int) -> dict:
     return r
 
 
-def run_cycle(seconds: float, priority: int) -> dict:
-    """The node (emulated arm, its cyclic process at priority + 1) and the answering node in
+#: Part 3's arms behind the node: the emulated arm in the cyclic process itself, or
+#: `KortexApiArm` on the kortex_api stand-in (test/kortex/kortex_api_standin, served in the
+#: cyclic process from the environment: kortex_api/_from_env.py) answering at once, or with
+#: a Refresh round trip of 250-600 µs and a 1 % tail to 2.5 ms (its `Latency`), the reply
+#: carrying the state sampled on the way: what a Gen3 over its UDP link does.
+ARMS = {
+    "emulated": "the emulated arm (EmulatedKortexArm in the cyclic process)",
+    "standin": "KortexApiArm on the kortex_api stand-in, replies at once",
+    "latency": "KortexApiArm on the kortex_api stand-in, Refresh latency 250-600 µs + 1 % "
+               "tail to 2.5 ms",
+}
+STANDIN = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "test",
+                       "kortex", "kortex_api_standin")
+
+
+def arm_setup(arm: str, env: dict[str, str]) -> list[str]:
+    """The node's parameters for `arm` (ARMS); the stand-in's switches go into `env`."""
+    if arm == "emulated":
+        return ["-p", "emulated:=true"]
+    env["PYTHONPATH"] = os.pathsep.join(
+        [os.path.normpath(STANDIN), *filter(None, [env.get("PYTHONPATH")])])
+    env["KORTEX_STANDIN_SERVE"] = json.dumps({"latency": {}} if arm == "latency" else {})
+    return ["-p", "ip:=127.0.0.1"]
+
+
+def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
+    """The node (`arm`, its cyclic process at priority + 1) and the answering node in
     this process at `priority`, `seconds` s of steady state."""
     import gc
     import tempfile
@@ -399,7 +428,7 @@ def run_cycle(seconds: float, priority: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = os.path.join(d, "records.npy")
         cmd = [sys.executable, os.path.abspath(__file__), "--recording-node", out,
-               "--ros-args", "-p", "emulated:=true", "-p", f"rt_priority:={priority}"]
+               "--ros-args", *arm_setup(arm, env), "-p", f"rt_priority:={priority}"]
         ctl = Controller()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -498,7 +527,7 @@ def report_jitter(label: str, cyc: dict, bare: dict) -> None:
           f"{cyc['late_cycles']} cycles > 1.5 ms, "
           f"{cyc['watchdog_trips']} watchdog trips, {cyc['missing']} state records not read")
     st = cyc["step"]
-    print(f"    step (bridge + emulated arm, in the cyclic process): median "
+    print(f"    step (bridge + arm, in the cyclic process): median "
           f"{st['median'] * us:.0f} µs, p99 {st['p99'] * us:.0f} µs; {st['over_period']} of "
           f"{cyc['n']} steps alone longer than the 1 ms period")
     lc = cyc["latency_cycles"]
@@ -512,8 +541,8 @@ def report_jitter(label: str, cyc: dict, bare: dict) -> None:
           f"{cyc['states'] - cyc['answered']} of {cyc['states']} states never answered")
 
 
-def bench_jitter(seconds: float, priority: int) -> dict:
-    print(f"3. the cyclic exchange at 1 kHz against the emulated arm, {seconds:g} s per "
+def bench_jitter(seconds: float, priority: int, arm: str = "emulated") -> dict:
+    print(f"3. the cyclic exchange at 1 kHz against {ARMS[arm]}, {seconds:g} s per "
           f"configuration, load average {os.getloadavg()[0]:.2f} "
           f"{os.getloadavg()[1]:.2f} on {os.cpu_count()} CPUs; baseline: a bare 1 kHz "
           "sleep loop at the same scheduling")
@@ -522,7 +551,7 @@ def bench_jitter(seconds: float, priority: int) -> dict:
         label = (f"SCHED_FIFO (node {prio}, cyclic process {min(99, prio + 1)}, answering "
                  f"node {prio})" if prio else "normal scheduler")
         bare = run_bare(seconds, min(99, prio + 1) if prio else 0)
-        cyc = run_cycle(seconds, prio)
+        cyc = run_cycle(seconds, prio, arm)
         report_jitter(label, cyc, bare)
         results[prio] = (cyc, bare)
     if priority:
@@ -555,6 +584,8 @@ def main() -> None:
     ap.add_argument("--parts", default="core,designs,jitter")
     ap.add_argument("--core-only", action="store_true")
     ap.add_argument("--designs", default="process,thread")
+    ap.add_argument("--arms", default="emulated",
+                    help="part 3's arms, comma-separated: " + ", ".join(ARMS))
     args = ap.parse_args()
     if not 1 <= args.rt_priority <= 98:
         ap.error("--rt-priority: 1..98")
@@ -567,8 +598,12 @@ def main() -> None:
         for design in args.designs.split(","):
             for stall in (False, True):
                 report(design, stall, run_graph(design, args.seconds, stall))
+    arms = args.arms.split(",")
+    if not set(arms) <= set(ARMS):
+        ap.error(f"--arms: of {', '.join(ARMS)}, not {args.arms}")
     if "jitter" in parts:
-        bench_jitter(args.jitter_seconds, args.rt_priority)
+        for arm in arms:
+            bench_jitter(args.jitter_seconds, args.rt_priority, arm)
 
 
 if __name__ == "__main__":

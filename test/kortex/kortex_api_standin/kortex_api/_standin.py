@@ -39,6 +39,9 @@ A real Gen3's behaviours over its link (reply latency, lost replies, a pulled ca
 expiry, the arm in wall time, latched faults, the e-stop) are switches of `Server.gen3`
 (kortex_api._gen3, whose docstring cites Kinova's pages for each), all off by default.
 
+Served from another process's environment (a whole graph on the stand-in):
+`kortex_api._from_env`.
+
 Test controls: `log` (ordered (client, method, summary) of every call, transport connects and
 disconnects included, failed attempts too), `calls(client, method)`, `stop_replying()` (the
 BaseCyclic service answers nothing any more: Refresh and RefreshFeedback time out; its
@@ -69,6 +72,7 @@ from kinova_torque_ctrl.hardware.kortex_client import (
 )
 from kinova_torque_ctrl.hardware.kortex_units import CONTINUOUS, wrap_pi
 
+from ._from_env import autoserve
 from ._gen3 import Gen3, Latency, Refused, Reply
 from .autogen.messages import Base_pb2, BaseCyclic_pb2, Common_pb2, DeviceManager_pb2
 from .autogen.messages.ActuatorConfig_pb2 import ControlMode as PbControlMode
@@ -122,6 +126,8 @@ class Server:
         self.devices = list(devices)
         self.home_deg = np.asarray(tuple(home_deg), dtype=float)
         self.log: list[Entry] = []
+        #: called with each call's Entry as it is made (`_from_env.Journal`)
+        self.observers: list[Callable[[Entry], None]] = []
         self.sessions: dict[int, str] = {}  # port -> username of its open session
         self.connected: set[int] = set()  # ports with a transport connected
         self.cyclic_replies = True
@@ -169,7 +175,10 @@ class Server:
     def request(self, port: int, func: tuple[str, str], payload: Any, device_id: int,
                 options: Any) -> Future:
         client, method = func
-        self.log.append((client, method, self._summary(port, method, payload, device_id)))
+        entry = (client, method, self._summary(port, method, payload, device_id))
+        self.log.append(entry)
+        for observe in self.observers:
+            observe(entry)
         future: Future = Future()
         with self._lock:
             queue = self._failures.get(func)
@@ -383,12 +392,18 @@ def feedback_pb(fb: CyclicFeedback) -> Any:
     out.base.active_state = int(fb.active_state)
     out.base.fault_bank_a = int(fb.base_fault_bank_a)
     out.base.fault_bank_b = int(fb.base_fault_bank_b)
+    # The arm's side writes its own message: each column rounded to float32 at once, and
+    # set past the field checks (they are there for what the client writes).
+    floats = {name: np.asarray(getattr(fb, name), dtype=np.float32).tolist()
+              for name in _FLOATS}
+    ints = {name: np.asarray(getattr(fb, name)).astype(int).tolist() for name in _INTS}
     for k in range(NV):
         a = out.actuators.add()
-        for name in _FLOATS:
-            setattr(a, name, float(getattr(fb, name)[k]))
-        for name in _INTS:
-            setattr(a, name, int(getattr(fb, name)[k]))
+        fields = vars(a)
+        for name, col in floats.items():
+            fields[name] = col[k]
+        for name, icol in ints.items():
+            fields[name] = icol[k]
     return out
 
 
@@ -430,6 +445,9 @@ class Transport:
 
     def connect(self, ip: str, port: int) -> None:
         server = _SERVERS.get((ip, int(port)))
+        if server is None and not any(k[0] == ip for k in _SERVERS):
+            server = autoserve(ip)  # KORTEX_STANDIN_SERVE set: this process serves one
+            server = None if server is None else _SERVERS.get((ip, int(port)))
         kind = type(self).__name__
         wanted = None if server is None else (
             server.tcp_port if kind == "TCPTransport" else server.udp_port)

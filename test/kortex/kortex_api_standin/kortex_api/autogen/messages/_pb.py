@@ -11,12 +11,22 @@ BaseCyclic's messages is) read back rounded to float32. An enum is an `EnumWrapp
 from __future__ import annotations
 
 import numbers
+import struct
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 INT, UINT, FLOAT, STR, BOOL = "int32", "uint32", "float", "string", "bool"
 _DEFAULTS: dict[str, Any] = {INT: 0, UINT: 0, FLOAT: 0.0, STR: "", BOOL: False}
+_F32 = struct.Struct("f")
+
+
+def round32(value: float) -> float:
+    """A float as a 32-bit field holds it (beyond float32's range: inf, as numpy)."""
+    try:
+        return _F32.unpack(_F32.pack(value))[0]
+    except OverflowError:
+        return float(np.float32(value))
 
 
 class Repeated:
@@ -49,21 +59,39 @@ class Message:
     Repeated(cls)."""
 
     FIELDS: ClassVar[dict[str, Any]] = {}
+    _plan: ClassVar[tuple[dict[str, Any], list[tuple[str, Any]]] | None] = None
 
     def __init__(self, **fields: Any) -> None:
-        for name, kind in self.FIELDS.items():
-            if isinstance(kind, Repeated):
-                value: Any = RepeatedComposite(kind.cls)
-            elif isinstance(kind, type):
-                value = kind()
-            else:
-                value = _DEFAULTS[kind]
-            object.__setattr__(self, name, value)
+        plan = type(self).__dict__.get("_plan") or type(self)._make_plan()
+        scalars, composites = plan
+        own = self.__dict__
+        own.update(scalars)
+        for name, make in composites:
+            own[name] = make()
         for name, value in fields.items():
             setattr(self, name, value)
 
+    @classmethod
+    def _make_plan(cls) -> tuple[dict[str, Any], list[tuple[str, Any]]]:
+        """Each field's default, worked out once a class: the scalars' values, and how to
+        make each message or repeated field (a new one per message)."""
+        scalars: dict[str, Any] = {}
+        composites: list[tuple[str, Any]] = []
+        for name, kind in cls.FIELDS.items():
+            if isinstance(kind, Repeated):
+                composites.append((name, lambda c=kind.cls: RepeatedComposite(c)))
+            elif isinstance(kind, type):
+                composites.append((name, kind))
+            else:
+                scalars[name] = _DEFAULTS[kind]
+        cls._plan = (scalars, composites)
+        return cls._plan
+
     def __setattr__(self, name: str, value: Any) -> None:
         kind = self.FIELDS.get(name)
+        if type(value) is float and kind == FLOAT:  # the 1 kHz path: no ABC checks
+            object.__setattr__(self, name, round32(value))
+            return
         if kind is None:
             raise AttributeError(f"{type(self).__name__} has no field {name!r}")
         if not isinstance(kind, str):
@@ -80,7 +108,7 @@ class Message:
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise TypeError(f"{value!r} has type {type(value).__name__}, but expected "
                                 f"one of: int, float ({type(self).__name__}.{name})")
-            value = float(np.float32(value))
+            value = round32(float(value))
         elif kind == STR and not isinstance(value, str):
             raise TypeError(f"{value!r} is not a str ({type(self).__name__}.{name})")
         object.__setattr__(self, name, value)
