@@ -406,14 +406,24 @@ STANDIN = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "t
                        "kortex", "kortex_api_standin")
 
 
-def arm_setup(arm: str, env: dict[str, str]) -> list[str]:
-    """The node's parameters for `arm` (ARMS); the stand-in's switches go into `env`."""
+def arm_setup(arm: str, env: dict[str, str], journal: str) -> list[str]:
+    """The node's parameters for `arm` (ARMS); the stand-in's switches go into `env`, its
+    journal to `journal`."""
     if arm == "emulated":
         return ["-p", "emulated:=true"]
     env["PYTHONPATH"] = os.pathsep.join(
         [os.path.normpath(STANDIN), *filter(None, [env.get("PYTHONPATH")])])
     env["KORTEX_STANDIN_SERVE"] = json.dumps({"latency": {}} if arm == "latency" else {})
+    env["KORTEX_STANDIN_JOURNAL"] = journal
     return ["-p", "ip:=127.0.0.1"]
+
+
+def standin_exit(journal: str) -> dict | None:
+    """The stand-in's last journal line (kortex_api/_from_env.py), or None."""
+    if not os.path.exists(journal):
+        return None
+    lines = [json.loads(x) for x in open(journal).read().splitlines() if x.strip()]
+    return next((x["exit"] for x in reversed(lines) if "exit" in x), None)
 
 
 def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
@@ -427,8 +437,9 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
     env.pop("KTC_KORTEX_TEST_STALL", None)
     with tempfile.TemporaryDirectory() as d:
         out = os.path.join(d, "records.npy")
+        journal = os.path.join(d, "standin.jsonl")
         cmd = [sys.executable, os.path.abspath(__file__), "--recording-node", out,
-               "--ros-args", *arm_setup(arm, env), "-p", f"rt_priority:={priority}"]
+               "--ros-args", *arm_setup(arm, env, journal), "-p", f"rt_priority:={priority}"]
         ctl = Controller()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -455,6 +466,7 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
             raise SystemExit(f"jitter run: no summary or records from the node:\n{text}")
         s = json.loads(line.split(marker, 1)[1])
         rec = np.load(out)
+        standin = standin_exit(journal)
     rec = rec[(rec["seq"] > 1) & (rec["t"] >= t_begin) & (rec["t"] <= t_end)]
     rec = rec[np.argsort(rec["seq"])]
     if len(rec) < 2:
@@ -463,6 +475,7 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
     step = rec["step_time"]
     r["step"] = {"median": float(np.median(step)), "p99": float(np.percentile(step, 99)),
                  "over_period": int(np.count_nonzero(step > 1e-3))}
+    r["standin"] = standin
     r["cycles"] = int(s["cycles"])
     r["overruns"] = int(s["overruns"])
     r["late_cycles"] = int(s["late_cycles"])
@@ -530,6 +543,14 @@ def report_jitter(label: str, cyc: dict, bare: dict) -> None:
     print(f"    step (bridge + arm, in the cyclic process): median "
           f"{st['median'] * us:.0f} µs, p99 {st['p99'] * us:.0f} µs; {st['over_period']} of "
           f"{cyc['n']} steps alone longer than the 1 ms period")
+    sd = cyc.get("standin")
+    if sd and sd.get("refresh_work_us"):
+        work = sd["refresh_work_us"]
+        lat = sd.get("latency_us")
+        print(f"    of the step, the stand-in's arm in this process (a real arm's own work): "
+              f"median {work[0]:.0f} µs, p99 {work[1]:.0f} µs"
+              + (f"; Refresh latency drawn: median {lat[0]:.0f} µs, p99 {lat[1]:.0f} µs"
+                 if lat else ""))
     lc = cyc["latency_cycles"]
     share = ", ".join(f"{n if n < 5 else '≥5'}: {c / max(cyc['answered'], 1):.1%}"
                       for n, c in enumerate(lc) if c)

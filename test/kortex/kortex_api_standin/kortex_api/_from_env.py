@@ -16,7 +16,10 @@ process never connects. Nothing opens a socket: the stand-in's transports are in
   ones (Refresh, RefreshFeedback) as it is made, `{"t": time.time(), "client", "method",
   "summary"}` (sessions, servoing and control modes, in their order), and at the process's
   exit one line `{"t", "exit": {"servoing", "modes", "sessions", "refreshes",
-  "latency_us": [median, p99]}}`: the arm's state once the bridge has let go of it.
+  "latency_us": [median, p99], "refresh_work_us": [median, p99]}}`: the arm's state once
+  the bridge has let go of it, the Refresh latencies drawn, and the time each Refresh took
+  on the arm's side in this process (the emulated arm's step and its messages, which a real
+  arm does in its own hardware).
 """
 
 from __future__ import annotations
@@ -92,11 +95,14 @@ class Journal:
     def exit(self) -> None:
         s = self.server
         lat = np.asarray(s.gen3.latencies) * 1e6
+        work = np.asarray(s.refresh_work) * 1e6
         self._line({"exit": {
             "servoing": s.arm.servoing.name,
             "modes": [m.name for m in s.arm.modes],
             "sessions": {str(k): v for k, v in s.sessions.items()},
             "refreshes": len(s.calls("BaseCyclicClient", "Refresh")),
             "latency_us": ([float(np.median(lat)), float(np.percentile(lat, 99))]
-                           if lat.size else None)}})
+                           if lat.size else None),
+            "refresh_work_us": ([float(np.median(work)), float(np.percentile(work, 99))]
+                                if work.size else None)}})
         self.file.close()

@@ -54,6 +54,7 @@ answered, anything else is raised by the transport's send, which RouterClient le
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -131,6 +132,9 @@ class Server:
         self.sessions: dict[int, str] = {}  # port -> username of its open session
         self.connected: set[int] = set()  # ports with a transport connected
         self.cyclic_replies = True
+        #: s each Refresh took on the arm's side, in this process (the emulated arm's step,
+        #: its messages): work a real arm does in its own hardware
+        self.refresh_work: list[float] = []
         self.action_outcome = "end"  # end | abort | silent
         self._failures: dict[tuple[str, str], list[Any]] = {}
         self._subscribers: dict[int, Callable[[Any], None]] = {}
@@ -198,10 +202,13 @@ class Server:
             g.lost.append(func)
             return future
         ticks = self.arm.tick
+        t_work = time.perf_counter()
         try:
             g.check(port, method, payload)
             self._arrival = arrival
             result = getattr(self, "_h_" + method)(port, payload, device_id, options)
+            if method == "Refresh":
+                self.refresh_work.append(time.perf_counter() - t_work)
         except ReplyTimeoutError:
             return future  # the emulated arm dropped the reply: nothing comes back
         except Refused as exc:
