@@ -422,7 +422,8 @@ def standin_exit(journal: str) -> dict | None:
     """The stand-in's last journal line (kortex_api/_from_env.py), or None."""
     if not os.path.exists(journal):
         return None
-    lines = [json.loads(x) for x in open(journal).read().splitlines() if x.strip()]
+    with open(journal) as f:
+        lines = [json.loads(x) for x in f if x.strip()]
     return next((x["exit"] for x in reversed(lines) if "exit" in x), None)
 
 

@@ -20,6 +20,9 @@ process never connects. Nothing opens a socket: the stand-in's transports are in
   the bridge has let go of it, the Refresh latencies drawn, and the time each Refresh took
   on the arm's side in this process (the emulated arm's step and its messages, which a real
   arm does in its own hardware).
+
+The stand-in keeps every call in memory for the tests that read them (`Server.log`): it is
+for runs of minutes, not hours.
 """
 
 from __future__ import annotations

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -134,7 +135,7 @@ class Server:
         self.cyclic_replies = True
         #: s each Refresh took on the arm's side, in this process (the emulated arm's step,
         #: its messages): work a real arm does in its own hardware
-        self.refresh_work: list[float] = []
+        self.refresh_work: deque[float] = deque(maxlen=600_000)  # the last 10 min at 1 kHz
         self.action_outcome = "end"  # end | abort | silent
         self._failures: dict[tuple[str, str], list[Any]] = {}
         self._subscribers: dict[int, Callable[[Any], None]] = {}
