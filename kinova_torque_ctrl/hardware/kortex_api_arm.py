@@ -293,13 +293,22 @@ class KortexApiArm:
     def send(self, command: CyclicCommand, timeout: float) -> CyclicFeedback:
         cmd = self._cmd
         cmd.frame_id = int(command.frame_id)
-        for k, a in enumerate(cmd.actuators):
-            a.command_id = int(command.command_id[k])
-            a.flags = int(command.flags[k])
-            a.position = float(command.position[k])
-            a.velocity = float(command.velocity[k])
-            a.torque_joint = float(command.torque_joint[k])
-            a.current_motor = float(command.current_motor[k])
+        # One tolist() a column (Python ints and floats, as the messages take them), not a
+        # numpy scalar's int()/float() per field: 42 fields at 1 kHz.
+        rows = zip(cmd.actuators,
+                   np.asarray(command.command_id, dtype=np.int64).tolist(),
+                   np.asarray(command.flags, dtype=np.int64).tolist(),
+                   np.asarray(command.position, dtype=float).tolist(),
+                   np.asarray(command.velocity, dtype=float).tolist(),
+                   np.asarray(command.torque_joint, dtype=float).tolist(),
+                   np.asarray(command.current_motor, dtype=float).tolist(), strict=True)
+        for a, command_id, flags, position, velocity, torque, current in rows:
+            a.command_id = command_id
+            a.flags = flags
+            a.position = position
+            a.velocity = velocity
+            a.torque_joint = torque
+            a.current_motor = current
         return self._cyclic("Refresh", self.base_cyclic.Refresh, timeout, cmd, 0,
                             self._options(timeout))
 
@@ -399,26 +408,32 @@ def _from_pb(fb: Any) -> CyclicFeedback:
     acts = list(fb.actuators)[:NV]
     if len(acts) != NV:
         raise KortexCommandError(f"feedback has {len(acts)} actuators, expected {NV}")
-
-    def col(name: str, dtype: Any = float) -> np.ndarray:
-        return np.array([getattr(a, name) for a in acts], dtype=dtype)
-
+    # Two arrays (the floats, the ints), one row a field, each field's (7,) a row of them:
+    # 2 conversions a cycle instead of 17.
+    (position, velocity, torque, current_motor, voltage, temperature_motor,
+     temperature_core) = np.array(
+        [(a.position, a.velocity, a.torque, a.current_motor, a.voltage, a.temperature_motor,
+          a.temperature_core) for a in acts], dtype=float).T.copy()
+    (command_id, fault_bank_a, fault_bank_b, warning_bank_a, warning_bank_b, status_flags,
+     jitter_comm) = np.array(
+        [(a.command_id, a.fault_bank_a, a.fault_bank_b, a.warning_bank_a, a.warning_bank_b,
+          a.status_flags, a.jitter_comm) for a in acts], dtype=np.int64).T.copy()
     return CyclicFeedback(
-        position=col("position"),
-        velocity=col("velocity"),
-        torque=col("torque"),  # raw (docstring)
-        current_motor=col("current_motor"),
-        command_id=col("command_id", np.int64),
-        fault_bank_a=col("fault_bank_a", np.int64),
-        fault_bank_b=col("fault_bank_b", np.int64),
-        warning_bank_a=col("warning_bank_a", np.int64),
-        warning_bank_b=col("warning_bank_b", np.int64),
+        position=position,
+        velocity=velocity,
+        torque=torque,  # raw (docstring)
+        current_motor=current_motor,
+        command_id=command_id,
+        fault_bank_a=fault_bank_a,
+        fault_bank_b=fault_bank_b,
+        warning_bank_a=warning_bank_a,
+        warning_bank_b=warning_bank_b,
         base_fault_bank_a=int(fb.base.fault_bank_a),
         base_fault_bank_b=int(fb.base.fault_bank_b),
         active_state=int(fb.base.active_state),
-        status_flags=col("status_flags", np.int64),
-        jitter_comm=col("jitter_comm", np.int64),
-        voltage=col("voltage"),
-        temperature_motor=col("temperature_motor"),
-        temperature_core=col("temperature_core"),
+        status_flags=status_flags,
+        jitter_comm=jitter_comm,
+        voltage=voltage,
+        temperature_motor=temperature_motor,
+        temperature_core=temperature_core,
     )

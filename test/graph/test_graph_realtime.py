@@ -33,9 +33,11 @@ MAX_UNANSWERED_RUN = 20  # published states in a row
 MAX_ANSWER_GAP_S = 0.1  # sim time between two answered states
 # Ticks whose q̈c is past MAX_AGE outside the stop (safe commands a late QP caused): 0.7 %,
 # 1.0 % (two busy loops on both cores) and 6.1 % (a shared machine at its busiest, median
-# age 9 ms) measured. A hold that reuses a stale q̈c (a new one taken only 25 ms after the
-# one held) has (base age + 5 ms) / 25 ms of its ticks past it: 28-56 %.
-MAX_LATE_SHARE = 0.15
+# age 9 ms) measured, and 16.9 % in a fresh clone's CI beside two busy loops (median 9 ms,
+# p90 27 ms: the QP itself behind). A hold that reuses a stale q̈c (a new one taken only
+# 25 ms after the one held) has (base age + 5 ms) / 25 ms of its ticks past it: 28-56 %.
+# The bound sits between the two.
+MAX_LATE_SHARE = 0.25
 
 
 @pytest.fixture(scope="module")
