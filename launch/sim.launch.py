@@ -69,5 +69,8 @@ def generate_launch_description() -> LaunchDescription:
                                           "config/gen3_sim.yaml"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="the graph's ROS namespace (two arms: arm1, arm2)"),
+        DeclareLaunchArgument("single_loop", default_value="false",
+                              description="the task QP and the inner loop in the bridge's "
+                                          "process, called each cycle"),
         OpaqueFunction(function=_nodes),
     ])

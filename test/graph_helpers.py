@@ -40,8 +40,9 @@ def module_domain(block: int) -> int:
     """A DDS domain for one test module: block k (0..27) owns domains 60+8k .. 67+8k (blocks
     21-27: 4+8(k-21) ...), and this suite's slot (`suite_slot`) picks one of the eight, so
     two suites running at once (CI and a developer, two clones) never share a domain.
-    Blocks: 0 lockstep, 1 the switched run (conftest.py: the switch's and the bag
-    metadata's), 2 watchdog, 3 params, 4 recorder, 5 stale, 6 lean executor,
+    Blocks: 0 lockstep (and the single loop), 1 the switched run (conftest.py: the
+    switch's and the bag metadata's), 2 watchdog, 3 params, 4 recorder, 5 stale, 6 lean
+    executor,
     7-8 Kortex (7 the kortex node's tests, 8 the cyclic node's and the Kortex experiment's),
     9 crash, 10 real time, 11 hostile parameters and the DDS transport, 12 the recorder's
     safety and params YAML, 13 `ktc` as a user runs it (its errors, `ktc analyse`, the docs'

@@ -236,6 +236,9 @@ class PacerStats:
     invalid_commands: int = 0  # wrong length or not finite
     resent: int = 0
     published: int = 0  # states sent (steps + re-sends + the first)
+    # commanded steps whose command answers the very state they step from (lockstep: all;
+    # real time: the answer came within the period; the rest applied a cycle late or more)
+    in_cycle: int = 0
     # ns, state published -> command (real time), in 10 µs bins: bounded however long the
     # run (a list of every latency grew by 32 B a tick, ~2 MB a minute).
     latency: Histogram = field(default_factory=lambda: Histogram(LATENCY_BIN_NS))
@@ -259,6 +262,9 @@ class PacerStats:
         if self.latency.n:
             s += (f", state->command latency median {self.latency.quantile(0.5) * 1e-6:.3f} "
                   f"ms, p99 {self.latency.quantile(0.99) * 1e-6:.3f} ms")
+        if self.commanded:
+            s += (f", {self.in_cycle} of the {self.commanded} commanded steps on the "
+                  "command answering their own state")
         return s
 
 
@@ -289,6 +295,7 @@ class BridgePacer:
         self._sent_stamp = -1
         self._next: float | None = None  # real time: when the next tick is due
         self._sent: dict[int, float] = {}  # real time: stamp -> wall time published
+        self._answers = -1  # the stamp the command in force answers
 
     @property
     def done(self) -> bool:
@@ -330,19 +337,20 @@ class BridgePacer:
                 # not feed the watchdog across that silence, or the plant would run the
                 # whole gap on the stale command with no trip.
                 self.tick(now)
-            self._take(u, now)
+            self._take(u, now, stamp)
             return False
         if stamp != self.stamp:
             self.stats.stale_commands += 1
             return False
         if self.pacing.answered():
             self.log("info", f"the graph answers again at t = {self.plant.time():.3f} s")
-        self._take(u, now)
+        self._take(u, now, stamp)
         self._step(now)
         return True
 
-    def _take(self, u: np.ndarray, now: float) -> None:
+    def _take(self, u: np.ndarray, now: float, stamp: int) -> None:
         self.plant.command(u, self.plant.time() if self.lockstep else now)
+        self._answers = stamp
         if not self.started:
             self.started = True
             self.stats.wall_start = now
@@ -399,6 +407,8 @@ class BridgePacer:
         elif status == COMMAND:
             if answered:
                 st.commanded += 1
+                if self._answers == self.stamp:
+                    st.in_cycle += 1
             else:
                 st.unanswered += 1
         if not answered:

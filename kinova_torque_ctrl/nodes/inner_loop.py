@@ -26,6 +26,7 @@ Messages are taken and published as CDR bytes (`wire`): no Python message object
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -66,9 +67,14 @@ _NO_ACC = np.full(NV, np.nan)  # no q̈c yet: the loop gives the safe command
 
 
 class InnerLoopNode(GraphNode):
-    def __init__(self, **node_options: Any) -> None:
-        """`node_options` go to rclpy's Node (e.g. `context=`)."""
+    def __init__(self, linked: bool = False, **node_options: Any) -> None:
+        """`node_options` go to rclpy's Node (e.g. `context=`). `linked`: the single loop
+        (`nodes.single_loop`) hands this node each state and q̈c by direct calls
+        (`take_state`, `take_acceleration`) and takes each command from `on_command`; the
+        node takes neither topic then (a state handed over is of this very cycle: its age
+        is not checked), and publishes everything as before (for observers)."""
         super().__init__("inner_loop", **node_options)
+        self.linked = linked
         p = declare_params(self, inner_loop_specs())
         self.params = flatten(p)  # what a run-time set is checked against
         # The only torque loop of the domain, fed by one bridge and one QP (else: exit 4).
@@ -91,6 +97,9 @@ class InnerLoopNode(GraphNode):
         self.acc_ns = -1
         self.answered_ns = -1
         self.last_cmd: bytes | None = None
+        self.last_tau = np.zeros(NV)
+        #: The single loop's link (`linked`): called with each command before it is published.
+        self.on_command: Callable[[int, np.ndarray], None] | None = None
         self.too_old = 0
         self.invalid = 0
         self.stale = 0
@@ -128,10 +137,11 @@ class InnerLoopNode(GraphNode):
                                              STREAM_QOS)
         self.diag_pub = self.create_publisher(Float64MultiArray, m.relative(m.DIAGNOSTICS),
                                               STREAM_QOS)
-        self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
-                                 STREAM_QOS, raw=True)
-        self.create_subscription(JointTrajectory, m.relative(m.COMMANDED_ACCELERATION), self.on_acc,
-                                 STREAM_QOS, raw=True)
+        if not linked:
+            self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
+                                     STREAM_QOS, raw=True)
+            self.create_subscription(JointTrajectory, m.relative(m.COMMANDED_ACCELERATION),
+                                     self.on_acc, STREAM_QOS, raw=True)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.guard.start()
         self.get_logger().info(f"compensator {self.loop.active}, "
@@ -170,6 +180,10 @@ class InnerLoopNode(GraphNode):
             st = wire.decode_joint_state(data)
         except wire.WireError as exc:
             return self._refuse(f"/joint_states: {exc}")
+        self.take_state(st)
+
+    def take_state(self, st: wire.JointStateData) -> None:
+        """One joint state: prepared, and answered at once or once its q̈c is there."""
         t_ns = st.stamp_ns
         verdict = self.source.admit(st.frame_id)
         if verdict is Verdict.FOREIGN:
@@ -182,6 +196,8 @@ class InnerLoopNode(GraphNode):
         elif t_ns <= self.answered_ns:
             if t_ns == self.answered_ns:  # re-sent: our answer was lost, send it again
                 if self.last_cmd is not None:
+                    if self.on_command is not None:
+                        self.on_command(t_ns, self.last_tau)
                     self.effort_pub.publish(self.last_cmd)
             else:  # out of order: a stale state never reaches the motors
                 self.stale += 1
@@ -207,15 +223,19 @@ class InnerLoopNode(GraphNode):
             return self._refuse(f"/commanded_acceleration: {exc}")
         if a.accelerations.size == 0:
             return
-        if self.state is not None and a.stamp_ns > self.state.stamp_ns + self.max_ahead_ns:
+        self.take_acceleration(a.stamp_ns, a.accelerations)
+
+    def take_acceleration(self, stamp_ns: int, qdd_c: np.ndarray) -> None:
+        """A q̈c (7,) rad/s² answering the state stamped `stamp_ns`."""
+        if self.state is not None and stamp_ns > self.state.stamp_ns + self.max_ahead_ns:
             # Far ahead of our latest state: it answers a state of a run before the plant's
             # restart. One a tick or two ahead is the QP's answer to a state that reached it
             # before us: kept, it is the q̈c of our next state (dropping it cost a real-time
             # tick its fresh q̈c one time in five, and a lockstep tick a re-send).
             return
-        self.acc, self.acc_ns = a.accelerations, a.stamp_ns
+        self.acc, self.acc_ns = qdd_c, stamp_ns
         if not self.realtime and self.prepared is not None \
-                and self.prepared[0] == a.stamp_ns:
+                and self.prepared[0] == stamp_ns:
             t_ns, prepared = self.prepared
             self.prepared = None
             self.finish(t_ns, prepared)
@@ -242,7 +262,7 @@ class InnerLoopNode(GraphNode):
         """The state's part of its tick; None when it is not to be answered (too old, not 7
         joints)."""
         t_ns = st.stamp_ns
-        age = self.get_clock().now().nanoseconds - t_ns
+        age = 0 if self.linked else self.get_clock().now().nanoseconds - t_ns
         if age > self.max_age_ns:
             # Not marked answered: the same state sent again (lockstep re-sends it) is
             # answered once our clock has caught up (after a restart /clock may come late).
@@ -276,6 +296,9 @@ class InnerLoopNode(GraphNode):
             acc_age = max(t_ns - self.acc_ns, 0) * 1e-9
         out = self.loop.finish(prepared, acc, qdd_c_age=acc_age)
         # The command first: it is the bridge's critical path; the rest is for observers.
+        self.last_tau = out.tau
+        if self.on_command is not None:
+            self.on_command(t_ns, out.tau)
         self.last_cmd = self.effort_enc.encode(t_ns, out.tau)
         self.effort_pub.publish(self.last_cmd)
         if out.fallback:

@@ -25,7 +25,9 @@ bridge's session id in its header.frame_id (`identity.session_id`).
 from __future__ import annotations
 
 import time
+from typing import Protocol
 
+import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
@@ -57,6 +59,17 @@ from .identity import session_id
 
 SOURCE = "sim_bridge parameters"
 WAIT_WARNING = 10.0  # s waiting for the graph's subscribers before saying so
+#: The single loop in lockstep: the cycles run back to back for this long (s, wall) per
+#: timer callback, then the executor serves the rest (parameter sets, /clock, the guard).
+LINKED_BATCH_S = 0.005
+
+
+class ControllerLink(Protocol):
+    """The controller a single-loop bridge calls each cycle (`nodes.single_loop`)."""
+
+    def cycle(self, state: wire.JointStateData) -> tuple[int, np.ndarray] | None:
+        """The command (stamp ns, torque (7,) N m) answering `state`, if any."""
+        ...
 
 
 class SimBridgeNode(GraphNode):
@@ -80,6 +93,9 @@ class SimBridgeNode(GraphNode):
                                bp.stepping, bp.duration, log=self.get_logger().warning,
                                dead_graph_timeout=bp.dead_graph_timeout)
         self.lockstep = self.stepper.mode == "lockstep"
+        self.single_loop = bp.single_loop
+        self.link: ControllerLink | None = None  # set by `single_loop.SingleLoop`
+        self.due = False  # single loop, lockstep: a stepped state not published yet
         self.wait_for_subscribers = bp.wait_for_subscribers
         self.start_delay = bp.start_delay
         # The running figures every stats_period s (wall), checked on the 1 kHz timer: a
@@ -95,15 +111,19 @@ class SimBridgeNode(GraphNode):
         # (`identity`: a second bridge's or a replay's states are ignored).
         self.session = session_id(self.guard)
         self.state_enc = wire.JointStateEncoder(frame_id=self.session)
+        self.session_bytes = self.session.encode("ascii")
         self.state_pub = self.create_publisher(JointState, m.relative(m.JOINT_STATES), STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, m.CLOCK, STREAM_QOS)
         # The URDF for robot_state_publisher, RViz and Foxglove: latched, sent once.
         self.description_pub = self.create_publisher(String, m.ROBOT_DESCRIPTION, LATCHED_QOS)
         self.description_pub.publish(String(data=model.urdf.read_text()))
-        self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
-                                 STREAM_QOS, raw=True)
-        # Wall-clock timer whatever use_sim_time says: this node makes the sim time.
-        self.timer = self.create_timer(self.stepper.dt, self.on_timer,
+        if not self.single_loop:  # else the commands come by direct call (`link`)
+            self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND),
+                                     self.on_command, STREAM_QOS, raw=True)
+        # Wall-clock timer whatever use_sim_time says: this node makes the sim time. The
+        # single loop in lockstep runs its cycles in batches, one as soon as the last ends.
+        period = LINKED_BATCH_S / 50 if self.single_loop and self.lockstep else self.stepper.dt
+        self.timer = self.create_timer(period, self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.guard.start()
         self.waiting_since = time.monotonic()
@@ -111,23 +131,35 @@ class SimBridgeNode(GraphNode):
         self.get_logger().info(
             f"{self.stepper.mode} at {1 / self.stepper.dt:.0f} Hz, watchdog "
             f"{self.stepper.watchdog.timeout * 1e3:.1f} ms, payload {plant.config.payload.mass} kg"
-            + (f", for {self.stepper.duration} s" if self.stepper.duration else ""))
-        self.publish()
+            + (f", for {self.stepper.duration} s" if self.stepper.duration else "")
+            + (", single loop (task QP and inner loop in this process)"
+               if self.single_loop else ""))
+        if not self.single_loop:  # (its first state waits for the link: the first timer)
+            self.publish()
 
-    def publish(self) -> None:
+    def publish(self) -> bool:
+        """Send the state (and run the single loop's cycle on it); True when that cycle's
+        command stepped the plant (lockstep: the next state is due)."""
         if self.stepper.stats.published == 0 and not self.graph_ready():
-            return  # the graph is not all there yet (a recorder would miss the start)
+            return False  # the graph is not all there yet (a recorder would miss the start)
         st = self.stepper.state
         t_ns = self.stepper.stamp
         # The state first: it starts the next tick's chain; /clock is off its critical path.
         self.state_pub.publish(self.state_enc.encode(t_ns, st.q, st.qd, st.tau))
         self.clock_pub.publish(self.clock_enc.encode(t_ns))
         self.stepper.published(time.monotonic())
-        if self.lockstep:
+        stepped = False
+        if self.link is not None:
+            cmd = self.link.cycle(wire.JointStateData(t_ns, None, st.q, st.qd, st.tau,
+                                                      self.session_bytes))
+            if cmd is not None:
+                stepped = self.stepper.on_command(cmd[0], cmd[1], time.monotonic())
+        elif self.lockstep:
             self.timer.reset()  # the timer fires only when the answer is late
         if self.stepper.done:
             self.get_logger().info(f"duration {self.stepper.duration} s reached")
             rclpy.try_shutdown()
+        return stepped
 
     def graph_ready(self) -> bool:
         """`wait_for_subscribers` on /joint_states, then `start_delay` s more (wall) for the
@@ -168,19 +200,43 @@ class SimBridgeNode(GraphNode):
             self.next_stats = now + self.stats_period
             self.get_logger().info(f"t = {self.stepper.state.t:.3f} s: "
                                    f"{self.stepper.stats.summary()}")
-        if self.lockstep:
+        if self.lockstep and self.link is not None:
+            self.run_cycles(now)
+        elif self.lockstep:
             if self.stepper.poll(now):
                 self.publish()
         else:
             self.stepper.tick(now)
             self.publish()
 
+    def run_cycles(self, now: float) -> None:
+        """The single loop in lockstep: cycle after cycle (state, controller, step) for
+        `LINKED_BATCH_S`; a state no command answered is the pacer's to re-send, as in the
+        graph (`poll`)."""
+        due = self.due or self.stepper.stats.published == 0 or bool(self.stepper.poll(now))
+        end = now + LINKED_BATCH_S
+        while due and not self.stepper.done:
+            due = self.publish()
+            if time.monotonic() >= end:
+                break
+        self.due = due
+
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"t = {self.stepper.state.t:.3f} s: {self.stepper.stats.summary()}")
 
 
+def make_nodes() -> SimBridgeNode | list:
+    """The bridge, and with `single_loop` the task QP and the inner loop linked to it."""
+    bridge = SimBridgeNode()
+    if not bridge.single_loop:
+        return bridge
+    from .single_loop import SingleLoop
+
+    return SingleLoop(bridge).nodes
+
+
 def main(argv: list[str] | None = None) -> int:
-    return spin(SimBridgeNode, argv)
+    return spin(make_nodes, argv)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,9 @@ The 1 kHz messages are taken and published as CDR bytes (`wire`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -44,7 +47,10 @@ SOURCE = "task_qp parameters"
 
 
 class TaskQPNode(GraphNode):
-    def __init__(self) -> None:
+    def __init__(self, linked: bool = False) -> None:
+        """`linked`: the single loop (`nodes.single_loop`) hands this node each state by a
+        direct call (`take_state`) and takes its q̈c from `on_acceleration`; the node takes
+        no /joint_states then, and publishes everything as before (for observers)."""
         super().__init__("task_qp")
         p = declare_params(self, task_qp_specs())
         # The only QP of the domain, fed by one bridge (else: one line and exit 4).
@@ -60,6 +66,7 @@ class TaskQPNode(GraphNode):
                                    source=SOURCE)
         self.last_stamp = -1
         self.last_msg: bytes | None = None
+        self.last_qdd = np.full(NV, np.nan)
         self.invalid = 0
         log = self.get_logger()
         self.warn_invalid = Throttled(log, "error")
@@ -78,8 +85,11 @@ class TaskQPNode(GraphNode):
         self.ref_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_REFERENCE), STREAM_QOS)
         self.state_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_STATE), STREAM_QOS)
         self.phase_pub = self.create_publisher(Header, m.relative(m.TASK_PHASE), LATCHED_QOS)
-        self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
-                                 STREAM_QOS, raw=True)
+        #: The single loop's link (`linked`): called with each q̈c after it is published.
+        self.on_acceleration: Callable[[int, np.ndarray], None] | None = None
+        if not linked:
+            self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
+                                     STREAM_QOS, raw=True)
         self.guard.start()
 
     def on_state(self, data: bytes) -> None:
@@ -90,6 +100,10 @@ class TaskQPNode(GraphNode):
             self.warn_invalid(f"not a valid message: /joint_states: {exc} "
                               f"({self.invalid} so far)")
             return
+        self.take_state(msg)
+
+    def take_state(self, msg: wire.JointStateData) -> None:
+        """One joint state: the QP's answer, published (and handed to `on_acceleration`)."""
         t_ns = msg.stamp_ns
         verdict = self.source.admit(msg.frame_id)
         if verdict is Verdict.FOREIGN:
@@ -107,6 +121,8 @@ class TaskQPNode(GraphNode):
         elif t_ns <= self.last_stamp:  # a re-sent state: answer it again, don't step again
             if t_ns == self.last_stamp and self.last_msg is not None:
                 self.acc_pub.publish(self.last_msg)
+                if self.on_acceleration is not None:
+                    self.on_acceleration(t_ns, self.last_qdd)
             return
         q, qd, _ = msg.arrays()
         if q.shape != (NV,) or qd.shape != (NV,):
@@ -118,6 +134,11 @@ class TaskQPNode(GraphNode):
             self.warn_qp(f"QP failed at t = {t_ns * 1e-9:.3f} s ({self.task.failures} so far): "
                          "q̈c = NaN")
         self.last_stamp = t_ns
+        self.last_qdd = out.qdd_c
+        if self.on_acceleration is not None:
+            # The single loop's critical path first (the inner loop, the command); what
+            # this node publishes is then for observers only.
+            self.on_acceleration(t_ns, out.qdd_c)
         self.last_msg = self.acc_enc.encode(t_ns, out.qdd_c)
         self.acc_pub.publish(self.last_msg)
         self.ref_pub.publish(self.pose_enc.encode(t_ns, out.reference.position))

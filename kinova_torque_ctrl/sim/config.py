@@ -31,6 +31,11 @@ class SimBridgeConfig:
     stats_period: float = param(10.0, nonneg=True, hi=3600.0,
                                 doc="s (wall): the running figures (ticks, missed deadlines, "
                                     "latency) logged this often; 0: only at the end")
+    single_loop: bool = param(False, doc="the task QP and the inner loop in this process, "
+                                         "called directly each cycle (read -> QP -> inner "
+                                         "loop -> write: each command in the cycle of its "
+                                         "state); their nodes' parameters and topics as "
+                                         "before; false: separate nodes over DDS")
     stepping: str = GraphConfig.stepping  # the graph's (`GraphConfig`), not a field of ours
 
     @classmethod

@@ -200,6 +200,32 @@ def test_realtime_an_answer_to_an_unknown_state_is_refused_only_when_asked(model
     assert p.started and p.stats.latency.n == 1
 
 
+@pytest.mark.parametrize("kind", PLANTS)
+def test_realtime_in_cycle_counts_the_steps_on_the_command_of_their_own_state(model, make,
+                                                                             kind):
+    """A command answering a state before the next tick is applied in the cycle of its
+    state; one that comes after it is a cycle late: that tick steps on the previous
+    state's command, and the next on one that answers a state it does not step from."""
+    p, _ = make(kind, lockstep=False)
+    p.tick(0.0)
+    p.published(0.0)
+    answer(model, p, 0.0004)  # on time
+    p.tick(0.001)  # in its cycle
+    p.published(0.001)
+    late = p.stamp
+    p.tick(0.002)  # no answer yet: the last command, a cycle late
+    p.published(0.002)
+    answer(model, p, 0.0024, stamp=late)
+    p.tick(0.003)  # on the late answer, from the state after its own
+    p.published(0.003)
+    answer(model, p, 0.0034)
+    p.tick(0.004)  # in its cycle again
+    s = p.stats
+    assert (s.commanded, s.in_cycle, s.missed_deadlines) == (4, 2, 0), s
+    assert s.summary().endswith(", 2 of the 4 commanded steps on the command answering "
+                                "their own state")
+
+
 def test_the_summary_line_names_waiting_steps_only_when_there_are_some():
     s = PacerStats(ticks=5, commanded=5)
     assert s.summary().startswith("5 ticks (5 commanded, 0 held, 0 unanswered), 0 watchdog ")

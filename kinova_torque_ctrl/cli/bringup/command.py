@@ -37,6 +37,9 @@ def bringup_parser() -> argparse.ArgumentParser:
                    help=f"spin path of every node (default {EXECUTORS[0]})")
     p.add_argument("--composed", action="store_true",
                    help="all nodes in one process, on one executor")
+    p.add_argument("--single-loop", action="store_true",
+                   help="the task QP and the inner loop in the sim bridge's process, called "
+                        "each cycle: every command in the cycle of its state")
     p.add_argument("--log-dir", type=Path, help="each node's output to LOG_DIR/<node>.log")
     p.add_argument("--only", nargs="+", metavar="NODE", choices=GRAPH_NODE_NAMES,
                    help="start only these nodes (a graph across hosts: the same options on "
@@ -59,6 +62,7 @@ def bringup_main(argv: list[str] | None = None) -> int:
                         duration=a.duration, stepping=a.stepping or "lockstep",
                         record=a.record, bag_dir=a.bag_dir, bag_name=a.name,
                         executor=a.executor, composed=a.composed, log_dir=a.log_dir,
+                        single_loop=a.single_loop,
                         domain=a.domain, force_domain=a.force_domain, kortex=a.kortex,
                         namespace=a.namespace,
                         emulated=a.emulated, only=tuple(a.only) if a.only else None)

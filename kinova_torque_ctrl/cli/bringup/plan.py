@@ -43,6 +43,9 @@ from ...interfaces.messages import check_namespace
 from ...sim.plant_config import PlantConfig
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
+#: --single-loop: the task QP and the inner loop run in the bridge's process
+#: (`nodes.single_loop`); the recorder stays a process of its own.
+SINGLE_LOOP_NODES = ("recorder", "sim_bridge")
 KORTEX_NODES = ("recorder", "inner_loop", "task_qp", "kortex_bridge")  # --kortex
 #: The graph's node names: a node of that name in the domain is a second graph.
 GRAPH_NODE_NAMES = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
@@ -61,6 +64,7 @@ class GraphOptions:
     params: dict[str, dict[str, Any]] = field(default_factory=dict)  # {node: nested}
     executor: str | None = None
     composed: bool = False
+    single_loop: bool = False  # the task QP and the inner loop in the bridge's cycle
     log_dir: Path | None = None  # each node's output to <log_dir>/<node>.log
     domain: int | None = None  # the ROS domain (None: ROS_DOMAIN_ID, or a free one)
     force_domain: bool = False  # start beside another bringup holding the given domain
@@ -77,6 +81,9 @@ class GraphOptions:
 
     @property
     def nodes(self) -> tuple[str, ...]:
+        """The graph's processes, by the node each runs (start order)."""
+        if self.single_loop:
+            return SINGLE_LOOP_NODES
         return KORTEX_NODES if self.kortex else NODES
 
     def check(self) -> None:
@@ -87,6 +94,12 @@ class GraphOptions:
             raise ConfigError(str(exc)) from None
         if self.emulated and not self.kortex:
             raise ConfigError("--emulated: the emulated Kortex arm needs --kortex")
+        if self.single_loop and self.kortex:
+            raise ConfigError("--single-loop: the sim bridge's for now (the Kortex bridge's "
+                              "cyclic process runs the separate nodes' commands)")
+        if self.single_loop and self.composed:
+            raise ConfigError("--single-loop: not with --composed (the single loop is the "
+                              "bridge's process already)")
         if self.kortex and self.composed:
             raise ConfigError("--composed: not with --kortex (its cyclic process is a "
                               "process of its own)")
@@ -118,8 +131,12 @@ class GraphOptions:
             over["sim_bridge"]["plant"] = {"payload": {"mass": float(self.payload)}}
         if self.duration is not None:
             over["sim_bridge"]["duration"] = float(self.duration)
-        # The first state waits for the other nodes (task_qp, inner_loop, the recorder).
-        over["sim_bridge"]["wait_for_subscribers"] = 3 if self.record else 2
+        # The first state waits for the other nodes (task_qp, inner_loop, the recorder;
+        # the single loop's two are in the bridge's process, taking no /joint_states).
+        over["sim_bridge"]["wait_for_subscribers"] = (int(self.record) if self.single_loop
+                                                      else 3 if self.record else 2)
+        if self.single_loop:
+            over["sim_bridge"]["single_loop"] = True
         over["sim_bridge"]["start_delay"] = 0.5 if self.record else 0.0
         if self.kortex:
             # The plant (the sim bridge's, payload included) is filled in by Graph.
@@ -138,7 +155,7 @@ class GraphOptions:
 #: sets: the launch files and `ktc bringup` take them through the one `plan_graph`.
 LAUNCH_ARGUMENTS = {
     "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record", "config",
-                      "namespace"),
+                      "namespace", "single_loop"),
     "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip",
                          "config", "namespace"),
 }
@@ -180,7 +197,8 @@ def launch_plan(launch_file: str, arguments: Mapping[str, str]) -> GraphPlan:
             **common, stepping="realtime", kortex=True, emulated=emulated,
             bag_name=f"{'emulated' if emulated else 'gen3'}_{arg['compensator']}",
             params={"kortex_bridge": {"ip": arg["ip"]}}))
-    return plan_graph(GraphOptions(**common, stepping=arg["stepping"]))
+    return plan_graph(GraphOptions(**common, stepping=arg["stepping"],
+                                   single_loop=flag("single_loop")))
 
 
 #: The nodes the arm's params file (config/gen3_kortex.yaml) is for, on the real arm: the
