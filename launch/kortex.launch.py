@@ -62,6 +62,9 @@ def generate_launch_description() -> LaunchDescription:
                                           "config/gen3_sim.yaml"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="the graph's ROS namespace (two arms: arm1, arm2)"),
+        DeclareLaunchArgument("single_loop", default_value="false",
+                              description="the task QP and the inner loop in the bridge's "
+                                          "cyclic process, called each cycle"),
         DeclareLaunchArgument("duration", default_value="0.0",
                               description="s of torque control, then a clean stop (0: "
                                           "until Ctrl-C)"),

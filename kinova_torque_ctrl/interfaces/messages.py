@@ -20,6 +20,12 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.gen3 import JOINT_NAMES
+from .diagnostics import (  # the layout's home; re-exported with the message
+    COMPENSATOR_CODES,
+    DIAGNOSTICS_LAYOUT,
+    DIAGNOSTICS_SIZE,
+    diagnostics_data,
+)
 
 JOINT_STATES = "/joint_states"
 COMMANDED_ACCELERATION = "/commanded_acceleration"
@@ -182,16 +188,6 @@ FRAME = "base_link"
 #: A joint state stamped this much (ns) earlier than the last one is a new run: the plant
 #: (its bridge) restarted, and the nodes downstream start again. Less than that: out of order.
 RESTART_GAP_NS = 50_000_000
-COMPENSATOR_CODES = {"ID": 0.0, "PF": 1.0, "ET": 2.0, "HY": 3.0}
-#: /inner_loop/diagnostics' data, in this order (the label of its one layout dimension):
-#: data[0], data[1] = sec, nanosec of the stamp of the joint state the tick answered (exact
-#: integers in float64: Float64MultiArray has no header), then the tick's power logging.
-DIAGNOSTICS_LAYOUT = (
-    "stamp_sec,stamp_nanosec,"
-    "compensator(0=ID,1=PF,2=ET,3=HY),V[J],sKs[W],s_u_fb[W],fallback,blend,saturated,"
-    "s[7],u_fb[7],u_r[7],qp_ok,qdd_c_age[s]"
-)
-DIAGNOSTICS_SIZE = 32
 
 
 def f64(values) -> array.array:
@@ -286,17 +282,6 @@ def float_array(values) -> Float64MultiArray:
     msg = Float64MultiArray()
     msg.data = f64(values)
     return msg
-
-
-def diagnostics_data(out, stamp_ns: int, qp_ok: bool = True) -> np.ndarray:
-    """The inner loop's power logging (an InnerLoopOutput) in DIAGNOSTICS_LAYOUT order, for
-    the tick that answered the joint state stamped `stamp_ns`."""
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)  # as ns_to_time, without a message
-    return np.concatenate([
-        [float(sec), float(nanosec), COMPENSATOR_CODES[out.compensator], out.V, out.s_K_s,
-         out.s_u_fb, float(out.fallback), out.blend, float(out.saturated)],
-        out.s, out.u_fb, out.u_r, [float(qp_ok), out.qdd_c_age],
-    ])
 
 
 def diagnostics(out, stamp_ns: int, qp_ok: bool = True) -> Float64MultiArray:

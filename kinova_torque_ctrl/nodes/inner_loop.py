@@ -100,6 +100,9 @@ class InnerLoopNode(GraphNode):
         self.last_tau = np.zeros(NV)
         #: The single loop's link (`linked`): called with each command before it is published.
         self.on_command: Callable[[int, np.ndarray], None] | None = None
+        #: The Kortex single loop's link: called with this node's section (nested) after
+        #: each accepted run-time set.
+        self.on_config: Callable[[dict], object] | None = None
         self.too_old = 0
         self.invalid = 0
         self.stale = 0
@@ -165,8 +168,11 @@ class InnerLoopNode(GraphNode):
         self.params.update(values)
         self.max_age_ns = round(config.max_state_age * 1e9)
         self.max_ahead_ns = round(config.max_acceleration_age * 1e9)
+        if self.on_config is not None:  # the Kortex single loop: its cyclic process's loop
+            self.on_config({"inner_loop": unflatten(self.params)})
         if switched is not None:
-            t = self.state.stamp_ns * 1e-9 if self.state is not None else 0.0
+            t = (self.state.stamp_ns if self.state is not None else max(self.answered_ns, 0)
+                 ) * 1e-9
             self.get_logger().info(f"switching {before} -> {switched} at the next tick "
                                    f"(t = {t:.3f} s)")
         return SetParametersResult(successful=True)
@@ -306,17 +312,36 @@ class InnerLoopNode(GraphNode):
         if self.loop.recoveries != self.recoveries_seen:
             self.recoveries_seen = self.loop.recoveries
             self.warn_recovery(f"{self.loop.last_recovery} ({self.loop.recoveries} so far)")
-        if self.array_pub is not None:
-            self.array_pub.publish(self.array_enc.encode(out.tau))
-        self.ext_pub.publish(self.effort_enc.encode(t_ns, out.u_r))
-        self.diag_pub.publish(self.diag_enc.encode(
-            m.diagnostics_data(out, t_ns, bool(np.all(np.isfinite(acc))))))
         self.finished += 1
+        wrench = None
         if self.wrench_pub is not None and self.finished % self.wrench_every == 0 \
                 and self.jacobian is not None and self.jacobian[0] == t_ns:
             wrench = external_wrench(self.jacobian[1], out.u_r)
-            if math.isfinite(wrench.sum()):
-                self.wrench_pub.publish(self.wrench_enc.encode(t_ns, wrench))
+        self.publish_observed(t_ns, out.tau, out.u_r,
+                              m.diagnostics_data(out, t_ns, bool(np.all(np.isfinite(acc)))),
+                              wrench)
+
+    def publish_command(self, t_ns: int, tau: np.ndarray, u_r: np.ndarray,
+                        diagnostics: np.ndarray, wrench: np.ndarray | None) -> None:
+        """A tick's answer to the state stamped `t_ns` on this node's topics: the command
+        tau (7,) N m, then `publish_observed`. The Kortex single loop's face calls it with
+        its cyclic process's answer (which that process has already sent)."""
+        self.answered_ns = t_ns
+        self.last_cmd = self.effort_enc.encode(t_ns, tau)
+        self.effort_pub.publish(self.last_cmd)
+        self.publish_observed(t_ns, tau, u_r, diagnostics, wrench)
+
+    def publish_observed(self, t_ns: int, tau: np.ndarray, u_r: np.ndarray,
+                         diagnostics: np.ndarray, wrench: np.ndarray | None) -> None:
+        """What observers take of a tick: the command's Float64MultiArray mirror, u_r (7,)
+        N m, the diagnostics' data (`m.DIAGNOSTICS_LAYOUT`) and the external wrench (6,)
+        when there is one."""
+        if self.array_pub is not None:
+            self.array_pub.publish(self.array_enc.encode(tau))
+        self.ext_pub.publish(self.effort_enc.encode(t_ns, u_r))
+        self.diag_pub.publish(self.diag_enc.encode(diagnostics))
+        if self.wrench_pub is not None and wrench is not None and math.isfinite(wrench.sum()):
+            self.wrench_pub.publish(self.wrench_enc.encode(t_ns, wrench))
 
     def on_shutdown(self) -> None:
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "

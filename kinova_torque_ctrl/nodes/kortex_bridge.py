@@ -80,6 +80,7 @@ import json
 import os
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -89,8 +90,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from ..control.reference import PHASES
 from ..core.fields import Fields, ParamSpec, param_specs, read_fields
 from ..core.gen3 import NV
+from ..core.params_file import unflatten
 from ..core.paths import default_urdf
 from ..core.process_status import EXIT_GRAPH_CONFLICT, describe_exit
 from ..hardware.bridge_core import KortexBridgeConfig
@@ -122,6 +125,17 @@ _REFUSED = np.full(NV, np.nan)  # an unreadable command: the bridge refuses and 
 
 
 DIAGNOSTICS_QOS = 10  # the ROS convention's: reliable, volatile, keep last 10
+
+
+def jsonable(value: Any) -> Any:
+    """Parameters as JSON takes them (arrays as lists), for the cyclic process's stdin."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    return value
 
 
 def kortex_bridge_specs() -> list[ParamSpec]:
@@ -264,8 +278,19 @@ class KortexBridgeNode(GraphNode):
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
         if emulated:
             p["emulated"] = True
-        config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
         own = KortexNodeParams(**read_fields(KortexNodeParams, Fields(p, SOURCE)))
+        # The single loop: the task QP and the inner loop run in the cyclic process; their
+        # nodes here are the ROS faces (parameters, topics), built first so that the
+        # controller is made from what they declared (and refused as they refuse it).
+        self.faces: tuple[Any, Any] | None = None
+        if own.single_loop:
+            from .inner_loop import InnerLoopNode
+            from .task_qp import TaskQPNode
+
+            self.faces = (TaskQPNode(linked=True), InnerLoopNode(linked=True))
+            p["controller"] = jsonable({"task_qp": self.faces[0].sections,
+                                        "inner_loop": unflatten(self.faces[1].params)})
+        config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
         self.lockstep = config.lockstep
         if p.get("stepping") == "lockstep" and not config.emulated:
             self.get_logger().warning("stepping lockstep: the real arm sets the pace, it runs "
@@ -303,11 +328,15 @@ class KortexBridgeNode(GraphNode):
         # The package's URDF for robot_state_publisher, RViz and Foxglove: latched, sent once.
         self.description_pub = self.create_publisher(String, m.ROBOT_DESCRIPTION, LATCHED_QOS)
         self.description_pub.publish(String(data=default_urdf().read_text()))
-        self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND), self.on_command,
-                                 STREAM_QOS, raw=True)
+        if self.faces is None:  # else the commands are the cyclic process's own
+            self.create_subscription(JointState, m.relative(m.EFFORT_COMMAND),
+                                     self.on_command, STREAM_QOS, raw=True)
         self.link = CyclicProcess(p, on_states=self._on_states, on_log=self._child_log,
                                   on_exit=self._on_child_exit,
-                                  on_diagnostics=self._on_diagnostics)
+                                  on_diagnostics=self._on_diagnostics,
+                                  keep_config=self.faces is not None)
+        if self.faces is not None:
+            self.faces[1].on_config = self.link.send_config
         self._wait_for_graph(own.wait_for_subscribers, own.start_delay)
         # Once more before the arm is touched: the graph's subscribers have matched, so a
         # bridge that a loaded machine's discovery had not shown at start shows now.
@@ -373,9 +402,39 @@ class KortexBridgeNode(GraphNode):
 
     # -- the reader thread (CyclicProcess) -------------------------------------------------
     def _on_states(self, records: np.ndarray) -> None:
-        """A batch of state records (oldest first): the newest goes out as /joint_states."""
+        """A batch of state records (oldest first): the newest goes out as /joint_states
+        (the single loop: every one, with its answer on the faces' topics, for observers:
+        the arm already has the command)."""
+        if self.faces is not None:
+            for rec in records:
+                self._publish_state(rec)
+                if rec["tick"]:
+                    self._publish_answer(rec)
+            return
         self.states_superseded += len(records) - 1
-        rec = records[-1]
+        self._publish_state(records[-1])
+
+    def _publish_answer(self, rec: np.void) -> None:
+        """The single loop's answer in a state record, on the task_qp and inner_loop faces'
+        topics."""
+        assert self.faces is not None
+        task, inner = self.faces
+        t_ns = int(rec["stamp_ns"])
+        if task.task.reference is None:  # the circle for the markers, as the child's
+            task.task.start(t_ns * 1e-9, np.array(rec["q"]))
+        wrench = np.array(rec["wrench"])
+        try:
+            task.publish_answer(t_ns, np.array(rec["qdd_c"]), np.array(rec["reference"]),
+                                PHASES[int(rec["phase"])], np.array(rec["position"]),
+                                np.array(rec["orientation"]))
+            inner.publish_command(t_ns, np.array(rec["tau"]), np.array(rec["u_r"]),
+                                  np.array(rec["diagnostics"]),
+                                  wrench if np.isfinite(wrench).all() else None)
+        except Exception:
+            if rclpy.ok():
+                raise
+
+    def _publish_state(self, rec: np.void) -> None:
         if self._stall is not None:
             self._test_stall(rec)
         effort = rec["tau_command"] if self.effort_source == "commanded" else rec["tau_measured"]
@@ -494,8 +553,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(add_help=False)
     parser.add_argument("--emulated", action="store_true")
     ours, _ = parser.parse_known_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    def make() -> list[Any]:
+        bridge = KortexBridgeNode(emulated=ours.emulated)
+        return [bridge, *(bridge.faces or ())]
+
     try:
-        return spin(lambda: KortexBridgeNode(emulated=ours.emulated), argv)
+        return spin(make, argv)
     except (KortexError, CyclicProcessError) as exc:  # no kortex_api, no connection, refused
         print(f"{NODE}: error: {exc}", file=sys.stderr)
         return 1

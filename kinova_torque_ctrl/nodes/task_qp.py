@@ -53,6 +53,7 @@ class TaskQPNode(GraphNode):
         no /joint_states then, and publishes everything as before (for observers)."""
         super().__init__("task_qp")
         p = declare_params(self, task_qp_specs())
+        self.sections = p  # as declared: the Kortex single loop's controller is built from it
         # The only QP of the domain, fed by one bridge (else: one line and exit 4).
         # Topic names relative (`m.relative`): resolved in this node's namespace.
         self.guard = GraphGuard(self, publishes=map(m.relative, (
@@ -139,16 +140,24 @@ class TaskQPNode(GraphNode):
             # The single loop's critical path first (the inner loop, the command); what
             # this node publishes is then for observers only.
             self.on_acceleration(t_ns, out.qdd_c)
-        self.last_msg = self.acc_enc.encode(t_ns, out.qdd_c)
+        self.publish_answer(t_ns, out.qdd_c, out.reference.position, out.reference.phase,
+                            out.position, quaternion_xyzw(out.dyn.rotation))
+
+    def publish_answer(self, t_ns: int, qdd_c: np.ndarray, reference: np.ndarray,
+                       phase: str, position: np.ndarray, orientation: np.ndarray) -> None:
+        """The answer to the state stamped `t_ns` on this node's topics: q̈c (7,) rad/s²,
+        the reference (3,) m and its phase, the tool's position (3,) m and quaternion (x,
+        y, z, w). The Kortex single loop's face calls it with its cyclic process's answer."""
+        self.last_msg = self.acc_enc.encode(t_ns, qdd_c)
         self.acc_pub.publish(self.last_msg)
-        self.ref_pub.publish(self.pose_enc.encode(t_ns, out.reference.position))
-        self.state_pub.publish(self.pose_enc.encode(t_ns, out.position,
-                                                    quaternion_xyzw(out.dyn.rotation)))
-        markers = self.markers.update(t_ns, out.position, self.task.reference)
-        if markers is not None:
-            self.marker_pub.publish(markers)
-        if out.reference.phase != self.phase:
-            self.phase = out.reference.phase
+        self.ref_pub.publish(self.pose_enc.encode(t_ns, reference))
+        self.state_pub.publish(self.pose_enc.encode(t_ns, position, orientation))
+        if self.task.reference is not None:
+            markers = self.markers.update(t_ns, position, self.task.reference)
+            if markers is not None:
+                self.marker_pub.publish(markers)
+        if phase != self.phase:
+            self.phase = phase
             self.phase_pub.publish(m.phase(t_ns, self.phase))
             self.get_logger().info(f"t = {t_ns * 1e-9:.3f} s: phase {self.phase}")
 

@@ -43,9 +43,11 @@ from ...interfaces.messages import check_namespace
 from ...sim.plant_config import PlantConfig
 
 NODES = ("recorder", "inner_loop", "task_qp", "sim_bridge")  # start order
-#: --single-loop: the task QP and the inner loop run in the bridge's process
-#: (`nodes.single_loop`); the recorder stays a process of its own.
+#: --single-loop: the task QP and the inner loop run in the bridge's process (the sim's:
+#: `nodes.single_loop`; the Kortex bridge's: in its cyclic process, the two nodes its ROS
+#: faces); the recorder stays a process of its own.
 SINGLE_LOOP_NODES = ("recorder", "sim_bridge")
+KORTEX_SINGLE_LOOP_NODES = ("recorder", "kortex_bridge")
 KORTEX_NODES = ("recorder", "inner_loop", "task_qp", "kortex_bridge")  # --kortex
 #: The graph's node names: a node of that name in the domain is a second graph.
 GRAPH_NODE_NAMES = ("sim_bridge", "kortex_bridge", "task_qp", "inner_loop", "recorder")
@@ -83,7 +85,7 @@ class GraphOptions:
     def nodes(self) -> tuple[str, ...]:
         """The graph's processes, by the node each runs (start order)."""
         if self.single_loop:
-            return SINGLE_LOOP_NODES
+            return KORTEX_SINGLE_LOOP_NODES if self.kortex else SINGLE_LOOP_NODES
         return KORTEX_NODES if self.kortex else NODES
 
     def check(self) -> None:
@@ -94,9 +96,6 @@ class GraphOptions:
             raise ConfigError(str(exc)) from None
         if self.emulated and not self.kortex:
             raise ConfigError("--emulated: the emulated Kortex arm needs --kortex")
-        if self.single_loop and self.kortex:
-            raise ConfigError("--single-loop: the sim bridge's for now (the Kortex bridge's "
-                              "cyclic process runs the separate nodes' commands)")
         if self.single_loop and self.composed:
             raise ConfigError("--single-loop: not with --composed (the single loop is the "
                               "bridge's process already)")
@@ -143,7 +142,8 @@ class GraphOptions:
             over["kortex_bridge"] = {
                 "stepping": self.stepping, "emulated": self.emulated,
                 "wait_for_subscribers": over["sim_bridge"]["wait_for_subscribers"],
-                "start_delay": over["sim_bridge"]["start_delay"]}
+                "start_delay": over["sim_bridge"]["start_delay"],
+                "single_loop": self.single_loop}
             if self.duration is not None:
                 over["kortex_bridge"]["duration"] = float(self.duration)
         for node, p in self.params.items():
@@ -157,7 +157,7 @@ LAUNCH_ARGUMENTS = {
     "sim.launch.py": ("compensator", "payload", "stepping", "duration", "record", "config",
                       "namespace", "single_loop"),
     "kortex.launch.py": ("compensator", "payload", "duration", "record", "emulated", "ip",
-                         "config", "namespace"),
+                         "config", "namespace", "single_loop"),
 }
 
 
@@ -195,6 +195,7 @@ def launch_plan(launch_file: str, arguments: Mapping[str, str]) -> GraphPlan:
         emulated = flag("emulated")
         return plan_graph(GraphOptions(
             **common, stepping="realtime", kortex=True, emulated=emulated,
+            single_loop=flag("single_loop"),
             bag_name=f"{'emulated' if emulated else 'gen3'}_{arg['compensator']}",
             params={"kortex_bridge": {"ip": arg["ip"]}}))
     return plan_graph(GraphOptions(**common, stepping=arg["stepping"],

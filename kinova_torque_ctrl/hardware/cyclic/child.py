@@ -67,6 +67,9 @@ import numpy as np
 
 from ...control.bridge_pacer import BridgePacer, PacerStats
 from ...control.pacing import PaceAction
+from ...control.reference import PHASES
+from ...interfaces.diagnostics import diagnostics_data
+from ...model.tool_wrench import external_wrench, quaternion_xyzw
 from ..kortex_client import KortexError
 from .config import SOURCE, CyclicConfig
 from .records import (
@@ -113,6 +116,42 @@ class StopFlag:
 
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, handler)
+
+
+class ConfigLines:
+    """The child's stdin: the parameters as one JSON line first (then EOF, or with the
+    single loop one JSON line per run-time set of the inner loop's parameters: `poll`)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = b""
+        self.eof = False
+
+    def first(self) -> str:
+        """The first line (blocking: the parent writes it at once)."""
+        while b"\n" not in self.buf and not self.eof:
+            data = os.read(self.fd, 1 << 16)
+            self.eof = not data
+            self.buf += data
+        line, _, self.buf = self.buf.partition(b"\n")
+        os.set_blocking(self.fd, False)
+        return line.decode()
+
+    def poll(self) -> list[str]:
+        """The complete lines come since (never blocking)."""
+        if self.eof:
+            return []
+        try:
+            data = os.read(self.fd, 1 << 16)
+        except BlockingIOError:
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            self.eof = True
+        self.buf += data
+        *lines, self.buf = self.buf.split(b"\n")
+        return [x.decode(errors="replace") for x in lines if x.strip()]
 
 
 class EventWriter:
@@ -241,8 +280,15 @@ class CyclicLoop:
     """The child's cycle over a started-or-not `KortexBridge` (module docstring)."""
 
     def __init__(self, bridge: Any, cfg: CyclicConfig, cmd_fd: int, state_fd: int | None,
-                 events: EventWriter, stop: StopFlag, parent_pid: int | None) -> None:
+                 events: EventWriter, stop: StopFlag, parent_pid: int | None,
+                 controller: Any = None, config_lines: ConfigLines | None = None) -> None:
+        """`controller`: the single loop's (`control.cycle_controller.CycleController`),
+        which answers each state; its run-time sets come on `config_lines`."""
         self.bridge = bridge
+        self.controller = controller
+        self.config_lines = config_lines
+        self.pending: tuple[int, np.ndarray] | None = None  # the controller's last answer
+        self.reconfigured = 0
         self.cfg = cfg
         self.cmd_fd = cmd_fd
         self.state_fd = state_fd
@@ -503,6 +549,7 @@ class CyclicLoop:
             self.plant, cfg.bridge.period, cfg.lockstep,
             dead_graph_timeout=cfg.dead_graph_timeout, log=log, catch_up=False,
             refuse_stale=False)
+        self._control(pacer)
         self.write_state(fb, 0, pacer.stamp, 0.0, 0.0)
         self._diag_t = time.monotonic()
         self._next_diag = self._diag_t + self.diag_period
@@ -516,9 +563,63 @@ class CyclicLoop:
         code = self._stopped(now)
         if code is not None:
             return code, False
+        stamp = self.last_cmd_stamp
+        if self.controller is not None:  # the single loop: its own answer, not the node's
+            self._reconfigure()
+            if self.pending is None:
+                return None, False
+            (stamp, tau), self.pending = self.pending, None
+            self.last_cmd_stamp = stamp
         if tau is None:
             return None, False
-        return None, pacer.on_command(self.last_cmd_stamp, tau, now)
+        return None, pacer.on_command(stamp, tau, now)
+
+    def _reconfigure(self) -> None:
+        """The inner loop's parameters set on its node (one JSON line each)."""
+        assert self.config_lines is not None and self.controller is not None
+        for line in self.config_lines.poll():
+            try:
+                active = self.controller.reconfigure(json.loads(line)["inner_loop"])
+            except (ValueError, KeyError, TypeError) as exc:  # the node checked it first
+                self.events.log("error", f"inner loop parameters refused: {exc}")
+                continue
+            self.reconfigured += 1
+            self.events.log("info", f"inner loop parameters set at t = "
+                            f"{self.last_stamp_ns * 1e-9:.3f} s ({active} from the next "
+                            "cycle)")
+
+    def _control(self, pacer: BridgePacer) -> None:
+        """The single loop, after a cycle's exchange: the controller's answer to the state it
+        read, sent with the next (`_intake`), and the state record's `tick` fields."""
+        if self.controller is None:
+            return
+        fb = self.plant.feedback
+        t0 = time.perf_counter()
+        tau_applied = fb.tau_command if self.cfg.effort_source == "commanded" \
+            else fb.tau_measured
+        out = self.controller.cycle(pacer.stamp, fb.q, fb.qd, tau_applied)
+        self.pending = (pacer.stamp, out.loop.tau)
+        r = self._rec[0]
+        task, loop = out.task, out.loop
+        r["tick"] = 1
+        r["phase"] = PHASES.index(task.reference.phase)
+        r["qdd_c"] = task.qdd_c
+        r["tau"] = loop.tau
+        r["u_r"] = loop.u_r
+        r["reference"] = task.reference.position
+        r["position"] = task.position
+        r["orientation"] = quaternion_xyzw(task.dyn.rotation)
+        r["wrench"] = self._wrench(task, loop)
+        r["diagnostics"] = diagnostics_data(loop, pacer.stamp, bool(task.qp.ok))
+        r["tick_time"] = time.perf_counter() - t0
+
+    def _wrench(self, task: Any, loop: Any) -> Any:
+        """F̂ from u_r every `wrench_decimation`-th cycle, as the inner loop's node gives it
+        (NaN between, and when it is off)."""
+        every = self.controller.loop.config.wrench_decimation
+        if not every or (self.controller.loop.ticks % every):
+            return math.nan
+        return external_wrench(task.dyn.J, loop.u_r)
 
     def _wait_for_command(self, timeout: float) -> None:
         if self.cmd_eof:
@@ -588,6 +689,7 @@ class CyclicLoop:
                         self._wait_for_command(0.001)
                         continue
                 seq += 1
+                self._control(pacer)
                 end = self._stepped(pacer, seq, now, prev)
                 prev = now
                 code = self._ended(self.plant.time() - t0, cfg.duration - 0.5 * dt,
@@ -616,6 +718,7 @@ class CyclicLoop:
                 return code
             pacer.tick(now)
             seq += 1
+            self._control(pacer)
             self._stepped(pacer, seq, now, prev)
             prev = now
             self._maybe_diagnostics(now)
@@ -647,7 +750,9 @@ class CyclicLoop:
         }
         d["diagnostics_sent"] = self.diags_sent
         p = self.pacer.stats if self.pacer is not None else PacerStats()
-        d.update(pacer=p.summary(), missed_deadlines=p.missed_deadlines)
+        d.update(pacer=p.summary(), missed_deadlines=p.missed_deadlines,
+                 commanded_steps=p.commanded, in_cycle=p.in_cycle,
+                 single_loop=self.controller is not None, reconfigured=self.reconfigured)
         if self.cfg.lockstep:
             d.update(lockstep=True, stale_commands=p.stale_commands, resent=p.resent,
                      unanswered=p.unanswered_steps, emulation_time=self.t_emulation)
@@ -674,9 +779,9 @@ def child_main(argv: list[str] | None = None) -> int:
     for fd in (args.commands, args.states, args.events):
         os.set_blocking(fd, False)
     events = EventWriter(args.events)
+    lines = ConfigLines(sys.stdin.fileno())
     try:
-        params = json.loads(sys.stdin.read())
-        sys.stdin.close()
+        params = json.loads(lines.first())
         cfg = CyclicConfig.from_params(params)
     except ValueError as exc:  # ConfigError, PlantConfigError, bad JSON
         if not events.send(EV_ERROR, f"error: {exc}", wait=1.0):
@@ -686,6 +791,16 @@ def child_main(argv: list[str] | None = None) -> int:
     from ...model import RobotModel
     from ..bridge_core import KortexBridge
 
+    controller = None
+    if cfg.controller is not None:
+        from ...control.cycle_controller import CycleController
+
+        try:
+            controller = CycleController.from_sections(cfg.controller, cfg.bridge.period)
+        except ValueError as exc:  # the nodes checked these first; the arm untouched
+            if not events.send(EV_ERROR, f"error: {exc}", wait=1.0):
+                stderr(f"error: {exc}")
+            return EXIT_CONFIG
     try:
         hold = SafeHold(RobotModel.from_config(cfg.model), cfg.hold_damping)
         arm, where = make_arm(cfg)  # KortexUnavailableError without Kinova's wheel
@@ -694,7 +809,8 @@ def child_main(argv: list[str] | None = None) -> int:
             stderr(str(exc))
         return EXIT_FAULT
     bridge = KortexBridge(arm, hold, cfg.bridge, log=events.log)
-    loop = CyclicLoop(bridge, cfg, args.commands, args.states, events, stop, args.parent)
+    loop = CyclicLoop(bridge, cfg, args.commands, args.states, events, stop, args.parent,
+                      controller, lines)
     code = loop.run(where)
     loop.send_diagnostics(time.monotonic(), wait=0.5)  # the last: how torque control ended
     summary = loop.summary(code)

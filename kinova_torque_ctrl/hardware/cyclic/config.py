@@ -63,6 +63,11 @@ class KortexNodeParams:
                                      "mode, waiting for commands)")
     stop_timeout: float = param(5.0, positive=True,
                                 doc="s this node waits for the cyclic process's clean stop")
+    single_loop: bool = param(False, doc="the task QP and the inner loop in the cyclic "
+                                         "process, called each cycle (read -> QP -> inner "
+                                         "loop -> write); the task_qp and inner_loop nodes "
+                                         "in this process are their ROS faces (parameters, "
+                                         "topics); false: separate nodes over DDS")
 
 
 DEAD_GRAPH_TIMEOUT = KortexNodeParams.dead_graph_timeout  # s, its default
@@ -84,6 +89,11 @@ class CyclicConfig:
     lockstep: bool = False  # the emulated arm steps in lockstep (child.py: Lockstep)
     diagnostics_rate: float = KortexNodeParams.diagnostics_rate  # Hz, DIAG records
     dead_graph_timeout: float = KortexNodeParams.dead_graph_timeout  # s (wall), lockstep
+    #: The single loop's controller (`control.cycle_controller`): the task_qp and inner_loop
+    #: nodes' parameters as they declared them ({"task_qp": ..., "inner_loop": ...}, built
+    #: in the child); None: the separate nodes command the arm.
+    controller: Mapping[str, Any] | None = None
+    effort_source: str = KortexNodeParams.effort_source  # the torque the residual is told
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any], source: str = SOURCE) -> CyclicConfig:
@@ -113,6 +123,8 @@ class CyclicConfig:
                 {"stepping": p.get("stepping", "realtime")}, source).stepping == "lockstep",
             diagnostics_rate=node.diagnostics_rate,
             dead_graph_timeout=node.dead_graph_timeout,
+            controller=p.get("controller") if node.single_loop else None,
+            effort_source=node.effort_source,
         )
 
     def child_realtime(self) -> RealtimeConfig:

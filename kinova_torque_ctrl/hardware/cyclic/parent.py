@@ -66,8 +66,13 @@ class CyclicProcess:
 
     def __init__(self, params: Mapping[str, Any], on_states: StatesFn, on_log: LogFn,
                  on_exit: ExitFn | None = None, state_pipe_size: int = STATE_PIPE_SIZE,
-                 python: str = sys.executable, on_diagnostics: DiagFn | None = None) -> None:
+                 python: str = sys.executable, on_diagnostics: DiagFn | None = None,
+                 keep_config: bool = False) -> None:
+        """`keep_config`: the child's stdin stays open after the parameters, for
+        `send_config` (the single loop's run-time sets)."""
         self.params = dict(params)
+        self.keep_config = keep_config
+        self._config_fd: int | None = None
         self.on_states = on_states
         self.on_log = on_log
         self.on_exit = on_exit
@@ -134,10 +139,27 @@ class CyclicProcess:
         self._reader.start()
         assert self.proc.stdin is not None
         try:
-            self.proc.stdin.write(json.dumps(self.params).encode())
-            self.proc.stdin.close()
+            self.proc.stdin.write(json.dumps(self.params).encode() + b"\n")
+            self.proc.stdin.flush()
+            if self.keep_config:
+                self._config_fd = self.proc.stdin.fileno()
+                os.set_blocking(self._config_fd, False)
+            else:
+                self.proc.stdin.close()
         except OSError:
             pass  # the child is already gone: the reader reports how
+
+    def send_config(self, doc: Mapping[str, Any]) -> bool:
+        """One run-time configuration line to the child (`keep_config`), non-blocking:
+        False when it could not be written (the child is gone or not reading)."""
+        with self._cmd_lock:
+            if self._config_fd is None:
+                return False
+            try:
+                os.write(self._config_fd, json.dumps(doc).encode() + b"\n")
+                return True
+            except OSError:
+                return False
 
     def wait_started(self, timeout: float,
                      keep_waiting: Callable[[], bool] = lambda: True) -> dict[str, Any]:
@@ -201,6 +223,10 @@ class CyclicProcess:
             if self._cmd_fd is not None:
                 os.close(self._cmd_fd)
                 self._cmd_fd = None
+            if self._config_fd is not None and self.proc is not None \
+                    and self.proc.stdin is not None:
+                self.proc.stdin.close()
+                self._config_fd = None
 
     # -- stop ------------------------------------------------------------------------------
     def stop(self, timeout: float = 5.0) -> int | None:

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ...core.gen3 import NV
+from ...interfaces.diagnostics import DIAGNOSTICS_SIZE
 
 CMD_TORQUE = 1
 CMD_STOP = 2
@@ -61,6 +62,20 @@ STATE = np.dtype([
     ("qd", "<f8", (NV,)),  # rad/s
     ("tau_measured", "<f8", (NV,)),  # N m
     ("tau_command", "<f8", (NV,)),  # N m, what was sent this cycle
+    # The single loop's answer to this state (`control.cycle_controller`; `tick` 0: none,
+    # the separate nodes answer it): what the task_qp and inner_loop faces publish.
+    ("tick", "u1"),  # 1: the controller answered this state
+    ("phase", "u1"),  # the reference's phase, `control.reference.PHASES` index
+    ("_pad3", "u1", (6,)),
+    ("tick_time", "<f8"),  # s the controller took
+    ("qdd_c", "<f8", (NV,)),  # rad/s², the task QP's (NaN: it failed)
+    ("tau", "<f8", (NV,)),  # N m, the inner loop's command (sent with the next cycle)
+    ("u_r", "<f8", (NV,)),  # N m, the momentum residual
+    ("reference", "<f8", (3,)),  # m, the reference's tool position
+    ("position", "<f8", (3,)),  # m, the tool position at this state
+    ("orientation", "<f8", (4,)),  # the tool's quaternion (x, y, z, w)
+    ("wrench", "<f8", (6,)),  # the external wrench from u_r (N, N m; NaN: not this cycle)
+    ("diagnostics", "<f8", (DIAGNOSTICS_SIZE,)),  # /inner_loop/diagnostics' data
 ])
 BRIDGE_STATES = {"idle": 0, "torque": 1, "stopped": 2, "waiting": 3}  # BridgeState values
 BRIDGE_STATE_NAMES = {v: k for k, v in BRIDGE_STATES.items()}
