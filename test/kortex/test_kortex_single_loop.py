@@ -8,8 +8,9 @@ another process through /inner_loop's SetParameters service:
   DDS (the cyclic process received none);
 - the switch reaches the cyclic process's loop and shows in the recorded diagnostics from the
   cycle after it;
-- the run tracks as the headless run with the switch at that tick (the Kortex path's units,
-  its safe start's extra step: within 5 % per axis, test_kortex_experiment's bound);
+- the run tracks as the headless run with the switch at that tick, 1 ms later (the safe
+  start's extra step): the same RMSE to 1e-9 (the emulated arm's units round-trip to
+  rounding; the switch one tick off moves it by far more);
 - the arm ends in position mode, single-level servoing.
 """
 
@@ -40,7 +41,7 @@ pytestmark = pytest.mark.graph
 DOMAIN = module_domain(8)  # block 8: Kortex (the graph tests run one at a time)
 DURATION = 1.6
 SWITCH_AT = 1.0  # s of emulation time: the short protocol's ramp
-TOLERANCE = 0.05  # relative, per axis
+TOLERANCE = 1e-9  # relative, per axis (seen: 1e-13)
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,7 @@ def test_it_tracks_as_the_headless_run_with_the_same_switch(run):
     h, _ = rmse_mm(res.reference[keep], res.position[keep])
     print(f"Kortex single loop RMSE {g} mm, headless {h} mm")
     for axis in "xyz":
-        assert abs(g[axis] - h[axis]) <= TOLERANCE * h[axis] + 0.01, (axis, g, h)
+        assert g[axis] == pytest.approx(h[axis], rel=TOLERANCE), (axis, g, h)
 
 
 def test_the_arm_ends_in_position_mode(run):
