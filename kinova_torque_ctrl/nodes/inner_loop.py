@@ -344,6 +344,10 @@ class InnerLoopNode(GraphNode):
             self.wrench_pub.publish(self.wrench_enc.encode(t_ns, wrench))
 
     def on_shutdown(self) -> None:
+        if self.linked and self.loop.ticks == 0:  # the Kortex single loop's face
+            quiet_logger(self).info(f"the ROS face of the cyclic process's loop: "
+                                    f"{self.params.get('compensator')} last set")
+            return
         quiet_logger(self).info(f"{self.loop.ticks} ticks, compensator {self.loop.active}, "
                                 f"{self.too_old} joint states too old, {self.stale} out of "
                                 f"order, {self.source.foreign} of another source, "

@@ -358,7 +358,9 @@ class KortexBridgeNode(GraphNode):
             f"torque control of {info['where']} at {b.rate_hz:.0f} Hz"
             f"{' in lockstep (emulation time)' if self.lockstep else ''}, on demand: position "
             f"mode, "
-            f"waiting for commands on /effort_command (torque control starts with the first "
+            + ("waiting for commands on /effort_command" if self.faces is None else
+               "the single loop's task QP and inner loop in the cyclic process commanding")
+            + f" (torque control starts with the first "
             f"and ends {b.watchdog_exit_timeout * 1e3:.0f} ms after the last"
             f"{', then waits again' if b.reenter_torque else ''}), watchdog "
             f"{b.watchdog_timeout * 1e3:.1f} ms, in the cyclic process (pid "
