@@ -310,7 +310,9 @@ class MujocoPlant:
         self._fifo = np.zeros((cfg.delay.ticks + 1, NV))
         self._nfifo = cfg.delay.ticks + 1
         self._head = 0
-        self._tau_applied = np.zeros(NV)
+        # The torque applied this step is MuJoCo's ctrl itself (a view: clipped into it
+        # directly, no copy a step; the actuators are the joints' motors, gear 1).
+        self._tau_applied = self._ctrl
 
         self._noise_on = cfg.noise.enabled
         self._std = np.array([cfg.noise.position_std, cfg.noise.velocity_std], dtype=float)
@@ -377,14 +379,14 @@ class MujocoPlant:
         # slot being overwritten held the command applied last step, so nothing is lost.
         if not math.isfinite(fifo[head].sum()):
             raise ValueError(f"step: non-finite torque command {tau}")
-        head += 1
-        if head == self._nfifo:
-            head = 0
-        self._head = head  # now the oldest command: the one applied this step
-        applied = self._tau_applied
+        if self._nfifo > 1:  # a delay line: the oldest command is the one applied now
+            head += 1
+            if head == self._nfifo:
+                head = 0
+            self._head = head
+        applied = self._tau_applied  # MuJoCo's ctrl
         np.minimum(fifo[head], self._hi, out=applied)  # 2x faster than np.clip on 7 values
         np.maximum(applied, self._lo, out=applied)
-        self._ctrl[:] = applied
         m, d = self.model, self.data
         if self._dist_waiting and round(d.time * 1e9) >= self._start_ns:
             # The loads' step: from the first step that starts at or after start_time (to
