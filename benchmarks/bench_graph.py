@@ -10,9 +10,13 @@ measured in the same run (prints them; not a test). Every case starts the real p
 - real time: the age of the q̈c each command used (the inner loop's zero-order hold, from the
   recorded diagnostics): median and p90, and the share older than two ticks (the
   "a tick or two" of test/graph/test_graph_realtime.py, which only bounds it loosely);
-- tracking: the real-time run's RMSE beside the lockstep run's of the same protocol.
+- tracking: the real-time run's RMSE beside the lockstep run's of the same protocol;
+- with `--single-loop`, only this: the single loop (`ktc bringup --single-loop`: the task
+  QP and the inner loop in the bridge's cycle) beside the separate nodes, in turn in the
+  same run: the lockstep factor, and in real time (normal scheduler, then SCHED_FIFO 50)
+  the missed deadlines and the share of commanded steps on their own state's command.
 
-    python benchmarks/bench_graph.py [--quick]      # make bench-graph
+    python benchmarks/bench_graph.py [--quick] [--single-loop]   # make bench-graph
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ SUMMARY = re.compile(
     r"(?P<missed>\d+) missed deadlines.*?(?P<pub>\d+) states published, "
     r"real-time factor (?P<rtf>[\d.]+)")
 LATENCY = re.compile(r"latency median (?P<med>[\d.]+) ms, p99 (?P<p99>[\d.]+) ms")
+IN_CYCLE = re.compile(r"(?P<in_cycle>\d+) of the (?P<of>\d+) commanded steps on the command "
+                      r"answering their own state")
 RECORDED = re.compile(r"/joint_states (\d+)")
 FAST_REFERENCE = {"settle_time": 0.1, "approach_time": 0.6, "ramp_time": 0.5}
 # SCHED_FIFO for the control path only. The recorder at FIFO 10 (above the normal processes)
@@ -62,6 +68,7 @@ class Result:
     dropped: int | None = None
     rmse_mm: float | None = None
     ages_ms: np.ndarray | None = None  # real time: the q̈c age of every recorded command
+    in_cycle: float | None = None  # share of commanded steps on their own state's command
 
     @property
     def missed_per_10k(self) -> float:
@@ -69,7 +76,7 @@ class Result:
 
 
 def run(seconds: float, *, stepping="lockstep", executor="lean", composed=False,
-        record=False, fifo=0, domain=97) -> Result | str:
+        record=False, fifo=0, domain=97, single_loop=False) -> Result | str:
     tmp = Path(tempfile.mkdtemp(prefix="ktc_bench_"))
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain)
@@ -84,7 +91,7 @@ def run(seconds: float, *, stepping="lockstep", executor="lean", composed=False,
             params.setdefault(n, {})["rt_priority"] = fifo
     opts = GraphOptions(duration=seconds, stepping=stepping, executor=executor,
                         composed=composed, record=record, bag_dir=tmp, log_dir=tmp / "logs",
-                        params=params)
+                        params=params, single_loop=single_loop)
     graph = Graph(opts, env=env, log=lambda *_: None)
     graph.start()
     try:
@@ -99,6 +106,9 @@ def run(seconds: float, *, stepping="lockstep", executor="lean", composed=False,
     g = {k: float(v) for k, v in m.groupdict().items()}
     r = Result(rtf=g["rtf"], ticks=int(g["ticks"]), held=int(g["held"] + g["unanswered"]),
                trips=int(g["trips"]), missed=int(g["missed"]), published=int(g["pub"]))
+    cyc = IN_CYCLE.findall(text)
+    if cyc:
+        r.in_cycle = int(cyc[-1][0]) / max(int(cyc[-1][1]), 1)
     lat = LATENCY.search(text)
     if lat:
         r.median_ms, r.p99_ms = float(lat["med"]), float(lat["p99"])
@@ -140,6 +150,8 @@ def fmt(r: Result | str, what: str) -> str:
                 f"{past:.0%} > 2 ticks")
     if what == "rmse":
         return "n/a" if r.rmse_mm is None else f"{r.rmse_mm:.2f} mm"
+    if what == "in_cycle":
+        return "n/a" if r.in_cycle is None else f"{r.in_cycle:.1%}"
     raise ValueError(what)
 
 
@@ -153,7 +165,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs (CI)")
     ap.add_argument("--paths", default="lean,single", help="spin paths, the first is ours")
+    ap.add_argument("--single-loop", action="store_true",
+                    help="only the single loop beside the separate nodes")
+    ap.add_argument("--rounds", type=int, default=3, help="--single-loop: rounds of each")
     args = ap.parse_args(argv)
+    if args.single_loop:
+        return single_loop_table(3.0 if args.quick else 6.0, 3.0 if args.quick else 20.0,
+                                 args.rounds)
     lock_s = 3.0 if args.quick else 6.0
     rt_s = 3.0 if args.quick else 60.0
     paths = args.paths.split(",")
@@ -189,6 +207,52 @@ def main(argv: list[str] | None = None) -> int:
         cells = [fmt(res[p], what) for p in paths]
         extra = ratio(res[paths[0]], res[paths[-1]]) if what == "rtf" else ""
         print(f"| {label.strip()} | " + " | ".join(cells) + f" | {extra} |")
+    return 0
+
+
+def single_loop_table(lock_s: float, rt_s: float, rounds: int) -> int:
+    """The single loop beside the separate nodes (module docstring), `rounds` of each in
+    turn; the medians of the rounds and their range."""
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, lockstep runs {lock_s} s, "
+          f"real-time runs {rt_s} s of sim time, {rounds} rounds each, in turn", flush=True)
+    shapes = {"separate nodes": False, "single loop": True}
+    cases = [("lockstep: real-time factor", dict(seconds=lock_s), ("rtf",)),
+             ("real time, normal scheduler", dict(seconds=rt_s, stepping="realtime"),
+              ("missed", "in_cycle", "held")),
+             ("real time, SCHED_FIFO 50", dict(seconds=rt_s, stepping="realtime", fifo=50),
+              ("missed", "in_cycle", "held"))]
+    results: dict[tuple[str, str], list[Result]] = {}
+    for label, kw, _ in cases:
+        for k in range(rounds):
+            for shape, single in shapes.items():
+                r = run(single_loop=single, **kw)
+                print(f"  {label:32s} {shape:15s} round {k + 1}: "
+                      + (r if isinstance(r, str) else
+                         f"{fmt(r, 'rtf')}, {fmt(r, 'missed')} missed/10k, "
+                         f"{fmt(r, 'in_cycle')} in cycle, {fmt(r, 'held')}"), flush=True)
+                if not isinstance(r, str):
+                    results.setdefault((label, shape), []).append(r)
+
+    def cell(rs: list[Result], what: str) -> str:
+        if not rs:
+            return "n/a"
+        if what == "rtf":
+            v = [r.rtf for r in rs]
+            return f"{min(v):.2f}–{max(v):.2f}× (**{np.median(v):.2f}×**)"
+        if what == "missed":
+            v = [r.missed_per_10k for r in rs]
+            return f"{min(v):.0f}–{max(v):.0f} (**{np.median(v):.0f}**) missed / 10,000"
+        if what == "in_cycle":
+            v = [r.in_cycle or 0.0 for r in rs]
+            return f"{min(v):.1%}–{max(v):.1%} in their cycle"
+        return f"{sum(r.held for r in rs)} held, {sum(r.trips for r in rs)} trips"
+
+    print("\n| case | " + " | ".join(shapes) + " |")
+    print("|---|" + "---|" * len(shapes))
+    for label, _, whats in cases:
+        for what in whats:
+            print(f"| {label} ({what}) | "
+                  + " | ".join(cell(results.get((label, s), []), what) for s in shapes) + " |")
     return 0
 
 

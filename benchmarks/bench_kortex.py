@@ -4,7 +4,7 @@ latency with and without SCHED_FIFO (prints only).
 
     .venv/bin/python benchmarks/bench_kortex.py [--cycles N] [--seconds S]
         [--jitter-seconds S] [--rt-priority P] [--parts core,designs,jitter] [--core-only]
-        [--arms emulated,standin,latency]
+        [--arms emulated,standin,latency] [--shapes separate,single]
 
 1. `KortexBridge.step` in this process, `cycles` 1 kHz cycles of gravity compensation: the
    whole step (bridge + emulated arm, i.e. + MuJoCo step and Kortex-unit conversions), the
@@ -38,7 +38,10 @@ latency with and without SCHED_FIFO (prints only).
    0 overruns per 10,000) is printed beside, with the margin by which it is met or missed.
    With `--arms`, part 3 runs once per arm behind the node (`ARMS`): the emulated arm, or
    the real arm's client (`KortexApiArm`) on the kortex_api stand-in answering at once or
-   with a Gen3's Refresh latency.
+   with a Gen3's Refresh latency. With `--shapes separate,single`, each arm also with the
+   single loop (`single_loop: true`: the task QP and the inner loop in the cyclic process,
+   each cycle on the state it read; the answering node then only observes), in the same
+   run: the share of commands applied at the next cycle is then the single loop's own.
    SCHED_FIFO runs are bounded (every loop sleeps each cycle, and the run ends after S s);
    where the system refuses FIFO the run says so and the figures are the normal scheduler's.
 """
@@ -307,7 +310,7 @@ def report(design: str, stall: bool, s: dict) -> None:
 # -- 3. jitter, overruns and latency, with and without SCHED_FIFO ------------------------------
 AIM_P99_JITTER = 100e-6  # s, with SCHED_FIFO on this machine
 AIM_OVERRUNS = 0  # per 10,000 cycles, with SCHED_FIFO
-RECORD_FIELDS = ("seq", "t", "period", "step_time", "stamp_ns", "cmd_stamp_ns")
+RECORD_FIELDS = ("seq", "t", "period", "step_time", "stamp_ns", "cmd_stamp_ns", "tick_time")
 
 
 def set_fifo(priority: int) -> str | None:
@@ -427,9 +430,11 @@ def standin_exit(journal: str) -> dict | None:
     return next((x["exit"] for x in reversed(lines) if "exit" in x), None)
 
 
-def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
+def run_cycle(seconds: float, priority: int, arm: str = "emulated",
+              single_loop: bool = False) -> dict:
     """The node (`arm`, its cyclic process at priority + 1) and the answering node in
-    this process at `priority`, `seconds` s of steady state."""
+    this process at `priority`, `seconds` s of steady state; `single_loop`: the node's
+    cyclic process runs the controller (the answering node only observes)."""
     import gc
     import tempfile
 
@@ -440,7 +445,8 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
         out = os.path.join(d, "records.npy")
         journal = os.path.join(d, "standin.jsonl")
         cmd = [sys.executable, os.path.abspath(__file__), "--recording-node", out,
-               "--ros-args", *arm_setup(arm, env, journal), "-p", f"rt_priority:={priority}"]
+               "--ros-args", *arm_setup(arm, env, journal), "-p", f"rt_priority:={priority}",
+               "-p", f"single_loop:={'true' if single_loop else 'false'}"]
         ctl = Controller()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -476,6 +482,9 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated") -> dict:
     step = rec["step_time"]
     r["step"] = {"median": float(np.median(step)), "p99": float(np.percentile(step, 99)),
                  "over_period": int(np.count_nonzero(step > 1e-3))}
+    tick = rec["tick_time"][rec["tick_time"] > 0]
+    r["tick"] = ({"median": float(np.median(tick)), "p99": float(np.percentile(tick, 99))}
+                 if tick.size else None)
     r["standin"] = standin
     r["cycles"] = int(s["cycles"])
     r["overruns"] = int(s["overruns"])
@@ -544,6 +553,9 @@ def report_jitter(label: str, cyc: dict, bare: dict) -> None:
     print(f"    step (bridge + arm, in the cyclic process): median "
           f"{st['median'] * us:.0f} µs, p99 {st['p99'] * us:.0f} µs; {st['over_period']} of "
           f"{cyc['n']} steps alone longer than the 1 ms period")
+    if cyc.get("tick"):
+        print(f"    of the step, the single loop's controller (task QP + inner loop): median "
+              f"{cyc['tick']['median'] * us:.0f} µs, p99 {cyc['tick']['p99'] * us:.0f} µs")
     sd = cyc.get("standin")
     if sd and sd.get("refresh_work_us"):
         work = sd["refresh_work_us"]
@@ -563,8 +575,11 @@ def report_jitter(label: str, cyc: dict, bare: dict) -> None:
           f"{cyc['states'] - cyc['answered']} of {cyc['states']} states never answered")
 
 
-def bench_jitter(seconds: float, priority: int, arm: str = "emulated") -> dict:
-    print(f"3. the cyclic exchange at 1 kHz against {ARMS[arm]}, {seconds:g} s per "
+def bench_jitter(seconds: float, priority: int, arm: str = "emulated",
+                 single_loop: bool = False) -> dict:
+    print(f"3. the cyclic exchange at 1 kHz against {ARMS[arm]}"
+          f"{', single loop (the controller in the cyclic process)' if single_loop else ''}, "
+          f"{seconds:g} s per "
           f"configuration, load average {os.getloadavg()[0]:.2f} "
           f"{os.getloadavg()[1]:.2f} on {os.cpu_count()} CPUs; baseline: a bare 1 kHz "
           "sleep loop at the same scheduling")
@@ -573,7 +588,7 @@ def bench_jitter(seconds: float, priority: int, arm: str = "emulated") -> dict:
         label = (f"SCHED_FIFO (node {prio}, cyclic process {min(99, prio + 1)}, answering "
                  f"node {prio})" if prio else "normal scheduler")
         bare = run_bare(seconds, min(99, prio + 1) if prio else 0)
-        cyc = run_cycle(seconds, prio, arm)
+        cyc = run_cycle(seconds, prio, arm, single_loop)
         report_jitter(label, cyc, bare)
         results[prio] = (cyc, bare)
     if priority:
@@ -608,6 +623,9 @@ def main() -> None:
     ap.add_argument("--designs", default="process,thread")
     ap.add_argument("--arms", default="emulated",
                     help="part 3's arms, comma-separated: " + ", ".join(ARMS))
+    ap.add_argument("--shapes", default="separate",
+                    help="part 3's graph shapes, comma-separated: separate (the nodes over "
+                         "DDS), single (the single loop)")
     args = ap.parse_args()
     if not 1 <= args.rt_priority <= 98:
         ap.error("--rt-priority: 1..98")
@@ -623,9 +641,13 @@ def main() -> None:
     arms = args.arms.split(",")
     if not set(arms) <= set(ARMS):
         ap.error(f"--arms: of {', '.join(ARMS)}, not {args.arms}")
+    shapes = args.shapes.split(",")
+    if not set(shapes) <= {"separate", "single"}:
+        ap.error(f"--shapes: of separate, single, not {args.shapes}")
     if "jitter" in parts:
         for arm in arms:
-            bench_jitter(args.jitter_seconds, args.rt_priority, arm)
+            for shape in shapes:
+                bench_jitter(args.jitter_seconds, args.rt_priority, arm, shape == "single")
 
 
 if __name__ == "__main__":
