@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Collection
 from typing import Any, NoReturn
 
 import rclpy
@@ -168,6 +169,15 @@ def task_qp_specs() -> list[ParamSpec]:
             *param_specs(ReferenceConfig, "reference.")]
 
 
+def single_loop_guests(node: Node) -> list[str]:
+    """A bridge's `host` names for `declare_params` (before it declares): with `single_loop`
+    given true, the task_qp and inner_loop parameters, which the nodes in its process take
+    (a global `-p compensator:=ET` reaches the bridge too); otherwise none."""
+    if not (node.has_parameter("single_loop") and node.get_parameter("single_loop").value):
+        return []
+    return [spec.name for spec in (*task_qp_specs(), *inner_loop_specs())]
+
+
 def sim_bridge_specs() -> list[ParamSpec]:
     return [*common_specs(), *param_specs(SimBridgeConfig), *plant_param_specs()]
 
@@ -277,7 +287,8 @@ def refusal(spec: ParamSpec, value: Any, exc: Exception) -> str:
     return text.removesuffix(f": {spec.name}")
 
 
-def declare_params(node: Node, specs: list[ParamSpec]) -> dict[str, Any]:
+def declare_params(node: Node, specs: list[ParamSpec],
+                   host: Collection[str] = ()) -> dict[str, Any]:
     """Declare `specs` (and the `/**` section's, `common_specs`) with their typed
     descriptors, the params file's and `-p`'s values over the defaults; return the values,
     nested by their dotted names (`pf.k_mass` -> {"pf": {"k_mass": ...}}) for the config
@@ -290,12 +301,19 @@ def declare_params(node: Node, specs: list[ParamSpec]) -> dict[str, Any]:
     typed. What was declared before this call is thus what was given (beside rclpy's own,
     ROS_OWN_PARAMETERS); each known one then gets its descriptor (`Node.set_descriptor`, its
     value converted to the declared type: `typed_value`), and the rest is declared with its
-    default. Call it before the node declares anything else."""
+    default. Call it before the node declares anything else.
+
+    `host`: for a node that shares its process with another (the single loop's, in the
+    bridge's process: a global `-p single_loop:=true` reaches every node there), the other
+    node's parameter names, which this node leaves to it (undeclared) instead of refusing."""
     if not getattr(node, "declares_overrides", False):
         raise TypeError(f"{node.get_name()}: declare_params needs a node built with "
                         "automatically_declare_parameters_from_overrides=True (a GraphNode)")
     by_name = {p.name: p for p in [*common_specs(), *specs]}
     given = [n for n in node.list_parameters([], 0).names if n not in ROS_OWN_PARAMETERS]
+    for name in [n for n in given if n not in by_name and n in host]:
+        node.undeclare_parameter(name)
+        given.remove(name)
     unknown = sorted(n for n in given if n not in by_name)
     if unknown:
         near = sorted(by_name, key=lambda k: _distance(k, unknown[0]))[:3]

@@ -26,7 +26,7 @@ Messages are taken and published as CDR bytes (`wire`): no Python message object
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any
 
 import numpy as np
@@ -67,15 +67,17 @@ _NO_ACC = np.full(NV, np.nan)  # no q̈c yet: the loop gives the safe command
 
 
 class InnerLoopNode(GraphNode):
-    def __init__(self, linked: bool = False, **node_options: Any) -> None:
+    def __init__(self, linked: bool = False, host: Collection[str] = (),
+                 **node_options: Any) -> None:
         """`node_options` go to rclpy's Node (e.g. `context=`). `linked`: the single loop
         (`nodes.single_loop`) hands this node each state and q̈c by direct calls
         (`take_state`, `take_acceleration`) and takes each command from `on_command`; the
         node takes neither topic then (a state handed over is of this very cycle: its age
-        is not checked), and publishes everything as before (for observers)."""
+        is not checked), and publishes everything as before (for observers). `host`: the
+        parameter names of the bridge whose process it shares (`declare_params`)."""
         super().__init__("inner_loop", **node_options)
         self.linked = linked
-        p = declare_params(self, inner_loop_specs())
+        p = declare_params(self, inner_loop_specs(), host)
         self.params = flatten(p)  # what a run-time set is checked against
         # The only torque loop of the domain, fed by one bridge and one QP (else: exit 4).
         # Topic names relative (`m.relative`): resolved in this node's namespace.

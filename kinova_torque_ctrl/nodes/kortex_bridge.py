@@ -113,6 +113,7 @@ from .common import (
     common_specs,
     declare_params,
     defaults_of,
+    single_loop_guests,
     spin,
 )
 from .graph_guard import GraphGuard
@@ -273,7 +274,7 @@ def _sleep_holding_the_gil(seconds: float) -> None:
 class KortexBridgeNode(GraphNode):
     def __init__(self, emulated: bool = False) -> None:
         super().__init__(NODE)
-        p = declare_params(self, kortex_bridge_specs())
+        p = declare_params(self, kortex_bridge_specs(), single_loop_guests(self))
         # After the context is shut down, /rosout is gone: log through a logger not bound to it.
         self.exit_log = rclpy.logging.get_logger(f"{NODE}.exit")
         if emulated:
@@ -287,7 +288,10 @@ class KortexBridgeNode(GraphNode):
             from .inner_loop import InnerLoopNode
             from .task_qp import TaskQPNode
 
-            self.faces = (TaskQPNode(linked=True), InnerLoopNode(linked=True))
+            # Each node leaves the others' parameters to them (a global -p reaches all).
+            host = [*(spec.name for spec in kortex_bridge_specs()), *single_loop_guests(self)]
+            self.faces = (TaskQPNode(linked=True, host=host),
+                          InnerLoopNode(linked=True, host=host))
             p["controller"] = jsonable({"task_qp": self.faces[0].sections,
                                         "inner_loop": unflatten(self.faces[1].params)})
         config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child

@@ -52,6 +52,7 @@ from .common import (
     declare_params,
     quiet_logger,
     sim_bridge_specs,
+    single_loop_guests,
     spin,
 )
 from .graph_guard import GraphGuard
@@ -85,7 +86,7 @@ class SimBridgeNode(GraphNode):
         # remapped (`m.CLOCK_REMAP`: a namespaced graph's own clock).
         self.guard = GraphGuard(self, publishes=(m.relative(m.JOINT_STATES), m.CLOCK),
                                 takes=(m.relative(m.EFFORT_COMMAND),))
-        p = declare_params(self, sim_bridge_specs())
+        p = declare_params(self, sim_bridge_specs(), single_loop_guests(self))
         plant = MujocoPlant(PlantConfig.from_dict(p["plant"], source=SOURCE))
         model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         bp = SimBridgeConfig.from_dict(p, SOURCE)

@@ -23,6 +23,7 @@ import numpy as np
 from rclpy.node import Node
 
 from ..interfaces import wire
+from .common import inner_loop_specs, sim_bridge_specs, task_qp_specs
 from .inner_loop import InnerLoopNode
 from .sim_bridge import SimBridgeNode
 from .task_qp import TaskQPNode
@@ -33,8 +34,11 @@ class SingleLoop:
 
     def __init__(self, bridge: SimBridgeNode) -> None:
         self.bridge = bridge
-        self.inner = InnerLoopNode(linked=True)
-        self.task = TaskQPNode(linked=True)
+        # Each node leaves the others' parameters to them (a global -p reaches all three).
+        host = [spec.name for spec in (*sim_bridge_specs(), *task_qp_specs(),
+                                       *inner_loop_specs())]
+        self.inner = InnerLoopNode(linked=True, host=host)
+        self.task = TaskQPNode(linked=True, host=host)
         self.task.on_acceleration = self.inner.take_acceleration
         self.inner.on_command = self._command
         self._out: tuple[int, np.ndarray] | None = None

@@ -13,7 +13,7 @@ The 1 kHz messages are taken and published as CDR bytes (`wire`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -47,12 +47,13 @@ SOURCE = "task_qp parameters"
 
 
 class TaskQPNode(GraphNode):
-    def __init__(self, linked: bool = False) -> None:
+    def __init__(self, linked: bool = False, host: Collection[str] = ()) -> None:
         """`linked`: the single loop (`nodes.single_loop`) hands this node each state by a
         direct call (`take_state`) and takes its q̈c from `on_acceleration`; the node takes
-        no /joint_states then, and publishes everything as before (for observers)."""
+        no /joint_states then, and publishes everything as before (for observers). `host`:
+        the parameter names of the bridge whose process it shares (`declare_params`)."""
         super().__init__("task_qp")
-        p = declare_params(self, task_qp_specs())
+        p = declare_params(self, task_qp_specs(), host)
         self.sections = p  # as declared: the Kortex single loop's controller is built from it
         # The only QP of the domain, fed by one bridge (else: one line and exit 4).
         # Topic names relative (`m.relative`): resolved in this node's namespace.
