@@ -314,9 +314,12 @@ class BridgePacer:
                 self._sent.pop(next(iter(self._sent)))
 
     # -- commands ------------------------------------------------------------------------------
-    def on_command(self, stamp: int, tau: np.ndarray, now: float) -> bool:
+    def on_command(self, stamp: int, tau: np.ndarray, now: float,
+                   same_cycle: bool = False) -> bool:
         """A command answering the state stamped `stamp` (ns) arrived; True when the plant
-        stepped on it (lockstep)."""
+        stepped on it (lockstep). `same_cycle`: it was computed in the cycle that published
+        that state (the single loop), so no silence went by without a tick since: a cycle
+        that overran is caught up by the next tick, from that state on this command."""
         if self.done:
             return False  # the run is over: a late answer must not step past its duration
         u = self.plant.accept(tau)
@@ -330,7 +333,8 @@ class BridgePacer:
             elif self.refuse_stale:
                 self.stats.stale_commands += 1
                 return False
-            if self.catch_up and self._next is not None and now - self._next >= self.dt:
+            if self.catch_up and not same_cycle and self._next is not None \
+                    and now - self._next >= self.dt:
                 # Periods went by with no tick (this process was stopped, or starved): they
                 # are stepped first, as the timer would have, on what was in force then (the
                 # hold once the watchdog trips). A command taken before the late tick must

@@ -44,7 +44,7 @@ from ..core.gen3 import NV
 from ..core.params_file import flatten, unflatten
 from ..interfaces import messages as m
 from ..interfaces import wire
-from ..model import RobotModel
+from ..model import Dynamics, RobotModel
 from ..model.config import ModelConfig
 from ..model.tool_wrench import external_wrench
 from ..system.config import GraphConfig
@@ -100,6 +100,9 @@ class InnerLoopNode(GraphNode):
         self.answered_ns = -1
         self.last_cmd: bytes | None = None
         self.last_tau = np.zeros(NV)
+        #: The single loop: the model terms of the next state handed over, computed by the
+        #: task QP's node with the same model (None: this node's own pass).
+        self.given_dynamics: Dynamics | None = None
         #: The single loop's link (`linked`): called with each command before it is published.
         self.on_command: Callable[[int, np.ndarray], None] | None = None
         #: The Kortex single loop's link: called with this node's section (nested) after
@@ -288,8 +291,11 @@ class InnerLoopNode(GraphNode):
         if tau_prev.shape != (NV,):
             self.warn_effort("joint state without the applied torque (effort): the residual "
                              "uses our last command")
-        dyn = None
-        if self.wrench_pub is not None and math.isfinite(q.sum() + qd.sum()):
+        dyn = self.given_dynamics  # the single loop: the task QP's pass on this very state
+        self.given_dynamics = None
+        if dyn is not None:
+            self.jacobian = (t_ns, dyn.J)
+        elif self.wrench_pub is not None and math.isfinite(q.sum() + qd.sum()):
             # The loop's model pass, made here so that the wrench estimate reuses its J.
             dyn = self.model.dynamics(q, qd)
             self.jacobian = (t_ns, dyn.J)

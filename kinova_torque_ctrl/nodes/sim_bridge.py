@@ -154,7 +154,8 @@ class SimBridgeNode(GraphNode):
             cmd = self.link.cycle(wire.JointStateData(t_ns, None, st.q, st.qd, st.tau,
                                                       self.session_bytes))
             if cmd is not None:
-                stepped = self.stepper.on_command(cmd[0], cmd[1], time.monotonic())
+                stepped = self.stepper.on_command(cmd[0], cmd[1], time.monotonic(),
+                                                  same_cycle=True)
         elif self.lockstep:
             self.timer.reset()  # the timer fires only when the answer is late
         if self.stepper.done:

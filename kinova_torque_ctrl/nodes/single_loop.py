@@ -19,9 +19,12 @@ before.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from rclpy.node import Node
 
+from ..core.params_file import unflatten
 from ..interfaces import wire
 from .common import inner_loop_specs, sim_bridge_specs, task_qp_specs
 from .inner_loop import InnerLoopNode
@@ -41,6 +44,10 @@ class SingleLoop:
         self.task = TaskQPNode(linked=True, host=host)
         self.task.on_acceleration = self.inner.take_acceleration
         self.inner.on_command = self._command
+        # One model pass a cycle when both nodes' models are the same (the headless run's
+        # sharing): the inner loop takes the task QP's terms of the state.
+        self.share_dynamics = json.dumps(self.task.sections.get("model"), sort_keys=True) == \
+            json.dumps(unflatten(self.inner.params).get("model"), sort_keys=True)
         self._out: tuple[int, np.ndarray] | None = None
         bridge.link = self
 
@@ -52,8 +59,12 @@ class SingleLoop:
         then the inner loop's tick on it; None when the inner loop did not answer (a state
         it refuses, as in the graph)."""
         self._out = None
+        self.task.last_dynamics = None
         self.task.take_state(state)
+        if self.share_dynamics:
+            self.inner.given_dynamics = self.task.last_dynamics
         self.inner.take_state(state)
+        self.inner.given_dynamics = None  # (a state it refused left them unused)
         return self._out
 
     @property

@@ -28,7 +28,7 @@ from ..core.gen3 import NV
 from ..interfaces import messages as m
 from ..interfaces import wire
 from ..interfaces.visualisation import TaskMarkers
-from ..model import RobotModel
+from ..model import Dynamics, RobotModel
 from ..model.config import ModelConfig
 from ..model.tool_wrench import quaternion_xyzw
 from .common import (
@@ -69,6 +69,7 @@ class TaskQPNode(GraphNode):
         self.last_stamp = -1
         self.last_msg: bytes | None = None
         self.last_qdd = np.full(NV, np.nan)
+        self.last_dynamics: Dynamics | None = None  # the last answer's model terms
         self.invalid = 0
         log = self.get_logger()
         self.warn_invalid = Throttled(log, "error")
@@ -137,6 +138,7 @@ class TaskQPNode(GraphNode):
                          "q̈c = NaN")
         self.last_stamp = t_ns
         self.last_qdd = out.qdd_c
+        self.last_dynamics = out.dyn
         if self.on_acceleration is not None:
             # The single loop's critical path first (the inner loop, the command); what
             # this node publishes is then for observers only.

@@ -226,6 +226,28 @@ def test_realtime_in_cycle_counts_the_steps_on_the_command_of_their_own_state(mo
                                 "their own state")
 
 
+def test_realtime_a_same_cycle_command_after_an_overrun_steps_first_from_its_state(model,
+                                                                                    make):
+    """The single loop's command comes in the cycle of its state, however long that cycle
+    took: no tick is stepped before it is taken (a DDS command that late is, so that it
+    does not feed the watchdog across the silence), and the next tick catches up from its
+    state on it: one step in its cycle, the rest on it as missed periods."""
+    # (missed, commanded, in cycle): the DDS command's late tick first steps two periods on
+    # the last command, then the next tick steps on it from a state it does not answer.
+    for same_cycle, figures in ((True, (1, 3, 2)), (False, (1, 4, 1))):
+        p, _ = make("sim", lockstep=False)
+        p.tick(0.0)
+        p.published(0.0)
+        answer(model, p, 0.0004)
+        p.tick(0.001)  # in its cycle
+        p.published(0.001)
+        st = state(p)
+        p.on_command(p.stamp, model.gravity(st.q), 0.0035, same_cycle=same_cycle)  # overran
+        p.tick(0.0036)
+        s = p.stats
+        assert (s.missed_deadlines, s.commanded, s.in_cycle) == figures, (same_cycle, s)
+
+
 def test_the_summary_line_names_waiting_steps_only_when_there_are_some():
     s = PacerStats(ticks=5, commanded=5)
     assert s.summary().startswith("5 ticks (5 commanded, 0 held, 0 unanswered), 0 watchdog ")
