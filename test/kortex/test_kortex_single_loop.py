@@ -85,7 +85,8 @@ def test_every_cycle_applies_its_own_states_command_and_none_comes_over_dds(run)
 def test_the_switch_reaches_the_cyclic_processs_loop_at_the_next_cycle(run):
     _, log, s, codes = run
     assert s["reconfigured"] == 1, s
-    set_at = re.search(r"inner loop parameters set at t = ([\d.]+) s \(ET from the next cycle\)", log)
+    set_at = re.search(r"inner loop parameters set at t = ([\d.]+) s \(ET from the next "
+                       r"cycle\)", log)
     assert set_at, log[-3000:]
     t_set = round(float(set_at.group(1)) * 1e9)
     stamps = sorted(codes)
