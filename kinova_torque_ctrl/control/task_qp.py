@@ -48,7 +48,10 @@ class TaskQP:
     """Sum of tasks (position, posture, optional orientation) under acceleration, velocity and
     torque limits."""
 
-    def __init__(self, config: TaskConfig, limits: JointLimits) -> None:
+    def __init__(self, config: TaskConfig, limits: JointLimits, compiled: bool = True) -> None:
+        """`compiled`: the tick's arithmetic by the compiled kernel (`tick_kernels.qp_tick`,
+        the same numbers), where the tasks are the default two (no orientation task); the
+        numpy code below otherwise."""
         self.config = config
         self.position = PositionTask(config.dp, config.dd)
         self.posture = PostureTask(config.home_q, config.posture_kp, config.posture_kd,
@@ -86,6 +89,35 @@ class TaskQP:
         # shortcut of `solve` needs H positive definite.
         self._strictly_convex = self.posture.weight > 0
         self.bound_ticks = 0  # ticks OSQP solved (a limit bound): the rest took the shortcut
+        self._kernel = None
+        if compiled and len(self.tasks) == 2:
+            self._start_kernel()
+
+    def _start_kernel(self) -> None:
+        """The compiled tick's buffers: its constants from the tasks and limits (their one
+        home), H, c, A, l, u as views of one work array (OSQP is handed these very arrays)."""
+        from . import tick_kernels as tk
+
+        acc, vel, tor = self.limits
+        assert isinstance(acc, AccelerationLimit) and isinstance(vel, VelocityLimit) \
+            and isinstance(tor, TorqueLimit)
+        par = np.zeros(tk.QP_PAR)
+        par[[tk.QP_DP, tk.QP_DD, tk.QP_WPOS, tk.QP_2W, tk.QP_KP, tk.QP_KD, tk.QP_H]] = (
+            self.position.dp, self.position.dd, self.position.weight, self.posture._2w,
+            self.posture.kp, self.posture.kd, vel.h)
+        for off, v in ((tk.QP_HOME, self.posture.home_q), (tk.QP_AMAX, acc.a_max),
+                       (tk.QP_VMAX, vel.v_max), (tk.QP_VAMAX, vel.a_max),
+                       (tk.QP_TMAX, tor.tau_max), (tk.QP_PH, self.posture.constant_H.ravel())):
+            par[off:off + v.size] = v
+        work = np.zeros(tk.QP_WORK)
+        self._kpar, self._work = par, work
+        self._kH = work[tk.W_H:tk.W_C].reshape(NV, NV)
+        self._kc = work[tk.W_C:tk.W_L]
+        self._l = work[tk.W_L:tk.W_U]
+        self._u = work[tk.W_U:tk.W_A]
+        self._A = work[tk.W_A:tk.W_F].reshape(NV, self.m).T  # column-major, as above
+        self._lapack = tk.dposv_address()
+        self._kernel = tk.qp_tick
 
     # -- assembly --------------------------------------------------------------------------
     def _assemble(self, ctx: QPContext) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +158,15 @@ class TaskQP:
               target: tuple[np.ndarray, np.ndarray, np.ndarray]) -> QPResult:
         """One tick: set the position target (xd, ẋd, ẍd) and solve for q̈c."""
         self.position.set_target(*target)
+        if self._kernel is not None:
+            x = np.empty(NV)
+            code = self._kernel(q, qd, dyn.M, dyn.C, dyn.g, dyn.J, dyn.dJdq, dyn.position,
+                                target[0], target[1], target[2], self._kpar, self._work, x,
+                                self._lapack)
+            if code == 0:
+                return QPResult(qdd=x, ok=True, status="solved (no limit binds)",
+                                iterations=0, solve_time_us=0.0, bound=False)
+            return self._solve_bound(self._kH, self._kc)
         ctx = QPContext(q=q, qd=qd, dyn=dyn)
         H, c = self._assemble(ctx)
         if self._strictly_convex:
@@ -138,6 +179,11 @@ class TaskQP:
                 if ((self._l <= Ax) & (Ax <= self._u)).all():
                     return QPResult(qdd=x, ok=True, status="solved (no limit binds)",
                                     iterations=0, solve_time_us=0.0, bound=False)
+        return self._solve_bound(H, c)
+
+    def _solve_bound(self, H: np.ndarray, c: np.ndarray) -> QPResult:
+        """The tick OSQP solves (a limit binds, or the shortcut failed): H, c and the rows
+        as assembled."""
         self.bound_ticks += 1
         if not (math.isfinite(float(c.sum() + H.sum() + self._l.sum() + self._u.sum()))
                 and math.isfinite(float(self._A.sum()))):
