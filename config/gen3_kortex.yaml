@@ -13,6 +13,7 @@
   ros__parameters:
     rate_hz: 1000.0                   # cyclic rate; below ~800 Hz the actuators degrade
     stepping: realtime                # the arm sets the pace: answer each state at once
+    tick: compiled                    # the tick's arithmetic by numba kernels (`ktc warmup`)
     rt_priority: 80                   # SCHED_FIFO of each node's threads (the cyclic: 81)
     cpu_affinity: ""                  # e.g. "2-3" on a PC with isolcpus=2,3
     defer_gc: true

@@ -8,6 +8,8 @@
     stepping: lockstep                # lockstep: the bridge waits for each state's answer
                                       #   (deterministic); realtime: a 1 kHz wall clock, and
                                       #   the inner loop answers each state with the latest q̈c
+    tick: compiled                    # compiled: the tick's arithmetic by numba kernels
+                                      #   (`ktc warmup` compiles them); numpy: the plain code
     rt_priority: 0                    # SCHED_FIFO 1..99 for each node's threads; 0: off (a
                                       #   simulation on a shared machine)
     cpu_affinity: ""                  # CPUs the nodes may use ("2", "2-3"); "": any

@@ -29,6 +29,7 @@ class SetupConfig:
     inner_loop: InnerLoopConfig
     plant: dict[str, Any]  # validated by sim.PlantConfig.from_dict
     bridge: dict[str, Any]
+    tick: str = "compiled"  # the `/**` section's (`GraphConfig.tick`)
 
     @property
     def dt(self) -> float:
@@ -49,7 +50,8 @@ def load_setup(path: Path | str | None = None,
     common = Fields(sections["/**"], src, "/**.")
     common.known(*COMMON_KEYS)
     Fields(qp, src, "task_qp.").known(*TASK_QP_KEYS)
-    rate_hz = GraphConfig.from_dict(sections["/**"], src, "/**.").rate_hz
+    graph = GraphConfig.from_dict(sections["/**"], src, "/**.")
+    rate_hz = graph.rate_hz
     # Cross-field rules, before any process starts: one rate for the whole graph, and the
     # plant steps at it.
     for name, sec in sections.items():
@@ -77,4 +79,5 @@ def load_setup(path: Path | str | None = None,
         inner_loop=InnerLoopConfig.from_dict(il, src, dt=1.0 / rate_hz),
         plant=dict(br.get("plant", {})),
         bridge=br,
+        tick=graph.tick,
     )

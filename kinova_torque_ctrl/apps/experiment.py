@@ -128,10 +128,11 @@ class HeadlessRun:
         self.plant_config = PlantConfig.from_dict(setup.plant, source=setup.source)
         self.plant = MujocoPlant(self.plant_config)
         self.model = RobotModel.from_config(setup.model)
+        compiled = setup.tick == "compiled"
         self.task = TaskController(setup.task, setup.reference, self.model,
-                                   source=setup.source)
+                                   source=setup.source, compiled=compiled)
         self.inner = InnerLoop(setup.inner_loop, self.model.limits.effort, self.model,
-                               dt=setup.dt)
+                               dt=setup.dt, compiled=compiled)
         if abs(self.plant.dt - setup.dt) > 1e-12:
             raise ConfigError(f"{setup.source}: plant.timestep {self.plant.dt} s differs from "
                               f"1/rate_hz = {setup.dt} s")

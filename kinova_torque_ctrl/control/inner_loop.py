@@ -29,6 +29,7 @@ from .compensators import (
     MomentumResidualCompensation,
     PassivityFeedback,
 )
+from .compensators.hybrid import VELOCITY_ERROR_LEAVE, WORKSPACE_LEAVE
 from .config import COMPENSATORS, InnerLoopConfig, check_loop_gains
 from .safety import hold_torque
 
@@ -75,12 +76,15 @@ class PreparedTick:
     V: float = 0.0
     s_K_s: float = 0.0
     bias: np.ndarray = field(default_factory=lambda: np.zeros(NV))
+    buf: np.ndarray | None = None  # the compiled tick's buffer (`tick_kernels`), if it made it
 
 
 APPLIED_LIMIT = 3.0  # of the effort limits: a reported applied torque beyond is not believed
 RESIDUAL_LIMIT = 10.0  # of the effort limits: a residual beyond has diverged, re-seed it
 _NO_QDD = np.full(NV, np.nan)  # LoopInput.qdd_c before this tick's q̈c is known: never read
 _NO_QDD.flags.writeable = False
+_QDD_NOT_FINITE = "commanded acceleration not finite (QP failed?)"
+_TAU_NOT_FINITE = "computed torque not finite"
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -97,8 +101,12 @@ class InnerLoop:
     MAX_STEP_TICKS = 20  # the most periods one tick integrates over (`elapsed`)
 
     def __init__(self, config: InnerLoopConfig, tau_max: np.ndarray,
-                 model: RobotModel | None = None, dt: float = 0.001) -> None:
-        """`dt` (s): the loop's period, for what its gains may be (`check_loop_gains`)."""
+                 model: RobotModel | None = None, dt: float = 0.001,
+                 compiled: bool = True) -> None:
+        """`dt` (s): the loop's period, for what its gains may be (`check_loop_gains`).
+        `compiled`: a tick's arithmetic by the compiled kernels (`tick_kernels`: the same
+        numbers); the rare ticks (a switch, a gain change) and the numpy path otherwise by
+        the numpy code."""
         check_loop_gains(config.k_mass, config.k_identity, config.et_lambda, dt, "inner_loop")
         self.dt = dt
         self.model = model
@@ -127,6 +135,37 @@ class InnerLoop:
         self.recoveries = 0  # the loop's own state restarted because it was not sane
         self.last_recovery = ""
         self._last_stamp_ns = -1  # the last tick's state's stamp (`elapsed`)
+        self._tk = None
+        if compiled:
+            self._start_kernels()
+
+    def _start_kernels(self) -> None:
+        from . import tick_kernels as tk
+
+        self._tk = tk
+        self._kjoint = np.zeros((4, NV))
+        self._kjoint[tk.J_TMAX] = self.tau_max
+        hy = self.hybrid
+        if hy.lower is not None and hy.upper is not None:
+            self._kjoint[tk.J_LOWER] = hy.lower
+            self._kjoint[tk.J_UPPER] = hy.upper
+        self._kpar = np.zeros(tk.IL_PAR)
+        self._kpar_config: InnerLoopConfig | None = None
+        self._kdummy = np.zeros(NV)  # stands for p0 or q̇c not set yet
+
+    def _kernel_config(self) -> None:
+        """The kernels' copy of the configuration's scalars (after a `reconfigure`)."""
+        tk, c, par = self._tk, self.hybrid.config, self._kpar
+        assert tk is not None
+        par[[tk.P_PREC, tk.P_T_ENTER, tk.P_T_LEAVE, tk.P_M_ENTER, tk.P_M_LEAVE, tk.P_V_ON,
+             tk.P_R_ON, tk.P_HY_BLEND, tk.P_SW_BLEND, tk.P_V_LEAVE, tk.P_R_LEAVE,
+             tk.P_R_LIMIT, tk.P_A_LIMIT, tk.P_HAVE_LIMITS]] = (
+            c.hy_precision, c.hy_torque_enter, c.hy_torque_leave, c.hy_joint_margin_enter,
+            c.hy_joint_margin_leave, c.hy_velocity_error, c.hy_workspace_radius,
+            c.hy_blend_time, self.config.switch_blend_time, VELOCITY_ERROR_LEAVE,
+            WORKSPACE_LEAVE, RESIDUAL_LIMIT, APPLIED_LIMIT,
+            self.hybrid.lower is not None and self.hybrid.upper is not None)
+        self._kpar_config = c
 
     # -- commands ------------------------------------------------------------------------------
     @staticmethod
@@ -222,6 +261,8 @@ class InnerLoop:
         x = LoopInput(M=dyn.M, C=dyn.C, g=dyn.g, qd=qd, qdd_c=_NO_QDD, dt=dt, q=q,
                       position=dyn.position)
         tau_prev = np.asarray(tau_applied_prev, dtype=float)
+        if self._tk is not None and tau_prev.shape == (NV,) and self._kernel_tick(x):
+            return self._prepare_kernel(x, tau_prev, True)  # (it checks tau_prev itself)
         if tau_prev.shape != (NV,) or not _finite(tau_prev) \
                 or (np.abs(tau_prev) > APPLIED_LIMIT * self.tau_max).any():
             # No (believable) report of the applied torque (a state without `effort`, or one
@@ -236,6 +277,68 @@ class InnerLoop:
         return self.finish(self._prepare(x, tau_applied_prev), x.qdd_c, qdd_c_age)
 
     def _prepare(self, x: LoopInput, tau_applied_prev: np.ndarray) -> PreparedTick:
+        if self._tk is not None and isinstance(tau_applied_prev, np.ndarray) \
+                and tau_applied_prev.shape == (NV,) and self._kernel_tick(x):
+            return self._prepare_kernel(x, tau_applied_prev, False)
+        return self._prepare_numpy(x, tau_applied_prev)
+
+    def _kernel_tick(self, x: LoopInput) -> bool:
+        """The compiled kernels take this tick: no switch or gain change is pending (those
+        ticks run the numpy code below), the state is whole."""
+        return (self._pending is None and not self._restart_pf and x.q is not None
+                and x.position is not None)
+
+    def _prepare_kernel(self, x: LoopInput, tau_prev: np.ndarray,
+                        check_tau: bool) -> PreparedTick:
+        """`_prepare_numpy`'s numbers by `tick_kernels.inner_prepare`; `check_tau`: take the
+        loop's own last command for a tau_prev not believable (`prepare`'s check)."""
+        tk = self._tk
+        assert tk is not None
+        if self._kpar_config is not self.hybrid.config or self._kpar[tk.P_SW_BLEND] \
+                != self.config.switch_blend_time:
+            self._kernel_config()
+        self.ticks += 1
+        res, pf, hy, par = self.residual, self.pf, self.hybrid, self._kpar
+        p0, qdc = res.p0, pf.qd_c
+        par[tk.P_DT] = x.dt
+        par[tk.P_KM] = pf.k_mass
+        par[tk.P_KI] = pf.k_identity
+        par[tk.P_ACTIVE] = tk.ACTIVE[self.active]
+        par[tk.P_CHECK_TAU] = check_tau
+        par[tk.P_P0_SET] = p0 is not None
+        par[tk.P_QDC_SET] = qdc is not None
+        par[tk.P_BETA] = hy.beta
+        par[tk.P_TARGET] = hy.target
+        par[tk.P_BLEND_LEFT] = self._blend_left
+        if self._blend_left > 0:
+            self._kjoint[tk.J_FADE] = self._fade_from
+        out = np.empty(tk.IL_OUT)
+        flags = tk.inner_prepare(
+            x.M, x.C, x.g, x.qd, x.q, x.position, tau_prev, self.tau, res.u_r, pf.s,
+            self._kdummy if qdc is None else qdc, self._kdummy if p0 is None else p0,
+            res.integral, res.Lambda, par, self._kjoint, out)
+        p, u_r, s, u_fb, bias, p0_new, qdc_new = out[:tk.O_QDCN].reshape(-1, NV)
+        res.p, res.u_r = p, u_r
+        if p0 is None or flags & tk.F_RESEEDED:
+            res.p0 = p0_new
+        if flags & tk.F_RESEEDED:
+            self.recoveries += 1
+            self.last_recovery = "momentum residual re-seeded (it had diverged)"
+        if par[tk.P_QDC_SET] == 0.0:
+            if qdc is not None:
+                self.recoveries += 1
+                self.last_recovery = "PF's q̇c restarted (it was not finite)"
+            pf.qd_c = qdc_new
+        pf.s = s
+        pf.K = out[tk.O_K:tk.O_V].reshape(NV, NV)
+        hy.beta = float(par[tk.P_BETA])
+        hy.target = float(par[tk.P_TARGET])
+        self._blend_left = float(par[tk.P_BLEND_LEFT])
+        return PreparedTick(x, x.qd, "", u_fb=u_fb, blend=float(out[tk.O_BLEND]), s=s,
+                            V=float(out[tk.O_V]), s_K_s=float(out[tk.O_SKS]), bias=bias,
+                            buf=out)
+
+    def _prepare_numpy(self, x: LoopInput, tau_applied_prev: np.ndarray) -> PreparedTick:
         self.ticks += 1
         self.residual.update(x.M, x.C, x.g, x.qd, tau_applied_prev, x.dt)
         u_r = self.residual.u_r
@@ -286,12 +389,35 @@ class InnerLoop:
         return out
 
     def _finish(self, p: PreparedTick, qdd_c: np.ndarray, qdd_c_age: float) -> InnerLoopOutput:
+        tk, buf, x = self._tk, p.buf, p.x
+        if tk is None or buf is None or x is None or qdd_c.shape != (NV,):
+            return self._finish_numpy(p, qdd_c, qdd_c_age)
+        par = self._kpar
+        par[tk.P_DT] = x.dt
+        par[tk.P_AGE_OK] = qdd_c_age <= self.config.max_acceleration_age  # NaN too
+        code = tk.inner_finish(x.M, qdd_c, par, self._kjoint, buf)
+        if code == tk.FINISH_QDD_NOT_FINITE or code == tk.FINISH_TOO_OLD:
+            return self._finish_numpy(p, qdd_c, qdd_c_age)  # (nothing changed yet: its hold)
+        x.qdd_c = qdd_c
+        qdc_next, u_c, tau = buf[tk.O_QDCN:tk.O_TAU + NV].reshape(-1, NV)
+        self.pf.qd_c = qdc_next  # PassivityFeedback.advance
+        if code == tk.FINISH_TAU_NOT_FINITE:
+            return self._safe(x.g, x.qd, _TAU_NOT_FINITE, x.M)
+        self.u_fb = p.u_fb
+        self.tau = tau
+        return InnerLoopOutput(
+            tau=tau, compensator=self.active, u_c=u_c, u_fb=p.u_fb, u_r=self.residual.u_r,
+            s=p.s, V=p.V, s_K_s=p.s_K_s, s_u_fb=float(buf[tk.O_SUFB]),
+            saturated=bool(buf[tk.O_SAT]), fallback=False, reason="", blend=p.blend,
+        )
+
+    def _finish_numpy(self, p: PreparedTick, qdd_c: np.ndarray,
+                      qdd_c_age: float) -> InnerLoopOutput:
         x = p.x
         if x is None:
             return self._safe(None, p.qd, p.fault)
         if qdd_c.shape != (NV,) or not _finite(qdd_c):
-            return self._safe(x.g, x.qd, "commanded acceleration not finite (QP failed?)",
-                              x.M)
+            return self._safe(x.g, x.qd, _QDD_NOT_FINITE, x.M)
         if not qdd_c_age <= self.config.max_acceleration_age:  # NaN too
             return self._safe(x.g, x.qd, f"commanded acceleration {qdd_c_age * 1e3:.1f} ms "
                               f"old (max_acceleration_age "
@@ -302,7 +428,7 @@ class InnerLoop:
         u_c = x.M @ qdd_c + p.bias  # eq. 2, its q̈c-free part prepared
         tau = u_c + p.u_fb
         if not _finite(tau):
-            return self._safe(x.g, x.qd, "computed torque not finite", x.M)
+            return self._safe(x.g, x.qd, _TAU_NOT_FINITE, x.M)
         saturated = bool((np.abs(tau) > self.tau_max).any())
         # np.clip's own numbers (tau is finite here), without its Python wrapper's cost.
         tau = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)

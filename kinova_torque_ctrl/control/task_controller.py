@@ -29,13 +29,14 @@ class TaskController:
     """Tracks the circle of section V with the task QP."""
 
     def __init__(self, task: TaskConfig, reference: ReferenceConfig, model: RobotModel,
-                 check: bool = True, source: str = "<config>") -> None:
+                 check: bool = True, source: str = "<config>", compiled: bool = True) -> None:
+        """`compiled`: the QP's tick by the compiled kernel (`TaskQP`)."""
         self.model = model
         self.task_config = task
         self.reference_config = reference
         if check:
             check_reachable(reference, model, task.home_q, source=source)
-        self.qp = TaskQP(task, model.limits)
+        self.qp = TaskQP(task, model.limits, compiled=compiled)
         self.reference: CircleReference | None = None
         self.t0 = 0.0
         self.failures = 0

@@ -83,7 +83,8 @@ class InnerLoopNode(GraphNode):
         config = InnerLoopConfig.from_dict(p, SOURCE, dt=self.dt)
         model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         self.realtime = graph.stepping == "realtime"
-        self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt)
+        self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt,
+                              compiled=graph.tick == "compiled")
         self.max_age_ns = round(config.max_state_age * 1e9)
         self.max_ahead_ns = round(config.max_acceleration_age * 1e9)
         self.state: wire.JointStateData | None = None

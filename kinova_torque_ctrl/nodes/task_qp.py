@@ -28,6 +28,7 @@ from ..interfaces.visualisation import TaskMarkers
 from ..model import RobotModel
 from ..model.config import ModelConfig
 from ..model.tool_wrench import quaternion_xyzw
+from ..system.config import GraphConfig
 from .common import (
     LATCHED_QOS,
     STREAM_QOS,
@@ -57,7 +58,8 @@ class TaskQPNode(GraphNode):
         model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
                                    ReferenceConfig.from_dict(p["reference"], SOURCE), model,
-                                   source=SOURCE)
+                                   source=SOURCE,
+                                   compiled=GraphConfig.from_dict(p, SOURCE).tick == "compiled")
         self.last_stamp = -1
         self.last_msg: bytes | None = None
         self.invalid = 0

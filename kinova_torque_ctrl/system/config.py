@@ -16,6 +16,9 @@ DEFAULT_RATE_HZ = 1000.0  # the control and plant rate (`rate_hz`; the plant's 1
 #: lockstep: the bridge waits for the command answering each state (deterministic); realtime:
 #: a 1 kHz wall clock, and the inner loop answers each state at once with the latest q̈c.
 STEPPINGS = ("lockstep", "realtime")
+#: compiled: a controller tick's arithmetic by numba kernels (control/tick_kernels.py, the
+#: same numbers); numpy: by the numpy code, their oracle.
+TICKS = ("compiled", "numpy")
 
 
 @dataclass(frozen=True)
@@ -28,11 +31,15 @@ class GraphConfig:
                           doc="lockstep: the bridge steps once the command answering its state "
                               "is there (deterministic); realtime: a wall-clock tick, the "
                               "inner loop answering each state at once with the latest q̈c")
+    tick: str = param("compiled", choices=TICKS,
+                      doc="how the task QP and the inner loop compute a tick: compiled "
+                          "(numba kernels, compiled once by `ktc warmup`) or numpy (the plain "
+                          "code they are checked against; the same numbers)")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "<config>",
                   prefix: str = "") -> GraphConfig:
-        """The two fields from a node's section (other keys are the node's own)."""
+        """The fields from a node's section (other keys are the node's own)."""
         return cls(**read_fields(cls, Fields(d, source, prefix)))
 
 
