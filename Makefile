@@ -22,6 +22,7 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py package.xml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
+	$(VENV)/bin/ktc warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,7 +1,8 @@
 """`ktc`: the command line of kinova_torque_ctrl.
 
-Headless (no ROS transport): `experiment`, `study`, `check`, `sweep`, `report`; bags: `bag
-info`, `analyse`, `plot`, `replay`; the ROS graph: `bringup`, `switch`, `param`, `demo`. Each
+Headless (no ROS transport): `experiment`, `study`, `check`, `sweep`, `report`; the compiled
+tick: `warmup`; bags: `bag info`, `analyse`, `plot`, `replay`; the ROS graph: `bringup`,
+`switch`, `param`, `demo`. Each
 command's help names its page of docs/ (README.md lists them).
 
 Errors: a refused input, a bag that cannot be read or written and any error of the
@@ -147,6 +148,19 @@ def cmd_check(a: argparse.Namespace) -> int:
     print(f"  mass matrix max relative difference {worst_m:.1e}")
     print(f"  bias forces C q̇ + g max relative difference {worst_b:.1e}")
     return 0 if max(worst_m, worst_b) < 1e-6 else 1
+
+
+def cmd_warmup(a: argparse.Namespace) -> int:
+    """Compile the controller tick's kernels (or find them in the cache), and say where the
+    cache is: no node compiles at its start."""
+    from ..control import tick_kernels
+
+    n = tick_kernels.warmup()
+    print(f"the compiled tick: {len(tick_kernels.KERNELS)} kernels, {n['compiled']} "
+          f"signature(s) compiled now, {n['hits']} loaded from the cache")
+    for where in tick_kernels.cache_locations():
+        print(f"  cache: {where}")
+    return 0
 
 
 def cmd_bag_info(a: argparse.Namespace) -> int:
@@ -389,6 +403,10 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="the model against the MuJoCo plant, a cross-check "
                                      "(docs/simulation.md)")
     c.set_defaults(func=cmd_check)
+
+    w = sub.add_parser("warmup", help="compile the controller tick's kernels into their cache "
+                                      "(make venv runs it; docs/benchmarks.md)")
+    w.set_defaults(func=cmd_warmup)
 
     b = sub.add_parser("bag", help="bag tools: info (docs/analysis.md)")
     bsub = b.add_subparsers(dest="bag_command", required=True)

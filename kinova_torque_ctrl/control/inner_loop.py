@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -135,13 +136,14 @@ class InnerLoop:
         self.recoveries = 0  # the loop's own state restarted because it was not sane
         self.last_recovery = ""
         self._last_stamp_ns = -1  # the last tick's state's stamp (`elapsed`)
-        self._tk = None
+        self._tk: Any = None  # the module tick_kernels when compiled
         if compiled:
             self._start_kernels()
 
     def _start_kernels(self) -> None:
         from . import tick_kernels as tk
 
+        tk.prime()
         self._tk = tk
         self._kjoint = np.zeros((4, NV))
         self._kjoint[tk.J_TMAX] = self.tau_max

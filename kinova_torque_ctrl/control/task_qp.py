@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -89,7 +90,7 @@ class TaskQP:
         # shortcut of `solve` needs H positive definite.
         self._strictly_convex = self.posture.weight > 0
         self.bound_ticks = 0  # ticks OSQP solved (a limit bound): the rest took the shortcut
-        self._kernel = None
+        self._kernel: Any = None  # tick_kernels.qp_tick when compiled
         if compiled and len(self.tasks) == 2:
             self._start_kernel()
 
@@ -117,6 +118,7 @@ class TaskQP:
         self._u = work[tk.W_U:tk.W_A]
         self._A = work[tk.W_A:tk.W_F].reshape(NV, self.m).T  # column-major, as above
         self._lapack = tk.dposv_address()
+        tk.prime()
         self._kernel = tk.qp_tick
 
     # -- assembly --------------------------------------------------------------------------

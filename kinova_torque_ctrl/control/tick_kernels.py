@@ -43,13 +43,13 @@ def dposv_address() -> int:
 
 
 @intrinsic
-def _dposv(typingctx, addr, a, b):  # type: ignore[no-untyped-def]
+def _dposv(typingctx, addr, a, b):
     """dposv('U', n, 1, a, n, b, n, info) at `addr`: a (n·n,) the matrix column-major
     (overwritten by its Cholesky factor), b (n,) the right-hand side (overwritten by the
     solution). Returns info (0: solved; > 0: not positive definite)."""
     sig = types.int32(addr, a, b)
 
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, signature, args):
         addr_v, a_v, b_v = args
         i32, i8, f64 = ir.IntType(32), ir.IntType(8), ir.DoubleType()
         fnty = ir.FunctionType(ir.VoidType(), [
@@ -72,7 +72,7 @@ def _dposv(typingctx, addr, a, b):  # type: ignore[no-untyped-def]
 # -- small helpers with numpy's semantics ---------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _maximum(a: float, b: float) -> float:
     """np.maximum of two floats (NaN wins)."""
     if a != a:
@@ -82,7 +82,7 @@ def _maximum(a: float, b: float) -> float:
     return a if a >= b else b
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _minimum(a: float, b: float) -> float:
     """np.minimum of two floats (NaN wins)."""
     if a != a:
@@ -92,7 +92,7 @@ def _minimum(a: float, b: float) -> float:
     return a if a <= b else b
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _sum_finite(v: np.ndarray) -> bool:
     """math.isfinite(v.sum()) for a (7,) array, in numpy's order (the first entry plus the
     rest summed left to right): an overflowing sum is not finite there either."""
@@ -125,8 +125,13 @@ W_F = W_A + QP_ROWS * NV
 QP_WORK = W_F + NV * NV
 
 
-@numba.njit(cache=True)
-def qp_tick(q, qd, M, C, g, J, dJdq, position, xd, vd, ad, par, work, x, lapack):  # type: ignore[no-untyped-def]
+# error_model "numpy": a division by zero gives inf or NaN, as in the numpy code (never an
+# exception).
+KERNEL = numba.njit(cache=True, error_model="numpy")
+
+
+@KERNEL
+def qp_tick(q, qd, M, C, g, J, dJdq, position, xd, vd, ad, par, work, x, lapack):
     """One tick of `TaskQP.solve` up to OSQP: the objective, the rows, the unconstrained
     minimiser and whether it meets every limit.
 
@@ -221,9 +226,9 @@ F_RESEEDED, F_OWN_TAU = 1, 2
 FINISH_OK, FINISH_QDD_NOT_FINITE, FINISH_TAU_NOT_FINITE, FINISH_TOO_OLD = 0, 1, 2, 3
 
 
-@numba.njit(cache=True)
-def inner_prepare(M, C, g, qd, q, position, tau_applied, tau_own, u_r_prev, s_prev,  # type: ignore[no-untyped-def]
-                  qd_c, p0, integral, Lam, par, joint, out):
+@KERNEL
+def inner_prepare(M, C, g, qd, q, position, tau_applied, tau_own, u_r_prev, s_prev, qd_c, p0,
+                  integral, Lam, par, joint, out):
     """`InnerLoop._prepare` on a tick with no switch and no gain change pending: the
     momentum residual (eq. 6), its recovery, HY's margins (`HybridCompensation.observe`),
     PF's s = q̇c − q̇ (eq. 3), K = a M + b I (eq. 36) and feedback (C + K) s (eq. 4), the
@@ -360,8 +365,8 @@ def inner_prepare(M, C, g, qd, q, position, tau_applied, tau_own, u_r_prev, s_pr
     return flags
 
 
-@numba.njit(cache=True)
-def inner_finish(M, qdd_c, par, joint, out):  # type: ignore[no-untyped-def]
+@KERNEL
+def inner_finish(M, qdd_c, par, joint, out):
     """`InnerLoop._finish` of a tick `inner_prepare` made: q̇c ← q̇c + q̈c dt (eq. 3), the
     computed torque u_c = M q̈c + C q̇ + g (eq. 2), τ = u_c + u_fb (eq. 25), the saturation
     flag, τ clipped to ±τmax, and sᵀu_fb W.
@@ -398,8 +403,43 @@ def inner_finish(M, qdd_c, par, joint, out):  # type: ignore[no-untyped-def]
 
 
 KERNELS = (qp_tick, inner_prepare, inner_finish)
+_primed = False
+
+
+def prime() -> None:
+    """Each kernel called once on dummy buffers of the tick's very types (float64 arrays,
+    C-contiguous and writable, as the model, the plant and the wire decoder give them): a
+    process loads them from the cache (or, the first time, compiles them) here, when a
+    controller is built, rather than at its first tick."""
+    global _primed
+    if _primed:
+        return
+    z, eye = np.zeros, np.eye(NV)
+    par = z(QP_PAR)
+    par[QP_H] = 1.0
+    qp_tick(z(NV), z(NV), eye, z((NV, NV)), z(NV), z((6, NV)), z(6), z(3), z(3), z(3), z(3),
+            par, z(QP_WORK), z(NV), dposv_address())
+    ipar = z(IL_PAR)
+    ipar[[P_HY_BLEND, P_SW_BLEND]] = 1.0
+    joint = z((4, NV))
+    joint[J_TMAX] = 1.0
+    out = z(IL_OUT)
+    inner_prepare(eye, z((NV, NV)), z(NV), z(NV), z(NV), z(3), z(NV), z(NV), z(NV), z(NV),
+                  z(NV), z(NV), z(NV), eye, ipar, joint, out)
+    inner_finish(eye, z(NV), ipar, joint, out)
+    _primed = True
 
 
 def cache_locations() -> list[str]:
-    """Where numba keeps each kernel's cache (index and object files)."""
-    return sorted({k._cache._cache_path for k in KERNELS})
+    """Where numba keeps each kernel's cache (index and object files): `__pycache__` beside
+    this file (an editable install's source tree), or numba's user-wide cache where that is
+    not writable; NUMBA_CACHE_DIR, where set, overrides both."""
+    return sorted({getattr(k, "_cache")._cache_path for k in KERNELS})  # noqa: B009
+
+
+def warmup() -> dict[str, int]:
+    """Compile every kernel for the tick's types, or load it from the cache: how many
+    signatures each took from the cache ("hits") and compiled ("compiled")."""
+    prime()
+    return {"hits": sum(sum(k.stats.cache_hits.values()) for k in KERNELS),
+            "compiled": sum(sum(k.stats.cache_misses.values()) for k in KERNELS)}
