@@ -5,7 +5,9 @@ time (the host is shared: wall time counts the ticks another process took, CPU t
 much less so), medians over rounds that alternate between what is compared:
 
 - the controller tick (task QP + inner loop, `TaskController.step` + `InnerLoop.step`) on
-  the states of a closed-loop PF run, beside a *minimal loop of the same maths* on the
+  the states of a closed-loop PF run, the numpy tick and the compiled one (`/**.tick`,
+  control/tick_kernels.py; each its own objects, where the tree has it), beside a *minimal
+  loop of the same maths* on the
   same states (the Pinocchio terms, the task's unconstrained solution H q̈ = −c by a dense
   solve, PF's torque): the issue's 135–144 µs and 83–91 µs came from one quiet machine,
   so `machine factor` = minimal loop here / 87 µs turns our figures into that machine's;
@@ -61,28 +63,49 @@ def states(seconds: float):
 
 
 def tick_times(seconds: float) -> dict[str, list[float]]:
-    """The tick and the minimal loop on the states of one run (interleaved per tick)."""
+    """The numpy tick, the minimal loop and the compiled tick on the states of one run
+    (interleaved per tick, in an order that rotates tick by tick)."""
+    import dataclasses
+
     import pinocchio as pin
+
+    from kinova_torque_ctrl.apps.experiment import HeadlessRun
     run, ticks = states(seconds)
     setup = run.setup
-    task, inner, model, dt = run.task, run.inner, run.model, setup.dt
-    task.start(ticks[0][0].t, ticks[0][0].q)  # a fresh reference and QP state
-    inner.restart()
+    model, dt = run.model, setup.dt
+    # Each path its own controller objects; a tree from before the compiled tick has the
+    # numpy one alone.
+    has_compiled = hasattr(setup, "tick")
+    paths = {"tick": HeadlessRun(dataclasses.replace(setup, tick="numpy"))
+             if has_compiled else run}
+    if has_compiled:
+        paths["comp"] = HeadlessRun(dataclasses.replace(setup, tick="compiled"))
+    for r in paths.values():
+        r.task.start(ticks[0][0].t, ticks[0][0].q)  # a fresh reference and QP state
+        r.inner.restart()
+    inner = paths["tick"].inner
     m, d, tool = model.model, model.data, model.tool_id
     cfg = setup.task
     w_post = cfg.posture_weight
     home = np.asarray(cfg.home_q, dtype=float)
     eye = np.eye(7)
     wall, cpu = _clock()
-    out: dict[str, list[float]] = {"tick_wall": [], "tick_cpu": [], "min_wall": [],
-                                   "min_cpu": []}
+    out: dict[str, list[float]] = {f"{k}_{c}": [] for k in (*paths, "min")
+                                   for c in ("wall", "cpu")}
     qd_c = None
-    for s, o, _ in ticks:
+
+    def tick(name: str, s) -> None:
+        task, loop = paths[name].task, paths[name].inner
         t0, c0 = wall(), cpu()
         res = task.step(s.t, s.q, s.qd)
-        inner.step(s.q, s.qd, res.qdd_c, s.tau_applied, dt, dyn=res.dyn)
+        loop.step(s.q, s.qd, res.qdd_c, s.tau_applied, dt, dyn=res.dyn)
+        out[f"{name}_wall"].append((wall() - t0) / 1e3)
+        out[f"{name}_cpu"].append((cpu() - c0) / 1e3)
+
+    def minimal(s, o) -> None:
+        """The same terms, the task's unconstrained optimum, PF's torque."""
+        nonlocal qd_c
         t1, c1 = wall(), cpu()
-        # The minimal loop: the same terms, the task's unconstrained optimum, PF's torque.
         qp = model.to_pinocchio(s.q)
         pin.forwardKinematics(m, d, qp, s.qd, np.zeros(7))
         pin.computeJointJacobians(m, d)
@@ -104,10 +127,13 @@ def tick_times(seconds: float) -> dict[str, list[float]]:
         K = inner.pf.k_mass * M + inner.pf.k_identity * eye
         _tau = M @ qdd + C @ s.qd + g + (C + K) @ (qd_c - s.qd)
         t2, c2 = wall(), cpu()
-        out["tick_wall"].append((t1 - t0) / 1e3)
-        out["tick_cpu"].append((c1 - c0) / 1e3)
         out["min_wall"].append((t2 - t1) / 1e3)
         out["min_cpu"].append((c2 - c1) / 1e3)
+
+    steps = [*(lambda s, o, n=n: tick(n, s) for n in paths), minimal]
+    for k, (s, o, _) in enumerate(ticks):
+        for i in range(len(steps)):
+            steps[(k + i) % len(steps)](s, o)
     skip = len(ticks) // 8  # the first eighth: caches, the QP's first solves
     return {k: v[skip:] for k, v in out.items()}
 
@@ -257,7 +283,14 @@ def main() -> None:
               f"  [{np.median(t['tick_wall']):7.1f} / {_pct(t['tick_wall'], 99):7.1f}]"
               f"   minimal loop {np.median(t['min_cpu']):6.1f}"
               f"   tick / minimal {np.median(t['tick_cpu']) / np.median(t['min_cpu']):.2f}")
-    tick_scaled = float(np.median(pooled["tick_cpu"])) / factor
+        if "comp_cpu" in t:
+            print(f"  {'':9s}  compiled tick {np.median(t['comp_cpu']):7.1f} / "
+                  f"{_pct(t['comp_cpu'], 99):7.1f}  [{np.median(t['comp_wall']):7.1f} / "
+                  f"{_pct(t['comp_wall'], 99):7.1f}]   compiled / minimal "
+                  f"{np.median(t['comp_cpu']) / np.median(t['min_cpu']):.2f}, numpy / "
+                  f"compiled {np.median(t['tick_cpu']) / np.median(t['comp_cpu']):.2f}")
+    # The aim is the default tick's: the compiled one where the tree has it.
+    tick_scaled = float(np.median(pooled.get("comp_cpu", pooled["tick_cpu"]))) / factor
     print(f"  aim tick median <= {AIM_TICK_US:.0f} µs on the quiet machine: here "
           f"{tick_scaled:.0f} µs scaled, {_verdict(tick_scaled, AIM_TICK_US, True)}")
     rec = _pool(this, "recording")
