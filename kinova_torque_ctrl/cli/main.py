@@ -404,8 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(docs/simulation.md)")
     c.set_defaults(func=cmd_check)
 
-    w = sub.add_parser("warmup", help="compile the controller tick's kernels into their cache "
-                                      "(make venv runs it; docs/benchmarks.md)")
+    w = sub.add_parser("warmup", help="compile the controller tick's kernels into their cache; "
+                                      "make venv runs it (docs/benchmarks.md)")
     w.set_defaults(func=cmd_warmup)
 
     b = sub.add_parser("bag", help="bag tools: info (docs/analysis.md)")

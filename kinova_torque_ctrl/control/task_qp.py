@@ -165,7 +165,7 @@ class TaskQP:
             code = self._kernel(q, qd, dyn.M, dyn.C, dyn.g, dyn.J, dyn.dJdq, dyn.position,
                                 target[0], target[1], target[2], self._kpar, self._work, x,
                                 self._lapack)
-            if code == 0:
+            if code == 0 and self._strictly_convex:
                 return QPResult(qdd=x, ok=True, status="solved (no limit binds)",
                                 iterations=0, solve_time_us=0.0, bound=False)
             return self._solve_bound(self._kH, self._kc)
