@@ -44,9 +44,10 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-mujoco-pip</exec_depend>
 
-  <!-- No rosdep key (none in rosdistro's python.yaml or base.yaml): pip installs these, as
-       the README says (`pip install osqp==1.1.3 mcap==1.6.0`, and dask for `ktc sweep`, the
-       versions of requirements.txt). One line a module, read by test/package/test_package_xml.py:
+  <!-- No rosdep key (none in rosdistro's python.yaml or base.yaml; numba: none at the pinned
+       version): pip installs these, as the README says (`pip install osqp==1.1.3 mcap==1.6.0
+       numba==0.68.1 llvmlite==0.50.0`, and dask for `ktc sweep`, the versions of
+       requirements.txt). One line a module, read by test/package/test_package_xml.py:
        pip-only: osqp (osqp)
        pip-only: mcap (mcap)
        pip-only: zstandard (zstandard, installed with mcap)
@@ -56,6 +57,9 @@
        pip-only: dask (dask, with distributed: `ktc sweep` on a Dask scheduler only)
        pip-only: distributed (distributed: Dask's scheduler client and its address parser,
          `ktc sweep` on a Dask scheduler only)
+       pip-only: numba (numba: the compiled controller tick, at the pinned version this
+         numpy needs)
+       pip-only: llvmlite (llvmlite: numba's compiler, pinned with it)
        A module imported only under `except ImportError` (a feature that says what to
        install when it is missing) may have a line like these with "optional" in place of
        "pip-only".
