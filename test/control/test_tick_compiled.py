@@ -36,6 +36,7 @@ from kinova_torque_ctrl.model import RobotModel
 
 RTOL = 1e-12
 MAX_REL: dict[str, float] = {}  # the largest relative difference seen, per output
+#: KTC_TICK_EXAMPLES: more examples, drawn at random (else 60, the same each run).
 EXAMPLES = int(os.environ.get("KTC_TICK_EXAMPLES", "60"))
 
 
@@ -153,15 +154,18 @@ def model():
     return RobotModel(armature=np.array([0.4] * 4 + [0.22] * 3))
 
 
-def solve(qp: TaskQP, q, qd, dyn, target):
-    """The QP's result, or the exception it raised (as text)."""
+def attempt(f, *args):
+    """f's result, or the exception it raised (as text): the numpy code raises on some
+    states (OSQP's setup refuses bounds that huge values collapse; PF's restart solves a
+    matrix that is not finite), and the compiled path is to raise the same."""
     try:
-        return qp.solve(q, qd, dyn, target)
+        return f(*args)
     except Exception as exc:
         return f"{type(exc).__name__}: {exc}"
 
 
-@settings(max_examples=EXAMPLES, deadline=None,
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=os.environ.get(
+              "KTC_TICK_EXAMPLES") is None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(ticks=st.lists(TICK, min_size=1, max_size=12),
        compensator=st.sampled_from(COMPENSATORS))
@@ -177,7 +181,7 @@ def test_on_random_states_the_compiled_tick_is_the_numpy_tick(model, ticks, comp
         for k, t in enumerate(ticks):
             dyn = model.dynamics(t["q"], t["qd"])
             target = (t["target"] + np.array([0.45, 0.0, 0.45]), np.zeros(3), np.zeros(3))
-            res = [solve(qp, t["q"], t["qd"], dyn, target) for qp, _ in paths]
+            res = [attempt(qp.solve, t["q"], t["qd"], dyn, target) for qp, _ in paths]
             if isinstance(res[0], str):  # (OSQP's setup refuses some huge problems)
                 assert res[1] == res[0], k
             else:
@@ -188,8 +192,11 @@ def test_on_random_states_the_compiled_tick_is_the_numpy_tick(model, ticks, comp
                 ok = not isinstance(r, str) and r.ok
                 qdd = t["qdd"] if t["qdd"] is not None else (r.qdd if ok  # type: ignore
                                                              else np.full(7, np.nan))
-                p = loop.prepare(t["q"], t["qd"], t["tau"], t["dt"], dyn)
-                outs.append(loop.finish(p, qdd, t["age"]))
+                p = attempt(loop.prepare, t["q"], t["qd"], t["tau"], t["dt"], dyn)
+                outs.append(p if isinstance(p, str) else loop.finish(p, qdd, t["age"]))
+            if isinstance(outs[0], str):  # the same exception, and the example ends
+                assert outs[1] == outs[0], k
+                return
             assert_loop_same(k, outs[1], outs[0], paths[1][1], paths[0][1])
             for _, loop in paths:
                 if t["event"] == "switch":
