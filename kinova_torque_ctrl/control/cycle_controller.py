@@ -19,6 +19,7 @@ import numpy as np
 
 from ..model import RobotModel
 from ..model.config import ModelConfig
+from ..system.config import GraphConfig
 from .config import InnerLoopConfig, ReferenceConfig, TaskConfig
 from .inner_loop import InnerLoop, InnerLoopOutput
 from .task_controller import TaskController, TaskOutput
@@ -51,15 +52,18 @@ class CycleController:
         cycle's period. ConfigError (a ValueError) on anything the nodes would refuse."""
         tq, il = sections["task_qp"], sections["inner_loop"]
         task_model = RobotModel.from_config(ModelConfig.from_dict(tq.get("model", {}), source))
+        # The tick each node would run (`tick`, the `/**` section's: compiled or numpy).
         task = TaskController(TaskConfig.from_dict(tq.get("task", {}), source),
                               ReferenceConfig.from_dict(tq.get("reference", {}), source),
-                              task_model, source=source)
+                              task_model, source=source,
+                              compiled=GraphConfig.from_dict(tq, source).tick == "compiled")
         config = InnerLoopConfig.from_dict(il, source, dt=dt)
         same = json.dumps(tq.get("model", {}), sort_keys=True) == \
             json.dumps(il.get("model", {}), sort_keys=True)
         model = task_model if same else RobotModel.from_config(
             ModelConfig.from_dict(il.get("model", {}), source))
-        return cls(task, InnerLoop(config, model.limits.effort, model, dt=dt))
+        return cls(task, InnerLoop(config, model.limits.effort, model, dt=dt,
+                                   compiled=GraphConfig.from_dict(il, source).tick == "compiled"))
 
     def cycle(self, t_ns: int, q: np.ndarray, qd: np.ndarray,
               tau_applied: np.ndarray) -> CycleOutput:
