@@ -53,6 +53,7 @@ config, the stats, the pacer, the bridge's policy) are already modules of their 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import os
@@ -122,24 +123,31 @@ class ConfigLines:
     """The child's stdin: the parameters as one JSON line first (then EOF, or with the
     single loop one JSON line per run-time set of the inner loop's parameters: `poll`)."""
 
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
+    def __init__(self, stream: Any) -> None:
+        """`stream`: the child's stdin (a file without a descriptor, a test's, is read
+        whole: its parameters, no run-time line after them)."""
         self.buf = b""
         self.eof = False
+        try:
+            self.fd: int | None = stream.fileno()
+        except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+            self.fd, self.eof = None, True
+            self.buf = str(stream.read()).encode()
 
     def first(self) -> str:
         """The first line (blocking: the parent writes it at once)."""
-        while b"\n" not in self.buf and not self.eof:
+        while b"\n" not in self.buf and not self.eof and self.fd is not None:
             data = os.read(self.fd, 1 << 16)
             self.eof = not data
             self.buf += data
         line, _, self.buf = self.buf.partition(b"\n")
-        os.set_blocking(self.fd, False)
+        if self.fd is not None:
+            os.set_blocking(self.fd, False)
         return line.decode()
 
     def poll(self) -> list[str]:
         """The complete lines come since (never blocking)."""
-        if self.eof:
+        if self.eof or self.fd is None:
             return []
         try:
             data = os.read(self.fd, 1 << 16)
@@ -779,7 +787,7 @@ def child_main(argv: list[str] | None = None) -> int:
     for fd in (args.commands, args.states, args.events):
         os.set_blocking(fd, False)
     events = EventWriter(args.events)
-    lines = ConfigLines(sys.stdin.fileno())
+    lines = ConfigLines(sys.stdin)
     try:
         params = json.loads(lines.first())
         cfg = CyclicConfig.from_params(params)
