@@ -17,7 +17,9 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt requirements-dev.txt setup.py package.xml
+# The kernels too: an edited one is compiled into the cache here, not by the next node start.
+$(STAMP): requirements.txt requirements-dev.txt setup.py package.xml \
+		kinova_torque_ctrl/control/tick_kernels.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements-dev.txt

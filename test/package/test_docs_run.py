@@ -199,10 +199,15 @@ def console_steps(text: str) -> list[tuple[str, list[str]]]:
 
 # -- running ----------------------------------------------------------------------------------
 def repo_copy(dest: Path) -> Path:
-    """The tracked files as the working tree has them, and `.venv` a link to this one."""
+    """The tracked files as the working tree has them, and what `make venv` made beside
+    them: `.venv` a link to this one, and the compiled tick's cache (`ktc warmup`; numba
+    keys it by the source's stamp, which copy2 keeps), without which every node of a block
+    would compile its kernels on start."""
     listed = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True,
                             check=True).stdout.decode().split("\0")
-    for name in filter(None, listed):
+    cache = [str(p.relative_to(REPO)) for pattern in ("*.nbi", "*.nbc")
+             for p in (REPO / "kinova_torque_ctrl").rglob(f"__pycache__/{pattern}")]
+    for name in [*filter(None, listed), *cache]:
         if (REPO / name).is_file():  # not a deleted one
             (dest / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / name, dest / name)
