@@ -209,9 +209,11 @@ def old_node_main(argv: list[str]) -> int:
 # -- the graph run ----------------------------------------------------------------------------
 class Controller:
     """The controller's place: answers each /joint_states with gravity on /effort_command
-    (raw bytes, the lean executor), and keeps each state's age on arrival."""
+    (raw bytes, the lean executor), and keeps each state's age on arrival; `answer` False:
+    it only observes (the single loop commands the arm itself, and its inner loop refuses a
+    second command source)."""
 
-    def __init__(self) -> None:
+    def __init__(self, answer: bool = True) -> None:
         import rclpy
         from sensor_msgs.msg import JointState
 
@@ -225,7 +227,8 @@ class Controller:
         rclpy.init(context=self.ctx, domain_id=DOMAIN)
         self.node = GraphNode("bench_kortex_controller", context=self.ctx)
         enc = wire.JointStateEncoder(fields=("effort",))
-        pub = self.node.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
+        pub = (self.node.create_publisher(JointState, m.EFFORT_COMMAND, STREAM_QOS)
+               if answer else None)
         self.ages: list[float] = []
         self.arrivals: list[float] = []
 
@@ -233,7 +236,8 @@ class Controller:
             st = wire.decode_joint_state(data)
             self.ages.append((time.time_ns() - st.stamp_ns) * 1e-9)
             self.arrivals.append(time.monotonic())
-            pub.publish(enc.encode(st.stamp_ns, self.model.gravity(st.position)))
+            if pub is not None:
+                pub.publish(enc.encode(st.stamp_ns, self.model.gravity(st.position)))
 
         self.node.create_subscription(JointState, m.JOINT_STATES, on_state, STREAM_QOS,
                                       raw=True)
@@ -447,7 +451,7 @@ def run_cycle(seconds: float, priority: int, arm: str = "emulated",
         cmd = [sys.executable, os.path.abspath(__file__), "--recording-node", out,
                "--ros-args", *arm_setup(arm, env, journal), "-p", f"rt_priority:={priority}",
                "-p", f"single_loop:={'true' if single_loop else 'false'}"]
-        ctl = Controller()
+        ctl = Controller(answer=not single_loop)
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
         refused = None

@@ -1,7 +1,8 @@
 """`make demo` / `ktc demo`: the paper's study through the ROS graph.
 
 Each run of config/study.yaml starts the graph (sim bridge, task QP, inner loop, recorder)
-as separate processes in lockstep, records it to bags/, and the table is then read back
+as separate processes in lockstep (`--single-loop`: the task QP and the inner loop in the
+bridge's process, `nodes.single_loop`), records it to bags/, and the table is then read back
 from the bags alone (`analysis.analyse_bag`, each bag's case from its metadata:
 `paper_table`), beside Tables I and II. The figures of the bags (the paper's Figs. 1–6 and
 the torques, residual and energy) are written beside them, in a new
@@ -113,6 +114,9 @@ def demo_main(argv: list[str] | None = None) -> int:
     p.add_argument("--bag-dir", type=Path, default=Path("bags"))
     p.add_argument("--quiet", action="store_true",
                    help="no progress on stderr (stdout is the same either way)")
+    p.add_argument("--single-loop", action="store_true",
+                   help="each run's task QP and inner loop in the sim bridge's cycle (the "
+                        "same table: a lockstep single loop is the headless run)")
     a = p.parse_args(argv)
     check_bag_dir(a.bag_dir)  # a file or an unwritable folder: refused before any graph runs
     runs = load_study()
@@ -147,7 +151,7 @@ def _run_all(a: argparse.Namespace, runs: list[StudyRun],
                 duration=duration, stepping="lockstep", record=True, bag_dir=a.bag_dir,
                 bag_name=run.name,
                 params={"inner_loop": inner, "task_qp": qp},
-                log_dir=Path(logs)), log=said.append)
+                log_dir=Path(logs), single_loop=a.single_loop), log=said.append)
             say(f"{run.name}: {run.row} ({run.payload_kg:g} kg), {duration:.1f} s in "
                 "lockstep ...", flush=True)
             prog.begin(run.name, index=i)
