@@ -6,7 +6,9 @@ the `sim_bridge` section of the params file
 (`stepping`, `watchdog_timeout`, `dead_graph_timeout`, `hold_damping`, `duration`,
 `stats_period`: the running figures logged that often, `plant.*`;
 `wait_for_subscribers`, `start_delay`: the first state waits for that many /joint_states
-subscribers, then that many seconds, so that a recorder sees the run from t = 0).
+subscribers, then that many seconds, so that a recorder sees the run from t = 0;
+`single_loop`: the task_qp and inner_loop nodes in this process, called each cycle instead
+of answering over DDS: `nodes.single_loop`).
 
 One plant per namespace of a ROS domain (`graph_guard.GraphGuard`; the topics relative, so
 `-r __ns:=/arm1` makes them /arm1/joint_states, ...: README "Two arms"): at start, before it

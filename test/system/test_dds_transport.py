@@ -88,10 +88,17 @@ def test_a_running_node_binds_only_loopback(tmp_path, profile, loopback_only):
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if profile:
         env["KTC_DDS_PROFILE"] = profile
-    proc = subprocess.Popen([sys.executable, "-m", "kinova_torque_ctrl.nodes.task_qp"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "task_qp.log"
+    with open(log, "wb") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "kinova_torque_ctrl.nodes.task_qp"],
+                                env=env, stdout=f, stderr=subprocess.STDOUT)
     try:
+        # Until the node spins (its "DDS: ..." line comes once it is built, the compiled
+        # tick's cache loaded: a second or more after its sockets), then its transports.
         deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None \
+                and "DDS: " not in log.read_text(errors="replace"):
+            time.sleep(0.1)
         socks: list[str] = []
         while time.monotonic() < deadline and proc.poll() is None:
             socks = _sockets(proc.pid)
@@ -103,7 +110,8 @@ def test_a_running_node_binds_only_loopback(tmp_path, profile, loopback_only):
         maps = Path(f"/proc/{proc.pid}/maps").read_text()
     finally:
         proc.terminate()
-        out, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
+    out = log.read_text(errors="replace")
     assert socks, out
     shm = [line for line in maps.splitlines() if "/dev/shm/fast" in line]
     if loopback_only:
