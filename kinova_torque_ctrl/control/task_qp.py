@@ -192,16 +192,31 @@ class TaskQP:
             # Not a problem OSQP can solve (it would run to max_iter): the failure at once.
             return QPResult(qdd=np.zeros(NV), ok=False, status="problem not finite",
                             iterations=0, solve_time_us=0.0)
-        if self._solver is None:
-            self._setup(H, c)
+        if not (self._l <= self._u).all():
+            # Bounds that cross: a state so far out (|q̇| or the bias ~1e17 and more) that
+            # rounding put a row's lower bound above its upper. OSQP refuses such data by
+            # raising; the tick fails instead (q̈c NaN: the inner loop holds safe).
+            return QPResult(qdd=np.zeros(NV), ok=False, status="bounds cross (l > u)",
+                            iterations=0, solve_time_us=0.0)
+        try:
+            if self._solver is None:
+                self._setup(H, c)
+        except (osqp.OSQPException, ValueError) as exc:  # data its setup refuses
+            self._solver = None
+            return QPResult(qdd=np.zeros(NV), ok=False, status=f"refused by OSQP: {exc}",
+                            iterations=0, solve_time_us=0.0)
         assert self._solver is not None
         # The compiled solver is driven directly: osqp's Python wrapper spends ~50 µs a tick
         # on bookkeeping (derivative caches, namespaces) that a 1 kHz loop does not need.
         # Our bounds are finite, so its clamp to ±OSQP_INFTY is not needed either.
         core = self._solver._solver
-        core.update_data_vec(q=c, l=self._l, u=self._u)
-        core.update_data_mat(P_x=H.ravel().take(self._p_flat), P_i=None,
-                             A_x=self._A.ravel(order="F"), A_i=None)
+        try:
+            core.update_data_vec(q=c, l=self._l, u=self._u)
+            core.update_data_mat(P_x=H.ravel().take(self._p_flat), P_i=None,
+                                 A_x=self._A.ravel(order="F"), A_i=None)
+        except (osqp.OSQPException, ValueError) as exc:  # data it refuses: no solve
+            return QPResult(qdd=np.zeros(NV), ok=False, status=f"refused by OSQP: {exc}",
+                            iterations=0, solve_time_us=0.0)
         core.solve()
         info = core.info
         x = core.solution.x

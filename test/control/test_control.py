@@ -10,6 +10,7 @@ import pytest
 from kinova_torque_ctrl.apps.config import load_setup
 from kinova_torque_ctrl.apps.experiment import RunOptions, run_experiment
 from kinova_torque_ctrl.control import CircleReference, InnerLoop, TaskQP, check_reachable
+from kinova_torque_ctrl.control.compensators import LoopInput, PassivityFeedback
 from kinova_torque_ctrl.control.config import InnerLoopConfig, ReferenceConfig, TaskConfig
 from kinova_torque_ctrl.control.safety import SafeHold
 from kinova_torque_ctrl.core.fields import ConfigError
@@ -142,6 +143,31 @@ def test_a_non_finite_problem_fails_at_once_and_the_next_one_solves(rotor_model)
     far = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.5, np.zeros(3), np.zeros(3)))
     near = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.001, np.zeros(3), np.zeros(3)))
     assert far.ok and far.bound and near.ok and not near.bound
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_bounds_that_cross_fail_the_tick_instead_of_raising(rotor_model):
+    """q̇ = 1e20 rad/s: the torque rows' bounds are so large that OSQP's own clamp makes one
+    cross (l > u), which OSQP refuses by raising; the tick fails with the reason instead
+    (q̈c NaN for the inner loop: the safe command), and the next sane tick solves."""
+    qp = TaskQP(TaskConfig(), rotor_model.limits)
+    qd = np.full(7, 1e20)
+    dyn = rotor_model.dynamics(HOME, qd)
+    res = qp.solve(HOME, qd, dyn, (dyn.position, np.zeros(3), np.zeros(3)))
+    assert not res.ok and res.status.startswith(("bounds cross", "refused by OSQP")), res
+    dyn = rotor_model.dynamics(HOME, np.zeros(7))
+    far = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.5, np.zeros(3), np.zeros(3)))
+    assert far.ok and far.bound
+
+
+def test_pf_restart_on_a_singular_matrix_starts_from_zero_velocity_error():
+    """PF's bumpless restart solves (C + K) s = u_fb; with no solution (K = 0 and C = 0, or
+    terms not finite) it restarts at q̇c = q̇ (s = 0) rather than raising."""
+    pf = PassivityFeedback(k_mass=0.0, k_identity=0.0)
+    z = np.zeros((7, 7))
+    x = LoopInput(M=z, C=z, g=np.zeros(7), qd=np.arange(7.0), qdd_c=np.zeros(7), dt=1e-3)
+    pf.start(x, np.ones(7))
+    assert np.array_equal(pf.qd_c, x.qd)
 
 
 def test_qp_is_warm_started_and_updated_in_place(rotor_model):

@@ -102,7 +102,7 @@ def test_on_the_protocol_the_compiled_tick_is_the_numpy_tick(compensator):
     model = run.model
     task = TaskController(setup.task, setup.reference, model, compiled=True)
     loop = InnerLoop(setup.inner_loop, model.limits.effort, model, dt=setup.dt, compiled=True)
-    n = 2500
+    n = 1500  # the switch at 0.5 s, the gains at 0.75 s, HY from 1.0 s, tracking from 1.2 s
 
     def on_tick(k, s, out, il):
         if k == 0:
@@ -155,9 +155,9 @@ def model():
 
 
 def attempt(f, *args):
-    """f's result, or the exception it raised (as text): the numpy code raises on some
-    states (OSQP's setup refuses bounds that huge values collapse; PF's restart solves a
-    matrix that is not finite), and the compiled path is to raise the same."""
+    """f's result, or the exception it raised (as text: no state may raise, on either path;
+    OSQP's refusal of bounds that huge values make cross, and PF's restart on a matrix that
+    is not finite, once did)."""
     try:
         return f(*args)
     except Exception as exc:
@@ -182,10 +182,8 @@ def test_on_random_states_the_compiled_tick_is_the_numpy_tick(model, ticks, comp
             dyn = model.dynamics(t["q"], t["qd"])
             target = (t["target"] + np.array([0.45, 0.0, 0.45]), np.zeros(3), np.zeros(3))
             res = [attempt(qp.solve, t["q"], t["qd"], dyn, target) for qp, _ in paths]
-            if isinstance(res[0], str):  # (OSQP's setup refuses some huge problems)
-                assert res[1] == res[0], k
-            else:
-                assert_qp_same(k, res[1], res[0])
+            assert not any(isinstance(r, str) for r in res), (k, res)
+            assert_qp_same(k, res[1], res[0])
             assert paths[0][0].bound_ticks == paths[1][0].bound_ticks
             outs = []
             for (_, loop), r in zip(paths, res, strict=True):
@@ -194,9 +192,7 @@ def test_on_random_states_the_compiled_tick_is_the_numpy_tick(model, ticks, comp
                                                              else np.full(7, np.nan))
                 p = attempt(loop.prepare, t["q"], t["qd"], t["tau"], t["dt"], dyn)
                 outs.append(p if isinstance(p, str) else loop.finish(p, qdd, t["age"]))
-            if isinstance(outs[0], str):  # the same exception, and the example ends
-                assert outs[1] == outs[0], k
-                return
+            assert not any(isinstance(o, str) for o in outs), (k, outs)
             assert_loop_same(k, outs[1], outs[0], paths[1][1], paths[0][1])
             for _, loop in paths:
                 if t["event"] == "switch":

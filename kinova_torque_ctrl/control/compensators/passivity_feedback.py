@@ -33,7 +33,10 @@ class PassivityFeedback:
         From ID (no feedback) this is q̇c = q̇, s = 0; from ET it takes over −u_r.
         """
         L = x.C + self.gain(x.M)
-        self.qd_c = x.qd + np.linalg.solve(L, previous_feedback)
+        try:
+            self.qd_c = x.qd + np.linalg.solve(L, previous_feedback)
+        except np.linalg.LinAlgError:  # L singular or not finite: no bumpless q̇c exists
+            self.qd_c = x.qd.copy()  # s = 0: the switch's cross-fade still smooths u_fb
 
     def feedback(self, x: LoopInput) -> np.ndarray:
         """(C + K) s (7,) N m with s = q̇c − q̇ (eqs. 3, 4). Keeps K for diagnostics."""
