@@ -90,7 +90,7 @@ class TaskQPNode(GraphNode):
         self.ref_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_REFERENCE), STREAM_QOS)
         self.state_pub = self.create_publisher(PoseStamped, m.relative(m.TASK_STATE), STREAM_QOS)
         self.phase_pub = self.create_publisher(Header, m.relative(m.TASK_PHASE), LATCHED_QOS)
-        #: The single loop's link (`linked`): called with each q̈c after it is published.
+        #: The single loop's link (`linked`): called with each q̈c before it is published.
         self.on_acceleration: Callable[[int, np.ndarray], None] | None = None
         if not linked:
             self.create_subscription(JointState, m.relative(m.JOINT_STATES), self.on_state,
