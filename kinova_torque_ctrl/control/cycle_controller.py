@@ -10,7 +10,6 @@ parent stay the ROS faces: a parameter set on /inner_loop comes here as `reconfi
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -58,8 +57,7 @@ class CycleController:
                               task_model, source=source,
                               compiled=GraphConfig.from_dict(tq, source).tick == "compiled")
         config = InnerLoopConfig.from_dict(il, source, dt=dt)
-        same = json.dumps(tq.get("model", {}), sort_keys=True) == \
-            json.dumps(il.get("model", {}), sort_keys=True)
+        same = tq.get("model", {}) == il.get("model", {})
         model = task_model if same else RobotModel.from_config(
             ModelConfig.from_dict(il.get("model", {}), source))
         return cls(task, InnerLoop(config, model.limits.effort, model, dt=dt,

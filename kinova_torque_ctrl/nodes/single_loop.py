@@ -19,8 +19,6 @@ before.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 from rclpy.node import Node
 
@@ -46,8 +44,8 @@ class SingleLoop:
         self.inner.on_command = self._command
         # One model pass a cycle when both nodes' models are the same (the headless run's
         # sharing): the inner loop takes the task QP's terms of the state.
-        self.share_dynamics = json.dumps(self.task.sections.get("model"), sort_keys=True) == \
-            json.dumps(unflatten(self.inner.params).get("model"), sort_keys=True)
+        self.share_dynamics = \
+            self.task.sections.get("model") == unflatten(self.inner.params).get("model")
         self._out: tuple[int, np.ndarray] | None = None
         bridge.link = self
 
