@@ -67,14 +67,16 @@ _NO_ACC = np.full(NV, np.nan)  # no q̈c yet: the loop gives the safe command
 
 
 class InnerLoopNode(GraphNode):
-    def __init__(self, linked: bool = False, host: Collection[str] = (),
+    def __init__(self, linked: bool = False, host: Collection[str] = (), ticks: bool = True,
                  **node_options: Any) -> None:
         """`node_options` go to rclpy's Node (e.g. `context=`). `linked`: the single loop
         (`nodes.single_loop`) hands this node each state and q̈c by direct calls
         (`take_state`, `take_acceleration`) and takes each command from `on_command`; the
         node takes neither topic then (a state handed over is of this very cycle: its age
         is not checked), and publishes everything as before (for observers). `host`: the
-        parameter names of the bridge whose process it shares (`declare_params`)."""
+        parameter names of the bridge whose process it shares (`declare_params`). `ticks`
+        False: another process runs its loop (the Kortex single loop's face), so it loads no
+        compiled tick."""
         super().__init__("inner_loop", **node_options)
         self.linked = linked
         p = declare_params(self, inner_loop_specs(), host)
@@ -92,7 +94,7 @@ class InnerLoopNode(GraphNode):
         model = RobotModel.from_config(ModelConfig.from_dict(p["model"], SOURCE))
         self.realtime = graph.stepping == "realtime"
         self.loop = InnerLoop(config, model.limits.effort, model, dt=self.dt,
-                              compiled=graph.tick == "compiled")
+                              compiled=ticks and graph.tick == "compiled")
         self.max_age_ns = round(config.max_state_age * 1e9)
         self.max_ahead_ns = round(config.max_acceleration_age * 1e9)
         self.state: wire.JointStateData | None = None

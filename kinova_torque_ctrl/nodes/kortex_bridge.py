@@ -105,6 +105,7 @@ from ..hardware.kortex_api_arm import ConnectionConfig
 from ..hardware.kortex_client import KortexError
 from ..interfaces import messages as m
 from ..interfaces import wire
+from ..model.tool_wrench import quaternion_xyzw
 from ..sim.plant_config import plant_param_specs
 from .common import (
     LATCHED_QOS,
@@ -126,17 +127,6 @@ _REFUSED = np.full(NV, np.nan)  # an unreadable command: the bridge refuses and 
 
 
 DIAGNOSTICS_QOS = 10  # the ROS convention's: reliable, volatile, keep last 10
-
-
-def jsonable(value: Any) -> Any:
-    """Parameters as JSON takes them (arrays as lists), for the cyclic process's stdin."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray | np.generic):
-        return value.tolist()
-    return value
 
 
 def kortex_bridge_specs() -> list[ParamSpec]:
@@ -290,10 +280,11 @@ class KortexBridgeNode(GraphNode):
 
             # Each node leaves the others' parameters to them (a global -p reaches all).
             host = [*(spec.name for spec in kortex_bridge_specs()), *single_loop_guests(self)]
-            self.faces = (TaskQPNode(linked=True, host=host),
-                          InnerLoopNode(linked=True, host=host))
-            p["controller"] = jsonable({"task_qp": self.faces[0].sections,
-                                        "inner_loop": unflatten(self.faces[1].params)})
+            self.faces = (TaskQPNode(linked=True, host=host, ticks=False),
+                          InnerLoopNode(linked=True, host=host, ticks=False))
+            # (declare_params' values are JSON's types, as the node's own `p`)
+            p["controller"] = {"task_qp": self.faces[0].sections,
+                               "inner_loop": unflatten(self.faces[1].params)}
         config = CyclicConfig.from_params(p, SOURCE)  # refused here (exit 2), not in the child
         self.lockstep = config.lockstep
         if p.get("stepping") == "lockstep" and not config.emulated:
@@ -432,7 +423,7 @@ class KortexBridgeNode(GraphNode):
         try:
             task.publish_answer(t_ns, np.array(rec["qdd_c"]), np.array(rec["reference"]),
                                 PHASES[int(rec["phase"])], np.array(rec["position"]),
-                                np.array(rec["orientation"]))
+                                quaternion_xyzw(np.array(rec["rotation"])))
             inner.publish_command(t_ns, np.array(rec["tau"]), np.array(rec["u_r"]),
                                   np.array(rec["diagnostics"]),
                                   wrench if np.isfinite(wrench).all() else None)

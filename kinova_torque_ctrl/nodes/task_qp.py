@@ -48,11 +48,14 @@ SOURCE = "task_qp parameters"
 
 
 class TaskQPNode(GraphNode):
-    def __init__(self, linked: bool = False, host: Collection[str] = ()) -> None:
+    def __init__(self, linked: bool = False, host: Collection[str] = (),
+                 ticks: bool = True) -> None:
         """`linked`: the single loop (`nodes.single_loop`) hands this node each state by a
         direct call (`take_state`) and takes its q̈c from `on_acceleration`; the node takes
         no /joint_states then, and publishes everything as before (for observers). `host`:
-        the parameter names of the bridge whose process it shares (`declare_params`)."""
+        the parameter names of the bridge whose process it shares (`declare_params`).
+        `ticks` False: another process runs its controller (the Kortex single loop's face),
+        so it loads no compiled tick."""
         super().__init__("task_qp")
         p = declare_params(self, task_qp_specs(), host)
         self.sections = p  # as declared: the Kortex single loop's controller is built from it
@@ -67,7 +70,8 @@ class TaskQPNode(GraphNode):
         self.task = TaskController(TaskConfig.from_dict(p["task"], SOURCE),
                                    ReferenceConfig.from_dict(p["reference"], SOURCE), model,
                                    source=SOURCE,
-                                   compiled=GraphConfig.from_dict(p, SOURCE).tick == "compiled")
+                                   compiled=ticks and GraphConfig.from_dict(
+                                       p, SOURCE).tick == "compiled")
         self.last_stamp = -1
         self.last_msg: bytes | None = None
         self.last_qdd = np.full(NV, np.nan)

@@ -6,7 +6,6 @@ test_kortex_api.py drives it (its `standin` and `rig` fixtures). No ROS."""
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal
@@ -266,12 +265,18 @@ def test_the_cyclic_process_refused_login_exits_1_with_one_error_line(standin, c
     saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     stdin = sys.stdin
     try:
-        sys.stdin = io.StringIO(json.dumps(params))
+        # The parameters on a pipe, as the parent hands them to the child.
+        stdin_r, stdin_w = os.pipe()
+        os.write(stdin_w, json.dumps(params).encode() + b"\n")
+        os.close(stdin_w)
+        sys.stdin = os.fdopen(stdin_r)
         code = child_main(["--commands", str(pipes[0][0]), "--states", str(pipes[1][1]),
                            "--events", str(pipes[2][1])])
         os.set_blocking(pipes[2][0], False)
         events = os.read(pipes[2][0], 65536).decode(errors="replace")
     finally:
+        if sys.stdin is not stdin:
+            sys.stdin.close()
         sys.stdin = stdin
         for s, h in saved.items():
             signal.signal(s, h)

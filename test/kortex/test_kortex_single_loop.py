@@ -11,13 +11,16 @@ another process through /inner_loop's SetParameters service:
 - the run tracks as the headless run with the switch at that tick, 1 ms later (the safe
   start's extra step): the same RMSE to 1e-9 (the emulated arm's units round-trip to
   rounding; the switch one tick off moves it by far more);
-- the arm ends in position mode, single-level servoing.
+- the arm ends in position mode, single-level servoing;
+- the compiled tick (numba's llvmlite) is loaded in the cyclic process, which ticks, and not
+  in the bridge's, whose two nodes only publish.
 """
 
 from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,6 +63,10 @@ def run(tmp_path_factory):
             read_log(graph, "kortex_bridge")[-3000:]
         result = client.set("inner_loop", "compensator", "ET")
         assert result.successful, result.reason
+        child = re.search(r"in the cyclic process \(pid (\d+)", read_log(graph, "kortex_bridge"))
+        assert child, read_log(graph, "kortex_bridge")[-3000:]
+        maps = {name: Path(f"/proc/{pid}/maps").read_text() for name, pid in (
+            ("bridge", graph.procs["kortex_bridge"].pid), ("cyclic", int(child.group(1))))}
         first = graph.wait(120)
         assert first == ("kortex_bridge", 0), (first, read_log(graph, "kortex_bridge")[-3000:])
     finally:
@@ -71,11 +78,11 @@ def run(tmp_path_factory):
     for b in read_messages(graph.bag, topics=[m.DIAGNOSTICS]):
         d = m.read_diagnostics(b.message)
         codes.setdefault(d.stamp_ns, d.compensator)
-    return graph, log, summary, codes
+    return graph, log, summary, codes, maps
 
 
 def test_every_cycle_applies_its_own_states_command_and_none_comes_over_dds(run):
-    _, log, s, _ = run
+    _, log, s, *_ = run
     assert s["single_loop"] and s["exit_code"] == 0, s
     assert s["commanded_steps"] == s["in_cycle"] == s["cycles"] == s["commanded"] > 1500, s
     assert s["commands"] == 0 and s["held"] == 0 and s["torque_entries"] == 1, s
@@ -83,7 +90,7 @@ def test_every_cycle_applies_its_own_states_command_and_none_comes_over_dds(run)
 
 
 def test_the_switch_reaches_the_cyclic_processs_loop_at_the_next_cycle(run):
-    _, log, s, codes = run
+    _, log, s, codes, _ = run
     assert s["reconfigured"] == 1, s
     set_at = re.search(r"inner loop parameters set at t = ([\d.]+) s \(ET from the next "
                        r"cycle\)", log)
@@ -98,7 +105,7 @@ def test_the_switch_reaches_the_cyclic_processs_loop_at_the_next_cycle(run):
 
 
 def test_it_tracks_as_the_headless_run_with_the_same_switch(run):
-    graph, _, _, codes = run
+    graph, _, _, codes, _ = run
     t_first_et = min(t for t, c in codes.items() if c == "ET")
     setup = load_setup(graph.config, fast_overrides("PF"))
     head = HeadlessRun(setup)
@@ -124,8 +131,13 @@ def test_it_tracks_as_the_headless_run_with_the_same_switch(run):
         assert g[axis] == pytest.approx(h[axis], rel=TOLERANCE), (axis, g, h)
 
 
+def test_only_the_cyclic_process_loads_the_compiled_tick(run):
+    maps = run[4]
+    assert "llvmlite" in maps["cyclic"] and "llvmlite" not in maps["bridge"]
+
+
 def test_the_arm_ends_in_position_mode(run):
-    _, log, s, _ = run
+    _, log, s, *_ = run
     assert "SINGLE_LEVEL_SERVOING, actuators POSITION (" + ",".join(["POSITION"] * 7) in \
         s["arm"], s["arm"]
     assert "all actuators back in POSITION mode" in log

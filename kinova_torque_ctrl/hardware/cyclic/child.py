@@ -53,7 +53,6 @@ config, the stats, the pacer, the bridge's policy) are already modules of their 
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import os
@@ -70,7 +69,7 @@ from ...control.bridge_pacer import BridgePacer, PacerStats
 from ...control.pacing import PaceAction
 from ...control.reference import PHASES
 from ...interfaces.diagnostics import diagnostics_data
-from ...model.tool_wrench import external_wrench, quaternion_xyzw
+from ...model.tool_wrench import external_wrench
 from ..kortex_client import KortexError
 from .config import SOURCE, CyclicConfig
 from .records import (
@@ -123,31 +122,24 @@ class ConfigLines:
     """The child's stdin: the parameters as one JSON line first (then EOF, or with the
     single loop one JSON line per run-time set of the inner loop's parameters: `poll`)."""
 
-    def __init__(self, stream: Any) -> None:
-        """`stream`: the child's stdin (a file without a descriptor, a test's, is read
-        whole: its parameters, no run-time line after them)."""
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
         self.buf = b""
         self.eof = False
-        try:
-            self.fd: int | None = stream.fileno()
-        except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
-            self.fd, self.eof = None, True
-            self.buf = str(stream.read()).encode()
 
     def first(self) -> str:
         """The first line (blocking: the parent writes it at once)."""
-        while b"\n" not in self.buf and not self.eof and self.fd is not None:
+        while b"\n" not in self.buf and not self.eof:
             data = os.read(self.fd, 1 << 16)
             self.eof = not data
             self.buf += data
         line, _, self.buf = self.buf.partition(b"\n")
-        if self.fd is not None:
-            os.set_blocking(self.fd, False)
+        os.set_blocking(self.fd, False)
         return line.decode()
 
     def poll(self) -> list[str]:
         """The complete lines come since (never blocking)."""
-        if self.eof or self.fd is None:
+        if self.eof:
             return []
         try:
             data = os.read(self.fd, 1 << 16)
@@ -616,7 +608,7 @@ class CyclicLoop:
         r["u_r"] = loop.u_r
         r["reference"] = task.reference.position
         r["position"] = task.position
-        r["orientation"] = quaternion_xyzw(task.dyn.rotation)
+        r["rotation"] = task.dyn.rotation
         r["wrench"] = self._wrench(task, loop)
         r["diagnostics"] = diagnostics_data(loop, pacer.stamp, bool(task.qp.ok))
         r["tick_time"] = time.perf_counter() - t0
@@ -787,7 +779,7 @@ def child_main(argv: list[str] | None = None) -> int:
     for fd in (args.commands, args.states, args.events):
         os.set_blocking(fd, False)
     events = EventWriter(args.events)
-    lines = ConfigLines(sys.stdin)
+    lines = ConfigLines(sys.stdin.fileno())
     try:
         params = json.loads(lines.first())
         cfg = CyclicConfig.from_params(params)

@@ -73,7 +73,7 @@ STATE = np.dtype([
     ("u_r", "<f8", (NV,)),  # N m, the momentum residual
     ("reference", "<f8", (3,)),  # m, the reference's tool position
     ("position", "<f8", (3,)),  # m, the tool position at this state
-    ("orientation", "<f8", (4,)),  # the tool's quaternion (x, y, z, w)
+    ("rotation", "<f8", (3, 3)),  # the tool's orientation (its quaternion: the parent's)
     ("wrench", "<f8", (6,)),  # the external wrench from u_r (N, N m; NaN: not this cycle)
     ("diagnostics", "<f8", (DIAGNOSTICS_SIZE,)),  # /inner_loop/diagnostics' data
 ])
