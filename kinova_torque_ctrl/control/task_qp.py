@@ -31,6 +31,8 @@ from .limits import AccelerationLimit, TorqueLimit, VelocityLimit
 from .qp_types import Limit, QPContext
 from .tasks import OrientationTask, PositionTask, PostureTask, Task
 
+OSQP_INFTY = osqp.constant("OSQP_INFTY")  # OSQP's infinity: a bound beyond is clamped to it
+
 
 @dataclass
 class QPResult:
@@ -192,23 +194,23 @@ class TaskQP:
             # Not a problem OSQP can solve (it would run to max_iter): the failure at once.
             return QPResult(qdd=np.zeros(NV), ok=False, status="problem not finite",
                             iterations=0, solve_time_us=0.0)
-        if not (self._l <= self._u).all():
-            # Bounds that cross: a state so far out (|q̇| or the bias ~1e17 and more) that
-            # rounding put a row's lower bound above its upper. OSQP refuses such data by
-            # raising; the tick fails instead (q̈c NaN: the inner loop holds safe).
-            return QPResult(qdd=np.zeros(NV), ok=False, status="bounds cross (l > u)",
+        if max(-float(self._l.min()), float(self._u.max())) >= OSQP_INFTY:
+            # A state so far out (q̇ ~1e20 rad/s) that a torque row's bounds pass OSQP's
+            # infinity: OSQP would clamp them to ±1e30, crossing l > u, and refuse the data
+            # by raising. The tick fails instead (q̈c NaN: the inner loop holds safe).
+            return QPResult(qdd=np.zeros(NV), ok=False, status="bounds beyond OSQP's infinity",
                             iterations=0, solve_time_us=0.0)
         try:
             if self._solver is None:
                 self._setup(H, c)
-        except (osqp.OSQPException, ValueError) as exc:  # data its setup refuses
+        except (osqp.OSQPException, ValueError) as exc:  # data it refuses (H not convex)
             self._solver = None
             return QPResult(qdd=np.zeros(NV), ok=False, status=f"refused by OSQP: {exc}",
                             iterations=0, solve_time_us=0.0)
         assert self._solver is not None
         # The compiled solver is driven directly: osqp's Python wrapper spends ~50 µs a tick
         # on bookkeeping (derivative caches, namespaces) that a 1 kHz loop does not need.
-        # Our bounds are finite, so its clamp to ±OSQP_INFTY is not needed either.
+        # Our bounds are finite and within ±OSQP_INFTY (above), so its clamp is not needed.
         core = self._solver._solver
         try:
             core.update_data_vec(q=c, l=self._l, u=self._u)

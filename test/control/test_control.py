@@ -147,14 +147,15 @@ def test_a_non_finite_problem_fails_at_once_and_the_next_one_solves(rotor_model)
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_bounds_that_cross_fail_the_tick_instead_of_raising(rotor_model):
-    """q̇ = 1e20 rad/s: the torque rows' bounds are so large that OSQP's own clamp makes one
-    cross (l > u), which OSQP refuses by raising; the tick fails with the reason instead
-    (q̈c NaN for the inner loop: the safe command), and the next sane tick solves."""
+    """q̇ = 1e20 rad/s: the torque rows' bounds pass OSQP's infinity, and its clamp to ±1e30
+    would make one cross (l > u), which OSQP refuses by raising; the tick fails with the
+    reason instead (q̈c NaN for the inner loop: the safe command), and the next sane tick
+    solves."""
     qp = TaskQP(TaskConfig(), rotor_model.limits)
     qd = np.full(7, 1e20)
     dyn = rotor_model.dynamics(HOME, qd)
     res = qp.solve(HOME, qd, dyn, (dyn.position, np.zeros(3), np.zeros(3)))
-    assert not res.ok and res.status.startswith(("bounds cross", "refused by OSQP")), res
+    assert not res.ok and res.status == "bounds beyond OSQP's infinity", res
     dyn = rotor_model.dynamics(HOME, np.zeros(7))
     far = qp.solve(HOME, np.zeros(7), dyn, (dyn.position + 0.5, np.zeros(3), np.zeros(3)))
     assert far.ok and far.bound
