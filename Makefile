@@ -69,13 +69,15 @@ bench-graph: $(STAMP)
 # (the fault matrix with -s), the short fault sequence, the paper's experiment through the
 # Kortex path for PF and ET, a namesake past its grace, an intruding bridge and a replay 20
 # times each with both cores busy, three rounds of bringup's stop signals, the watchdog
-# test; the property-based tests with many more examples; and 5 minutes of the soak.
+# test; the property-based tests with many more examples (the compiled tick against the
+# numpy one too, and on the protocol from every loop); and 5 minutes of the soak.
 faults: $(STAMP)
 	KTC_CRASH_KILLS=20 $(PYTEST) -s test/graph/test_graph_crash.py
 	$(PYTEST) -s -rxX -m long test/graph/test_faults.py test/kortex/test_kortex_experiment.py \
 		test/graph/test_graph_integrity.py test/graph/test_bringup_signals.py \
 		test/graph/test_graph_watchdog.py
 	KTC_FUZZ_EXAMPLES=1000 $(PYTEST) test/bag/test_bag_fuzz.py
+	KTC_TICK_EXAMPLES=600 $(PYTEST) -m "long or not long" test/control/test_tick_compiled.py
 	KTC_HOSTILE_EXAMPLES=300 $(PYTEST) test/graph/test_hostile_params.py \
 		test/config/test_hostile_config.py
 	KTC_SOAK_S=300 $(PY) benchmarks/soak.py build/soak-faults --overwrite

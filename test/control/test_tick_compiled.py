@@ -89,7 +89,10 @@ def test_the_default_tick_is_the_compiled_one():
 NEXT = {"ID": "PF", "PF": "ET", "ET": "HY", "HY": "PF"}
 
 
-@pytest.mark.parametrize("compensator", COMPENSATORS)
+# ID's and PF's runs visit all four loops (ID -> PF -> HY, PF -> ET -> HY): `make test`
+# runs them; the runs that start from ET and HY are `make faults`' (~5 s each here).
+@pytest.mark.parametrize("compensator", [
+    c if c in ("ID", "PF") else pytest.param(c, marks=pytest.mark.long) for c in COMPENSATORS])
 def test_on_the_protocol_the_compiled_tick_is_the_numpy_tick(compensator):
     """A headless run on the numpy path drives the plant; the compiled controller gets the
     same states. A third in, a switch to another loop (a fade); half-way, a gain change (PF
