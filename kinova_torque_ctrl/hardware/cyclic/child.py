@@ -566,7 +566,9 @@ class CyclicLoop:
         stamp = self.last_cmd_stamp
         if self.controller is not None:  # the single loop: its own answer, not the node's
             self._reconfigure()
-            if self.pending is None:
+            if self.pending is None or self.orphaned_at is not None:
+                # The node gone, no one can switch or stop the loop: its commands stop, so
+                # the watchdog holds the arm as it does for the separate nodes' silence.
                 return None, False
             (stamp, tau), self.pending = self.pending, None
             self.last_cmd_stamp = stamp
